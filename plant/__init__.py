@@ -1,0 +1,1 @@
+"""Plants behind one interface (:class:`plant.base.Plant`): PyBullet arms and FMUs."""

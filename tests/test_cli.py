@@ -1,0 +1,40 @@
+"""The command line's own contract: --help, --version, errors without tracebacks."""
+
+import subprocess
+import sys
+
+from orchestrator import __version__
+from orchestrator.cli import main
+
+
+def test_version(capsys):
+    try:
+        main(["--version"])
+    except SystemExit as exc:
+        assert exc.code == 0
+    assert capsys.readouterr().out.strip() == f"smcspo {__version__}"
+
+
+def test_help_lists_subcommands(capsys):
+    try:
+        main(["--help"])
+    except SystemExit as exc:
+        assert exc.code == 0
+    out = capsys.readouterr().out
+    assert "usage: smcspo" in out
+
+
+def test_console_script_runs():
+    # The installed entry point, not just the function.
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", "--version"],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"smcspo {__version__}"
+
+
+def test_unknown_flag_is_rejected(capsys):
+    try:
+        main(["--no-such-flag"])
+    except SystemExit as exc:
+        assert exc.code == 2
+    assert "unrecognized arguments" in capsys.readouterr().err

@@ -18,7 +18,19 @@ from controller.errors import SmcspoError
 from orchestrator import __version__
 
 #: Subcommand modules, in the order ``smcspo --help`` lists them.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = (
+    "orchestrator.commands.identify",
+    "orchestrator.commands.fmu",
+    "orchestrator.commands.replay",
+    "orchestrator.commands.report",
+    "orchestrator.commands.run",
+    "orchestrator.commands.controller",
+    "orchestrator.commands.plant",
+    "orchestrator.commands.orchestrate",
+    "orchestrator.commands.bench",
+    "orchestrator.commands.tune",
+    "orchestrator.commands.paper",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

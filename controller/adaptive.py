@@ -1,0 +1,633 @@
+"""The adaptive controller: SMCSPO (9)-(23) + extremum seeking (24)-(26) + cost (46)-(47).
+
+``AdaptiveController(config).step(k, t, q, qd, q_ref, qd_ref, qdd_ref)`` runs one
+step of docs/conventions.md ("One step, in order") and returns a
+:class:`ControlOutput`. numpy, or the controller FMU's C core through ctypes
+(``kernel = "native"``, :mod:`controller.native`); the state is explicit
+(:meth:`AdaptiveController.get_state` / :meth:`~AdaptiveController.set_state`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from controller.costs import COST_NAMES, DEFAULT_WEIGHTS, WindowedCost, unit_scale
+from controller.errors import ParameterError, SmcspoError
+from controller.es import EsState, ExtremumSeeker, omega_rad_per_sample
+from controller.kernel import JPREV, OUTPUT_ROWS, ZETA, FusedStep
+from controller.smcspo import Smcspo, SmcspoState
+
+#: Values of ``ControllerConfig.kernel``.
+KERNELS = ("auto", "native", "modular", "fused")
+
+#: Fields given per joint (a scalar is broadcast to every joint).
+PER_JOINT_FIELDS = ("J", "B", "eps_o", "eps_c", "tau_max", "lambda_d_ini", "lambda_min", "lambda_max")
+
+
+def _per_joint(name: str, value, n: int) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name} must be a number or a list of {n} numbers, got {value!r}") from exc
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ParameterError(f"{name} must be a scalar or have shape ({n},) (one value per joint), "
+                             f"got shape {arr.shape}")
+    if np.isnan(arr).any():
+        raise ParameterError(f"{name} must not be NaN, got {arr.tolist()}")
+    return arr
+
+
+def _finite_scalar(name: str, value) -> float:
+    if isinstance(value, bool):
+        raise ParameterError(f"{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name} must be a number, got {value!r}") from exc
+    if not math.isfinite(v):
+        raise ParameterError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+@dataclass
+class ControllerConfig:
+    """Parameters of :class:`AdaptiveController`; validated on construction.
+
+    Per-joint fields (``J, B, eps_o, eps_c, tau_max, lambda_d_ini, lambda_min,
+    lambda_max``) accept a scalar (broadcast to all joints) or ``n`` values; after
+    construction they are float arrays of shape ``(n,)``. ``n`` is ``n_joints``
+    if given, else the length of the first per-joint field given as a
+    sequence, else 1.
+
+    Attributes
+    ----------
+    J : decoupled inertia per joint, kg m^2 (> 0). Required.
+    B : decoupled damping per joint, N m s/rad (finite). Default 0.
+    eps_o : observer boundary layer, rad (> 0). Default 0.1.
+    eps_c : sliding-surface boundary layer, rad/s (> 0). Default 0.1.
+    tau_max : torque limit, N m (> 0; ``inf`` = none). Default inf.
+    lambda_d_ini : initial gain ``lambda_hat(0)``, 1/s (> 0). Default 10 (paper).
+    es_enabled : run extremum seeking. Default True.
+    es_mode : ``"per_joint"`` (each joint its own gain and cost) or ``"shared"``
+        (one gain; cost summed over joints or taken from one joint).
+    shared_cost : ``"sum"`` or a joint index (0-based), used when ``es_mode = "shared"``.
+    h, omega, alpha, gamma : ES settings (24)-(26); Table I defaults 0.5, 0.4, 0.5, 500.
+    omega_unit : ``"rad_per_sample"`` (default) or ``"hz"`` (``omega = 2 pi f dt``).
+    lambda_min, lambda_max : projection interval of ``lambda_hat``, 1/s
+        (``alpha < lambda_min < lambda_max``). Defaults 1, 200.
+    cost : ``"es" | "ie" | "ise" | "tise"`` (Table II). Default ``"tise"`` (47).
+    weights : ``(w1, w2, w3)`` of (46). Default ``(0.1, 0.8, 0.1)``.
+    window_samples : cost window ``N`` in samples (>= 1). Default 1.
+    cost_unit : ``"rad"`` (default) or ``"deg"``.
+    dt : sampling interval, s (> 0). Default 0.002.
+    n_joints : number of joints, optional (see above).
+    kernel : implementation of the step: ``"auto"`` (default: ``"native"`` if it can be
+        built here, else ``"modular"`` with a warning), ``"native"`` (the C core of the
+        controller FMU through ctypes, :mod:`controller.native`; needs gcc),
+        ``"modular"`` (numpy; bit-identical to ``"native"``) or ``"fused"`` (numpy,
+        equal to rounding). See :class:`AdaptiveController`.
+    """
+
+    J: Any
+    B: Any = 0.0
+    eps_o: Any = 0.1
+    eps_c: Any = 0.1
+    tau_max: Any = math.inf
+    lambda_d_ini: Any = 10.0
+    es_enabled: bool = True
+    es_mode: str = "per_joint"
+    shared_cost: Any = "sum"
+    h: float = 0.5
+    omega: float = 0.4
+    omega_unit: str = "rad_per_sample"
+    alpha: float = 0.5
+    gamma: float = 500.0
+    lambda_min: Any = 1.0
+    lambda_max: Any = 200.0
+    cost: str = "tise"
+    weights: Any = DEFAULT_WEIGHTS
+    window_samples: int = 1
+    cost_unit: str = "rad"
+    dt: float = 0.002
+    n_joints: int | None = None
+    kernel: str = "auto"
+
+    def __post_init__(self) -> None:
+        n = self.n_joints
+        if n is not None:
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+                raise ParameterError(f"n_joints must be an integer >= 1, got {n!r}")
+        else:
+            for name in PER_JOINT_FIELDS:
+                if np.ndim(getattr(self, name)) >= 1:
+                    n = len(getattr(self, name))
+                    break
+            else:
+                n = 1
+        if n < 1:
+            raise ParameterError("the per-joint parameters must not be empty")
+        self.n_joints = n = int(n)
+        for name in PER_JOINT_FIELDS:
+            setattr(self, name, _per_joint(name, getattr(self, name), n))
+        for name in ("J", "eps_o", "eps_c", "lambda_d_ini"):
+            arr = getattr(self, name)
+            if not (np.isfinite(arr).all() and (arr > 0).all()):
+                raise ParameterError(f"{name} must be finite and > 0 for every joint, got {arr.tolist()}")
+        if not np.isfinite(self.B).all():
+            raise ParameterError(f"B must be finite, got {self.B.tolist()}")
+        if not (self.tau_max > 0).all():
+            raise ParameterError(f"tau_max must be > 0 (inf for no limit), got {self.tau_max.tolist()}")
+        for name in ("h", "omega", "alpha", "gamma", "dt"):
+            setattr(self, name, _finite_scalar(name, getattr(self, name)))
+        if self.dt <= 0:
+            raise ParameterError(f"dt must be > 0 s, got {self.dt!r}")
+        if not isinstance(self.es_enabled, (bool, np.bool_)):
+            raise ParameterError(f"es_enabled must be true or false, got {self.es_enabled!r}")
+        self.es_enabled = bool(self.es_enabled)
+        if self.es_mode not in ("per_joint", "shared"):
+            raise ParameterError(f"es_mode must be 'per_joint' or 'shared', got {self.es_mode!r}")
+        sc = self.shared_cost
+        if sc != "sum":
+            if isinstance(sc, bool) or not isinstance(sc, (int, np.integer)) or not 0 <= sc < n:
+                raise ParameterError(f"shared_cost must be 'sum' or a joint index in 0..{n - 1}, got {sc!r}")
+            self.shared_cost = int(sc)
+        if self.kernel not in KERNELS:
+            raise ParameterError(f"kernel must be one of {KERNELS}, got {self.kernel!r}")
+        if self.omega_unit not in ("rad_per_sample", "hz"):
+            raise ParameterError(f"omega_unit must be 'rad_per_sample' or 'hz', got {self.omega_unit!r}")
+        if self.cost not in COST_NAMES:
+            raise ParameterError(f"cost must be one of {COST_NAMES}, got {self.cost!r}")
+        unit_scale(self.cost_unit)
+        try:
+            w = tuple(float(x) for x in self.weights)
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(f"weights must be three numbers (w1, w2, w3), got {self.weights!r}") from exc
+        if len(w) != 3 or not all(math.isfinite(x) for x in w):
+            raise ParameterError(f"weights must be three finite numbers (w1, w2, w3), got {self.weights!r}")
+        self.weights = w
+        ws = self.window_samples
+        if isinstance(ws, bool) or not isinstance(ws, (int, np.integer)) or ws < 1:
+            raise ParameterError(f"window_samples must be an integer >= 1, got {ws!r}")
+        self.window_samples = int(ws)
+        if self.es_mode == "shared":
+            for name in ("lambda_d_ini", "lambda_min", "lambda_max"):
+                arr = getattr(self, name)
+                if not (arr == arr[0]).all():
+                    raise ParameterError(f"{name} must be the same for every joint in es_mode='shared', "
+                                         f"got {arr.tolist()}")
+        # ES settings are checked by the seeker itself (one place for the rules).
+        ExtremumSeeker(self.lambda_d_ini, h=self.h, omega=self.omega_rad_per_sample, alpha=self.alpha,
+                       gamma=self.gamma, lambda_min=self.lambda_min, lambda_max=self.lambda_max,
+                       enabled=self.es_enabled)
+
+    @property
+    def omega_rad_per_sample(self) -> float:
+        """The dither frequency in rad/sample, whatever ``omega_unit`` says."""
+        return omega_rad_per_sample(self.omega, self.omega_unit, self.dt)
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any], **overrides) -> "ControllerConfig":
+        """Build from a plain mapping (e.g. a TOML table); unknown keys raise ParameterError.
+
+        ``overrides`` (same keys) take precedence over ``mapping``.
+        """
+        if not isinstance(mapping, Mapping):
+            raise ParameterError(f"controller parameters must be a table/mapping, got {type(mapping).__name__}")
+        data = {**mapping, **overrides}
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ParameterError(f"unknown controller parameter(s) {unknown}; valid keys are {names}")
+        if "J" not in data:
+            raise ParameterError("controller parameter 'J' (decoupled inertia per joint, kg m^2) is required")
+        return cls(**data)
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, ControllerConfig):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name))
+                   if isinstance(getattr(self, f.name), np.ndarray) else
+                   getattr(self, f.name) == getattr(other, f.name)
+                   for f in dataclasses.fields(self))
+
+    def to_mapping(self) -> dict[str, Any]:
+        """Plain-Python form (lists for arrays), inverse of :meth:`from_mapping`."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else (list(v) if isinstance(v, tuple) else v)
+        return out
+
+
+@dataclass(slots=True)
+class ControlOutput:
+    """What step ``k`` produced; arrays of shape (n,), fresh each step.
+
+    Attributes
+    ----------
+    tau : torque sent to the plant for ``[t_k, t_k+1]`` (clipped), N m.
+    tau_cmd : torque before clipping, N m.
+    saturated : bool, ``tau != tau_cmd``.
+    lambda_d : gain in force at step ``k``, 1/s.
+    lambda_hat : ES estimate ``lambda_hat(k)``, 1/s.
+    cost : ES cost ``J(k)`` (in shared mode the shared cost, on every joint).
+    cost_hp : high-passed cost ``eta(k)``.
+    xhat1, xhat2, xhat3 : observer states used at step ``k`` (before the update), rad, rad/s, -.
+    psi_hat : perturbation estimate (12), rad/s^2.
+    s_hat : estimated sliding surface (17), rad/s.
+    """
+
+    tau: np.ndarray
+    tau_cmd: np.ndarray
+    saturated: np.ndarray
+    lambda_d: np.ndarray
+    lambda_hat: np.ndarray
+    cost: np.ndarray
+    cost_hp: np.ndarray
+    xhat1: np.ndarray
+    xhat2: np.ndarray
+    xhat3: np.ndarray
+    psi_hat: np.ndarray
+    s_hat: np.ndarray
+
+
+@dataclass
+class ControllerState:
+    """Everything :meth:`AdaptiveController.step` reads and writes besides the config."""
+
+    smcspo: SmcspoState
+    es: EsState
+    cost_ring: np.ndarray
+    cost_pos: int
+
+    def copy(self) -> "ControllerState":
+        return ControllerState(self.smcspo.copy(), self.es.copy(), self.cost_ring.copy(), self.cost_pos)
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, ControllerState) and self.smcspo == other.smcspo
+                and self.es == other.es and self.cost_pos == other.cost_pos
+                and np.array_equal(self.cost_ring, other.cost_ring))
+
+
+_INPUT_NAMES = ("q", "qd", "q_ref", "qd_ref", "qdd_ref")
+_concatenate = np.concatenate
+
+
+def _native_kernel(config: ControllerConfig):
+    """A :class:`controller.native.NativeStep` for ``config``, or None when ``kernel = "auto"``
+    and it cannot be built here (warned); ``kernel = "native"`` raises instead."""
+    from controller.native import NativeStep
+
+    try:
+        return NativeStep(config)
+    except SmcspoError as exc:
+        if config.kernel == "native":
+            raise SmcspoError(f"kernel='native' was requested but the C kernel is not available: {exc}") from exc
+        warnings.warn(f"controller kernel 'auto': the native C kernel is not available, using kernel='modular' "
+                      f"(bit-identical, ~5x slower per step). Reason: {exc}", RuntimeWarning, stacklevel=3)
+        return None
+
+
+class AdaptiveController:
+    """SMCSPO with its gain ``lambda_d`` tuned online by extremum seeking.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+
+    Call :meth:`step` once per sample ``k = 0, 1, ...`` (``t = k dt``); the
+    first step after construction or :meth:`reset` initialises the observer
+    from the measured position (conventions item 2).
+
+    ``config.kernel`` picks the implementation of the step; all run the same
+    algebra and have the same state (:attr:`kernel_name` is the one in use):
+
+    - ``"native"`` (what ``"auto"``, the default, picks when gcc is available):
+      :class:`controller.native.NativeStep`, the C core of the controller FMU
+      (``fmu/smcspo_controller/sources/smcspo_core.c``) through ctypes, one foreign
+      call per step; bit-identical to ``"modular"`` (to rounding for ``window_samples > 1``)
+      and to the FMU, ~6x faster (docs/controller.md, Speed).
+      If ``"auto"`` cannot build it, the controller warns and uses ``"modular"``;
+      an explicit ``"native"`` raises :class:`~controller.errors.SmcspoError` instead;
+    - ``"modular"``: :class:`controller.smcspo.Smcspo` +
+      :class:`controller.es.ExtremumSeeker` + :class:`controller.costs.WindowedCost`,
+      elementwise ufuncs in a fixed order (the C controller FMU mirrors this order
+      operation for operation, so the two agree bit for bit);
+    - ``"fused"``: :class:`controller.kernel.FusedStep`, the same algebra as a few
+      dense matrix products (~40 numpy calls instead of ~70; measured 1.0-1.3x faster,
+      depending on machine load), agrees with ``"modular"`` to rounding
+      (~1e-14 relative), not bit for bit.
+    """
+
+    def __init__(self, config: ControllerConfig) -> None:
+        if not isinstance(config, ControllerConfig):
+            raise ParameterError(f"config must be a ControllerConfig, got {type(config).__name__}")
+        self.config = c = config
+        self.n = n = c.n_joints
+        self.es = ExtremumSeeker(c.lambda_d_ini, h=c.h, omega=c.omega_rad_per_sample, alpha=c.alpha,
+                                 gamma=c.gamma, lambda_min=c.lambda_min, lambda_max=c.lambda_max,
+                                 enabled=c.es_enabled)
+        self.cost = WindowedCost(c.cost, n, c.window_samples)
+        native = _native_kernel(c) if c.kernel in ("auto", "native") else None
+        self.kernel_name = "native" if native is not None else ("modular" if c.kernel == "auto" else c.kernel)
+        self._fused = self.kernel_name == "fused"
+        self._native = native is not None
+        self._py_es = False
+        if self._native:
+            self.kernel = native
+            self.core = None
+            self._u = native.inputs
+            self._out = native.out
+            self._call = native.call
+            self._buffers = native.buffers
+            self.step = self._step_native
+        elif self._fused:
+            self.kernel = FusedStep(J=c.J, B=c.B, eps_o=c.eps_o, eps_c=c.eps_c, tau_max=c.tau_max,
+                                    dt=c.dt, weights=c.weights, scale=unit_scale(c.cost_unit), h=c.h)
+            self.core = None
+            self.step = self._step_fused
+        else:
+            self.kernel = None
+            self.core = Smcspo(c.J, c.B, c.eps_o, c.eps_c, c.tau_max, c.dt, self.es.lambda_d)
+            scale = unit_scale(c.cost_unit)
+            self._w1, self._w2, self._w3 = (np.full(n, w * scale) for w in c.weights)
+            self._g = np.zeros(n)
+            self._tmp = np.zeros(n)
+        self._shared = c.es_mode == "shared"
+        self._shared_sum = self._shared and c.shared_cost == "sum"
+        self._shared_idx = c.shared_cost if (self._shared and not self._shared_sum) else None
+        self._J_shared_in = np.zeros(n)
+        self._ones_n = np.ones(n)
+        self._es_on = c.es_enabled
+        self.initialised = False
+        self.reset()
+
+    # -- state -----------------------------------------------------------------
+    def reset(self) -> None:
+        """Back to the state before the first step (observer uninitialised, ``lambda_hat = lambda_d_ini``).
+
+        Also (re)binds the seeker ``self.es``: a subclass may replace it, then call ``reset()``.
+        """
+        # where the cost J(k) is written: the ES row the filter reads
+        self._J_row = self.kernel.J if self._fused else self.es.J
+        self._Jj = self._J_shared_in if self._shared else self._J_row
+        self.es.reset()
+        self.cost.reset()
+        if self._native:
+            kn = self.kernel
+            # (25)-(26) in C unless the seeker is a subclass with its own law or other settings
+            es, c = self.es, self.config
+            kn.set_es_in_c(type(es).adapt_rows is ExtremumSeeker.adapt_rows
+                           and (es.gamma, es.alpha, es.omega) == (c.gamma, c.alpha, c.omega_rad_per_sample)
+                           and np.array_equal(es.lambda_min, c.lambda_min)
+                           and np.array_equal(es.lambda_max, c.lambda_max))
+            self._py_es = self._es_on and not kn.es_in_c
+            kn.reset(self.es.lambda_hat, self.es.lambda_d)
+        elif self._fused:
+            kn = self.kernel
+            kn.W[...] = 0.0
+            kn.lambda_hat[...] = self.es.lambda_hat
+            kn.set_lambda(self.es.lambda_d)
+        else:
+            self.core.reset()
+            self.core.set_lambda(self.es.lambda_d)
+        self.initialised = False
+
+    def get_state(self) -> ControllerState:
+        """A deep copy of the controller state."""
+        if self._native:
+            kn = self.kernel
+            ring, pos = kn.cost_ring_state()
+            return ControllerState(SmcspoState(kn.xhat.copy(), self.initialised),
+                                   EsState(kn.zeta.copy(), kn.cost_prev.copy(), kn.lambda_hat.copy(),
+                                           kn.lambda_d.copy()),
+                                   ring, pos)
+        ring, pos = self.cost.get_state()
+        if self._fused:
+            kn = self.kernel
+            return ControllerState(SmcspoState(kn.xhat.copy(), self.initialised),
+                                   EsState(kn.W[ZETA].copy(), kn.W[JPREV].copy(), kn.lambda_hat.copy(),
+                                           kn.lambda_d.copy()),
+                                   ring, pos)
+        return ControllerState(self.core.get_state(), self.es.get_state(), ring, pos)
+
+    def set_state(self, state: ControllerState) -> None:
+        """Restore a state from :meth:`get_state`; later steps repeat bit for bit."""
+        if not isinstance(state, ControllerState):
+            raise ParameterError(f"state must be a ControllerState, got {type(state).__name__}")
+        if np.shape(state.smcspo.xhat) != (3, self.n):
+            raise ParameterError(f"state.smcspo.xhat must have shape (3, {self.n}), "
+                                 f"got {np.shape(state.smcspo.xhat)}")
+        for name in ("zeta", "J_prev", "lambda_hat", "lambda_d"):
+            if np.shape(getattr(state.es, name)) != (self.n,):
+                raise ParameterError(f"state.es.{name} must have shape ({self.n},)")
+        self.initialised = bool(state.smcspo.initialised)
+        self.cost.set_state((state.cost_ring, state.cost_pos))
+        if self._native:
+            kn = self.kernel
+            kn.xhat[...] = state.smcspo.xhat
+            kn.state.initialised = int(self.initialised)
+            kn.zeta[...] = state.es.zeta
+            kn.cost_prev[...] = state.es.J_prev
+            kn.lambda_hat[...] = state.es.lambda_hat
+            kn.lambda_d[...] = state.es.lambda_d
+            kn.set_cost_ring_state(state.cost_ring, state.cost_pos)
+        elif self._fused:
+            kn = self.kernel
+            kn.xhat[...] = state.smcspo.xhat
+            kn.W[ZETA] = state.es.zeta
+            kn.W[JPREV] = state.es.J_prev
+            kn.lambda_hat[...] = state.es.lambda_hat
+            kn.set_lambda(state.es.lambda_d)
+        else:
+            self.core.set_state(state.smcspo)
+            self.es.set_state(state.es)
+            self.core.set_lambda(self.es.lambda_d)
+
+    # -- one step ------------------------------------------------------------------
+    def step(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
+        """One controller step from sample ``k`` (docs/conventions.md items 1-10).
+
+        Parameters
+        ----------
+        k : int
+            Sample index (``t_k = k dt``); the dither phase is ``omega k``.
+        t : float
+            Time since the run started, s (TISE weight (47)).
+        q, qd : ndarray, shape (n,)
+            Measured joint positions (rad) and velocities (rad/s) at ``t_k``.
+        q_ref, qd_ref, qdd_ref : ndarray, shape (n,)
+            Reference position, velocity, acceleration at ``t_k``.
+
+        Returns
+        -------
+        ControlOutput
+            ``tau`` is to be held over ``[t_k, t_k+1]``.
+
+        Raises
+        ------
+        ParameterError
+            An input has the wrong length or contains NaN/inf (the state is unchanged).
+        """
+        n = self.n
+        try:
+            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
+        except TypeError:
+            bad = True
+        if bad:
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        core = self.core
+        es = self.es
+        init = not self.initialised
+        try:
+            core.control(q, qd, q_ref, qd_ref, qdd_ref)        # items 2-7
+        except ValueError:
+            self._abort(init)
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        # item 8: g = w1 ehat' + w2 ehat + w3 xtilde2 (46), scaled to cost_unit
+        g = self._g
+        tmp = self._tmp
+        np.multiply(core.ehat_dot, self._w1, out=g)
+        np.multiply(core.ehat, self._w2, out=tmp)
+        np.add(g, tmp, out=g)
+        np.multiply(core.xtilde2, self._w3, out=tmp)
+        np.add(g, tmp, out=g)
+        # One cheap finiteness check: a NaN/inf in any input reaches tau_cmd or g
+        # (0*inf = NaN), and tau_cmd . g is non-finite iff either has a non-finite element.
+        if not math.isfinite(core.tau_cmd.dot(g)) or not math.isfinite(t):
+            self._raise_nonfinite(init, t, q, qd, q_ref, qd_ref, qdd_ref)
+        self._cost_to_es(g, t)                                 # J(k), (46)/(47)/Table II
+        es.filter()                                            # (24), eta(k)
+        x1, x2, x3, psi, s, tc, tau = core.outputs.copy()
+        J, eta, lam, lh = es.outputs.copy()
+        out = ControlOutput(tau, tc, tau != tc, lam, lh, J, eta, x1, x2, x3, psi, s)
+        core.update()                                          # item 9
+        self.initialised = True
+        if self._es_on:
+            es.adapt(k)                                        # (25)-(26)
+            core.set_lambda(es.lambda_d)                       # item 1 for step k+1
+        return out
+
+    def _step_fused(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
+        """:meth:`step` with the fused kernel (``config.kernel = "fused"``)."""
+        n = self.n
+        try:
+            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
+        except TypeError:
+            bad = True
+        if bad:
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        kn = self.kernel
+        init = not self.initialised
+        try:
+            kn.control(q, qd, q_ref, qd_ref, qdd_ref, init)    # items 2-8
+        except ValueError:
+            self._abort(init)
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        # The stages are dense products, so a NaN/inf in any input or state row makes
+        # every later row NaN (0*inf = NaN); tau_cmd . g is non-finite iff either is.
+        if not math.isfinite(kn.tau_cmd.dot(kn.g)) or not math.isfinite(t):
+            self._raise_nonfinite(init, t, q, qd, q_ref, qd_ref, qdd_ref)
+        self._cost_to_es(kn.g, t)
+        kn.filter()                                            # (24), eta(k)
+        tau, tc, lam, lh, J, eta, x1, x2, x3, psi, s = kn.W.take(OUTPUT_ROWS, axis=0)
+        out = ControlOutput(tau, tc, tau != tc, lam, lh, J, eta, x1, x2, x3, psi, s)
+        kn.commit()                                            # item 9
+        self.initialised = True
+        if self._es_on:
+            self.es.adapt_rows(k, kn.eta, kn.lambda_hat, kn.lambda_d)   # (25)-(26)
+            kn.set_lambda(kn.lambda_d)                         # item 1 for step k+1
+        return out
+
+    def _step_native(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
+        """:meth:`step` with the C kernel (``kernel = "native"``): one foreign call.
+
+        The inputs are stacked into the C inputs struct by one ``concatenate``; the C
+        step checks them (and ``t``) for NaN/inf before touching the state, and the new
+        state after; a failed step commits nothing. The outputs are one copy of the
+        C output block, so the returned arrays are fresh (later steps never touch them).
+        """
+        n = self.n
+        try:
+            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
+        except TypeError:
+            bad = True
+        if bad:
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        try:
+            _concatenate((q, qd, q_ref, qd_ref, qdd_ref), out=self._u)
+        except (ValueError, TypeError):
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        try:
+            rc = self._call(self._buffers, k, t)               # items 1-10 in C, committed if rc == 0
+        except ctypes.ArgumentError:
+            rc = self._call_coerced(k, t)
+        if rc:
+            if rc == 1:
+                self._raise_nonfinite(False, t, q, qd, q_ref, qd_ref, qdd_ref)
+            raise SmcspoError("the controller state became non-finite (diverged); "
+                              "check J, B, eps_o, eps_c and lambda_d for this plant")
+        self.initialised = True
+        if self._py_es:                                        # a seeker subclass's (25)-(26)
+            kn = self.kernel
+            self.es.adapt_rows(k, self._out[5], kn.lambda_hat, kn.lambda_d)
+        tau, tc, lam, lh, J, eta, x1, x2, x3, psi, s = self._out.copy()
+        return ControlOutput(tau, tc, tau != tc, lam, lh, J, eta, x1, x2, x3, psi, s)
+
+    def _call_coerced(self, k, t) -> int:
+        """The C step with ``k``/``t`` converted (e.g. numpy scalars); named errors otherwise."""
+        try:
+            ki = int(k)
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(f"k must be an integer sample index, got {k!r}") from exc
+        if ki != k:
+            raise ParameterError(f"k must be an integer sample index, got {k!r}")
+        try:
+            tf = float(t)
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(f"t must be a number (s), got {t!r}") from exc
+        return self._call(self._buffers, ki, tf)
+
+    def _cost_to_es(self, g, t) -> None:
+        self.cost.update(g, t, self._Jj)
+        if self._shared:
+            if self._shared_sum:
+                self._J_row.fill(self._ones_n.dot(self._Jj))
+            else:
+                self._J_row.fill(self._Jj[self._shared_idx])
+
+    # -- errors (slow path) ------------------------------------------------------------
+    def _abort(self, init: bool) -> None:
+        """Undo a first-step initialisation of a rejected step."""
+        if init and not self._native:                  # the C step commits nothing on failure
+            (self.kernel.xhat if self._fused else self.core.xhat)[...] = 0.0
+            if not self._fused:
+                self.core.abort()
+
+    def _raise_shape(self, *inputs):
+        for name, x in zip(_INPUT_NAMES, inputs):
+            shape = np.shape(x)
+            if shape != (self.n,):
+                raise ParameterError(f"{name} must have shape ({self.n},) (one value per joint), got {shape}")
+        raise ParameterError(f"inputs must be float arrays of shape ({self.n},)")
+
+    def _raise_nonfinite(self, init, t, *inputs):
+        self._abort(init)
+        if not math.isfinite(t):
+            raise ParameterError(f"t must be finite, got {t!r}")
+        for name, x in zip(_INPUT_NAMES, inputs):
+            arr = np.asarray(x, dtype=float)
+            if not np.isfinite(arr).all():
+                joints = np.flatnonzero(~np.isfinite(arr)).tolist()
+                raise ParameterError(f"{name} contains NaN or inf at joint(s) {joints}: {arr.tolist()}")
+        raise SmcspoError("the controller state became non-finite (diverged); "
+                          "check J, B, eps_o, eps_c and lambda_d for this plant")

@@ -1,0 +1,198 @@
+"""Perturbation-based extremum seeking (24)-(26), minimising the cost.
+
+Discrete time, one update per controller step ``k`` (docs/conventions.md item 10):
+
+- ``zeta(k) = -h zeta(k-1) + J(k-1)``, ``zeta(-1) = 0``, ``J(-1) = 0``          (24)
+- ``eta(k) = J(k) - (1+h) zeta(k)``: the cost high-passed by ``(z-1)/(z+h)``
+- ``lambda_hat(k+1) = P(lambda_hat(k) - gamma alpha cos(omega k) eta(k))``      (25)
+- ``lambda_d(k+1) = lambda_hat(k+1) + alpha cos(omega (k+1))``                   (26)
+
+The printed sign of (25) climbs the cost; we descend (NOTES.md). ``P`` projects
+onto ``[lambda_min, lambda_max]``; ``lambda_min > alpha`` keeps ``lambda_d > 0``.
+The seeker is vectorised over ``m`` channels (``m = n`` per-joint gains; a
+shared gain is ``m = n`` identical channels fed the same cost).
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.errors import ParameterError
+
+#: Table I of the paper.
+TABLE_I = {"h": 0.5, "omega": 0.4, "alpha": 0.5, "gamma": 500.0, "dt": 0.002}
+
+
+def omega_rad_per_sample(omega: float, unit: str, dt: float) -> float:
+    """Dither frequency in rad/sample from ``omega`` in ``unit``.
+
+    ``unit`` is ``"rad_per_sample"`` (returned as is) or ``"hz"``
+    (``omega = 2 pi f dt``).
+    """
+    if unit == "rad_per_sample":
+        return float(omega)
+    if unit == "hz":
+        return 2.0 * math.pi * float(omega) * float(dt)
+    raise ParameterError(f"omega_unit must be 'rad_per_sample' or 'hz', got {unit!r}")
+
+
+def hpf_response(omega: float, h: float) -> complex:
+    """``H(e^{j omega})`` of the high-pass filter ``H(z) = (z - 1)/(z + h)``."""
+    z = cmath.exp(1j * omega)
+    return (z - 1.0) / (z + h)
+
+
+def averaged_rate(gamma: float, alpha: float, f2: float, omega: float, h: float) -> float:
+    """Averaged per-sample contraction of ``lambda_hat - lambda*`` on a quadratic map (43).
+
+    ``1 - gamma alpha^2 / 2 * Re H(e^{j omega}) * f''``: (43) with the high-pass
+    filter's phase accounted for (NOTES.md).
+    """
+    return 1.0 - gamma * alpha * alpha / 2.0 * hpf_response(omega, h).real * f2
+
+
+@dataclass
+class EsState:
+    """Explicit ES state; arrays of shape (m,).
+
+    ``k_next`` is the step index the next update expects (informative).
+    """
+
+    zeta: np.ndarray
+    J_prev: np.ndarray
+    lambda_hat: np.ndarray
+    lambda_d: np.ndarray
+
+    def copy(self) -> "EsState":
+        return EsState(self.zeta.copy(), self.J_prev.copy(), self.lambda_hat.copy(),
+                       self.lambda_d.copy())
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, EsState) and all(
+            np.array_equal(getattr(self, f), getattr(other, f))
+            for f in ("zeta", "J_prev", "lambda_hat", "lambda_d"))
+
+
+# Rows of the work array: outputs of a step first (cost, eta, lambda_d, lambda_hat).
+_J, _ETA, _LAM, _LH, _ZETA, _JPREV, _TMP = range(7)
+
+
+class ExtremumSeeker:
+    """Minimising perturbation ES over ``m`` channels.
+
+    Parameters
+    ----------
+    lambda_ini : array_like, shape (m,)
+        ``lambda_hat(0)``, 1/s; must lie in ``[lambda_min, lambda_max]``.
+    h : float
+        High-pass pole, ``0 < h < 1`` (Table I: 0.5).
+    omega : float
+        Dither frequency, rad/sample (``0 < omega < pi``; Table I: 0.4).
+    alpha : float
+        Dither amplitude, 1/s (Table I: 0.5).
+    gamma : float
+        Adaptation gain (Table I: 500), units 1/(s^2 [J]).
+    lambda_min, lambda_max : array_like, shape (m,)
+        Projection interval, ``alpha < lambda_min < lambda_max``.
+    enabled : bool
+        With ES off the filter still runs (``eta`` is reported) but
+        ``lambda_d`` stays at ``lambda_ini``.
+    """
+
+    def __init__(self, lambda_ini, *, h=0.5, omega=0.4, alpha=0.5, gamma=500.0,
+                 lambda_min=1.0, lambda_max=1000.0, enabled=True) -> None:
+        lam0 = np.array(lambda_ini, dtype=float, ndmin=1)
+        m = lam0.shape[0]
+        lmin = np.broadcast_to(np.asarray(lambda_min, dtype=float), (m,)).copy()
+        lmax = np.broadcast_to(np.asarray(lambda_max, dtype=float), (m,)).copy()
+        for name, val in (("h", h), ("omega", omega), ("alpha", alpha), ("gamma", gamma)):
+            if not math.isfinite(val):
+                raise ParameterError(f"{name} must be finite, got {val!r}")
+        if not 0.0 <= h < 1.0:
+            raise ParameterError(f"h must satisfy 0 <= h < 1 (high-pass (z-1)/(z+h)), got {h!r}")
+        if not 0.0 < omega < math.pi:
+            raise ParameterError(f"omega must be in (0, pi) rad/sample, got {omega!r}")
+        if alpha < 0.0:
+            raise ParameterError(f"alpha (dither amplitude) must be >= 0, got {alpha!r}")
+        if gamma < 0.0:
+            raise ParameterError(f"gamma (adaptation gain) must be >= 0, got {gamma!r}")
+        if not (np.isfinite(lmin).all() and np.isfinite(lmax).all()):
+            raise ParameterError("lambda_min and lambda_max must be finite")
+        if (lmin <= alpha).any():
+            raise ParameterError(
+                f"lambda_min must be > alpha = {alpha} so that lambda_d stays > 0, got {lmin.tolist()}")
+        if (lmax <= lmin).any():
+            raise ParameterError(f"lambda_max must be > lambda_min, got {lmax.tolist()} <= {lmin.tolist()}")
+        if enabled and ((lam0 < lmin).any() or (lam0 > lmax).any()):
+            raise ParameterError(
+                f"lambda_d_ini {lam0.tolist()} must lie in [lambda_min, lambda_max] = "
+                f"[{lmin.tolist()}, {lmax.tolist()}]")
+        self.m = m
+        self.h = float(h)
+        self.omega = float(omega)
+        self.alpha = float(alpha)
+        self.gamma = float(gamma)
+        self.enabled = bool(enabled)
+        self.lambda_min = lmin
+        self.lambda_max = lmax
+        self.lambda_ini = lam0
+        self.E = np.zeros((7, m))
+        E = self.E
+        (self.J, self.eta, self.lambda_d, self.lambda_hat, self.zeta, self.J_prev, self._tmp) = E
+        self.outputs = E[0:4]
+        self._m_h = np.full(m, -self.h)
+        self._m_1h = np.full(m, -(1.0 + self.h))
+        self._coef = np.zeros(m)
+        self.reset()
+
+    def reset(self) -> None:
+        """``zeta(-1) = J(-1) = 0``, ``lambda_hat(0) = lambda_ini``, ``lambda_d(0) = lambda_hat(0) + alpha``."""
+        self.E[...] = 0.0
+        self.lambda_hat[...] = self.lambda_ini
+        self.lambda_d[...] = self.lambda_ini + (self.alpha if self.enabled else 0.0)
+
+    def get_state(self) -> EsState:
+        return EsState(self.zeta.copy(), self.J_prev.copy(), self.lambda_hat.copy(),
+                       self.lambda_d.copy())
+
+    def set_state(self, s: EsState) -> None:
+        self.zeta[...] = s.zeta
+        self.J_prev[...] = s.J_prev
+        self.lambda_hat[...] = s.lambda_hat
+        self.lambda_d[...] = s.lambda_d
+
+    def filter(self) -> None:
+        """(24) and the high-pass output ``eta(k)`` from ``self.J`` (= ``J(k)``, set by the caller)."""
+        z = self.zeta
+        np.multiply(z, self._m_h, out=z)
+        np.add(z, self.J_prev, out=z)                          # (24) zeta(k)
+        np.multiply(z, self._m_1h, out=self.eta)
+        np.add(self.eta, self.J, out=self.eta)                 # eta(k) = J(k) - (1+h) zeta(k)
+        self.J_prev[...] = self.J
+
+    def adapt(self, k: int) -> None:
+        """(25)-(26): ``lambda_hat(k+1)``, ``lambda_d(k+1)`` from ``eta(k)``; no-op when disabled."""
+        if self.enabled:
+            self.adapt_rows(k, self.eta, self.lambda_hat, self.lambda_d)
+
+    def adapt_rows(self, k: int, eta, lambda_hat, lambda_d) -> None:
+        """(25)-(26) in place on the given arrays (shape (m,)); the one implementation of the law."""
+        tmp = self._tmp
+        c = self._coef
+        c.fill(-self.gamma * self.alpha * math.cos(self.omega * k))
+        np.multiply(eta, c, out=tmp)
+        np.add(lambda_hat, tmp, out=lambda_hat)                # (25), descending
+        np.maximum(lambda_hat, self.lambda_min, out=lambda_hat)    # projection P
+        np.minimum(lambda_hat, self.lambda_max, out=lambda_hat)
+        c.fill(self.alpha * math.cos(self.omega * (k + 1)))
+        np.add(lambda_hat, c, out=lambda_d)                    # (26)
+
+    def update(self, k: int, J) -> None:
+        """One full ES step from the cost ``J(k)`` (array (m,) or scalar)."""
+        self.J[...] = J
+        self.filter()
+        self.adapt(k)

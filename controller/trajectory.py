@@ -1,0 +1,92 @@
+"""Joint-space reference trajectories: ``sample(t) -> (q_ref, qd_ref, qdd_ref)``.
+
+Every generator is vectorised over the joints (arrays of shape ``(n,)``, rad,
+rad/s, rad/s^2) and cheap per call: it runs once per controller step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controller.errors import ParameterError
+
+
+def _vector(name: str, value, n: int | None = None) -> np.ndarray:
+    arr = np.array(value, dtype=float, ndmin=1)
+    if arr.ndim != 1:
+        raise ParameterError(f"{name} must be a 1-D array of joint values, got shape {arr.shape}")
+    if n is not None and arr.shape != (n,):
+        raise ParameterError(f"{name} must have shape ({n},), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ParameterError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+class ConstantTrajectory:
+    """Hold a constant joint position (zero velocity and acceleration).
+
+    Parameters
+    ----------
+    q : array_like, shape (n,)
+        Held position, rad.
+    """
+
+    def __init__(self, q) -> None:
+        self.q = _vector("q", q)
+        self.n = self.q.shape[0]
+        self._zero = np.zeros(self.n)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(q_ref, qd_ref, qdd_ref)`` at time ``t`` (s); fresh arrays."""
+        return self.q.copy(), self._zero.copy(), self._zero.copy()
+
+
+class CubicTrajectory:
+    """Hold, then a third-order polynomial move with zero end velocities, then hold.
+
+    ``q(t) = q_start`` for ``t <= t_hold``; over ``t_hold < t < t_hold + t_move``
+    ``q = q_start + (q_goal - q_start) * (3 s^2 - 2 s^3)`` with
+    ``s = (t - t_hold) / t_move``; ``q(t) = q_goal`` afterwards. Velocity is
+    continuous (zero at both ends); acceleration jumps at the ends
+    (``+-6 (q_goal - q_start) / t_move^2``), as with any cubic.
+
+    Parameters
+    ----------
+    q_start, q_goal : array_like, shape (n,)
+        Start and goal positions, rad.
+    t_hold : float
+        Time held at ``q_start`` before the move starts, s (>= 0).
+    t_move : float
+        Duration of the move, s (> 0).
+    """
+
+    def __init__(self, q_start, q_goal, t_hold: float, t_move: float) -> None:
+        self.q_start = _vector("q_start", q_start)
+        self.n = self.q_start.shape[0]
+        self.q_goal = _vector("q_goal", q_goal, self.n)
+        if not (math.isfinite(t_hold) and t_hold >= 0.0):
+            raise ParameterError(f"t_hold must be a finite time >= 0 s, got {t_hold!r}")
+        if not (math.isfinite(t_move) and t_move > 0.0):
+            raise ParameterError(f"t_move must be a finite duration > 0 s, got {t_move!r}")
+        self.t_hold = float(t_hold)
+        self.t_move = float(t_move)
+        self.t_end = self.t_hold + self.t_move
+        self._delta = self.q_goal - self.q_start
+        self._zero = np.zeros(self.n)
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(q_ref, qd_ref, qdd_ref)`` at time ``t`` (s); fresh arrays, shape (n,)."""
+        if t <= self.t_hold:
+            return self.q_start.copy(), self._zero.copy(), self._zero.copy()
+        if t >= self.t_end:
+            return self.q_goal.copy(), self._zero.copy(), self._zero.copy()
+        T = self.t_move
+        s = (t - self.t_hold) / T
+        d = self._delta
+        # Scalar polynomial factors, then one multiply per output.
+        pos = s * s * (3.0 - 2.0 * s)
+        vel = 6.0 * s * (1.0 - s) / T
+        acc = (6.0 - 12.0 * s) / (T * T)
+        return self.q_start + pos * d, vel * d, acc * d

@@ -1,0 +1,30 @@
+# SMCSPO + extremum-seeking controller FMU (FMI 2.0 co-simulation), built by
+# orchestrator/fmu_controller.py:build_controller_fmu() through plant/fmu_build.py
+# (`smcspo fmu build --controller`):
+#   cmake -S fmu/smcspo_controller -B build/... -DFMI_MODEL_IDENTIFIER=smcspo_controller
+#         -DFMI_HEADERS_DIR=<fmpy>/c-code
+cmake_minimum_required(VERSION 3.15)
+project(smcspo_controller_fmu C)
+
+set(FMI_MODEL_IDENTIFIER "" CACHE STRING "model identifier = library name")
+set(FMI_HEADERS_DIR "" CACHE PATH "directory of fmi2Functions.h (fmpy's c-code)")
+foreach(v FMI_MODEL_IDENTIFIER FMI_HEADERS_DIR)
+  if(NOT ${v})
+    message(FATAL_ERROR "${v} is not set (build with: smcspo fmu build --controller)")
+  endif()
+endforeach()
+
+set(CMAKE_C_STANDARD 99)
+set(CMAKE_C_STANDARD_REQUIRED ON)
+set(CMAKE_C_VISIBILITY_PRESET hidden)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+add_library(${FMI_MODEL_IDENTIFIER} SHARED sources/fmi2_smcspo.c sources/smcspo_core.c)
+target_include_directories(${FMI_MODEL_IDENTIFIER} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/sources ${FMI_HEADERS_DIR})
+# Same rounding as the Python controller: IEEE double, no contraction into FMA,
+# no fast-math (tests/test_controller_fmu*.py compare the two to 1e-9).
+target_compile_options(${FMI_MODEL_IDENTIFIER} PRIVATE -O2 -Wall -Wextra -ffp-contract=off -fno-fast-math)
+# Nothing but libc and libm at run time (libgcc linked statically).
+target_link_libraries(${FMI_MODEL_IDENTIFIER} PRIVATE m)
+target_link_options(${FMI_MODEL_IDENTIFIER} PRIVATE -static-libgcc -Wl,--no-undefined)
+set_target_properties(${FMI_MODEL_IDENTIFIER} PROPERTIES PREFIX "")

@@ -1,0 +1,38 @@
+"""``smcspo controller [SCENARIO] --run-id ID``: the controller participant as its own process."""
+
+from __future__ import annotations
+
+import sys
+
+
+def register(subparsers) -> None:
+    from orchestrator.commands.run import add_zenoh_arguments
+    from orchestrator.scenario import add_scenario_arguments
+
+    p = subparsers.add_parser("controller", help="run the controller participant of a run (SMCSPO+ES)")
+    add_scenario_arguments(p)
+    p.add_argument("--run-id", required=True, help="the run to join (printed by `smcspo run --join`)")
+    add_zenoh_arguments(p)
+    p.set_defaults(handler=handle)
+
+
+def handle(args) -> int:
+    from orchestrator.commands.plant import participant_config
+    from orchestrator.commands.run import zenoh_settings
+    from orchestrator.participants import ControllerParticipant
+    from orchestrator.scenario import load_scenario, scenario_overrides_from_args
+    from orchestrator.zenoh_transport import ZenohTransport
+
+    scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
+    cfg = participant_config(scn, args.run_id)
+    controller, trajectory = scn.build_controller(), scn.build_trajectory()
+    transport = ZenohTransport(zenoh_settings(args))
+    try:
+        part = ControllerParticipant(transport, cfg, controller, trajectory)
+        code = part.run()
+    finally:
+        transport.close()
+    if part.rejected:
+        print(f"controller: rejected {sum(part.rejected.values())} messages: {dict(part.rejected)}",
+              file=sys.stderr)
+    return code

@@ -1,0 +1,77 @@
+"""``smcspo fmu``: build our robot-arm plant FMUs from source, inspect FMUs.
+
+``smcspo fmu build [--robot NAME | --all] [--out DIR] [--force] [--fmi3]``
+generates the robot's parameters from its URDF and compiles ``fmu/arm`` with
+cmake + gcc into ``<DIR>/<robot>_arm.fmu`` (FMI 2.0; with ``--fmi3`` also
+``<robot>_arm_fmi3.fmu``; default DIR ``build/fmu``), skipping the build when
+nothing changed. ``smcspo fmu check FILE`` reads an FMU the way the FMU
+plant does and prints fmpy's validation findings.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from controller.errors import FmuError
+
+ROBOTS = ("kuka_iiwa", "indy7")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("fmu", help="build the robot-arm plant FMUs from source; check an FMU",
+                              description="Build our robot-arm plant FMUs (FMI 2.0 co-simulation) from "
+                                          "C source with cmake + gcc, or check any FMU.")
+    sub = p.add_subparsers(dest="fmu_command", metavar="ACTION")
+    b = sub.add_parser("build", help="build <robot>_arm.fmu from fmu/arm and the robot's URDF",
+                       description="Generate the robot's parameters from its URDF and build the FMU "
+                                   "(cached: rebuilt only when the sources or the URDF change).")
+    g = b.add_mutually_exclusive_group()
+    g.add_argument("--robot", choices=ROBOTS, default=None, help="robot (default kuka_iiwa)")
+    g.add_argument("--all", action="store_true", help="build the FMUs of all robots")
+    g.add_argument("--controller", action="store_true",
+                   help="build the SMCSPO+ES controller FMU (smcspo_controller.fmu) from fmu/smcspo_controller")
+    b.add_argument("--out", type=Path, default=None, help="output directory (default build/fmu)")
+    b.add_argument("--force", action="store_true", help="rebuild even when up to date")
+    b.add_argument("--fmi3", action="store_true",
+                   help="also build the FMI 3.0 variant <robot>_arm_fmi3.fmu (same model)")
+    b.set_defaults(handler=_build)
+    c = sub.add_parser("check", help="read and validate an FMU as the FMU plant would",
+                       description="Check that FILE is a co-simulation FMU with a binary for this "
+                                   "platform, list its inputs/outputs and fmpy's validation findings.")
+    c.add_argument("file", type=Path, help="the .fmu file")
+    c.set_defaults(handler=_check)
+    p.set_defaults(handler=lambda args: (p.print_help(), 0)[1])
+
+
+def _build(args: argparse.Namespace) -> int:
+    from plant.fmu_build import build_arm_fmu
+
+    if args.controller:
+        from orchestrator.fmu_controller import build_controller_fmu
+
+        print(build_controller_fmu(args.out, force=args.force))
+        return 0
+
+    robots = ROBOTS if args.all else (args.robot or "kuka_iiwa",)
+    for robot in robots:
+        for version in ("2.0", "3.0") if args.fmi3 else ("2.0",):
+            result = build_arm_fmu(robot, args.out, fmi_version=version, force=args.force)
+            print(result.fmu)
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    from plant.fmi import read_fmu
+
+    info = read_fmu(args.file, validate=True)
+    print(f"{info.label}: platforms {', '.join(info.platforms)}")
+    for v in info.variables.values():
+        if v.causality in ("input", "output"):
+            print(f"  {v.causality:6s} {v.name} ({v.type}{', ' + v.unit if v.unit else ''})")
+    if info.problems:
+        for problem in info.problems:
+            print(f"  problem: {problem}")
+        raise FmuError(f"{args.file}: fmpy's validator found {len(info.problems)} problems")
+    print("  fmpy validation: no problems")
+    return 0

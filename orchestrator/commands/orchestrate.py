@@ -1,0 +1,55 @@
+"""``smcspo orchestrate [SCENARIO] --run-id ID``: only the orchestrator of a run, as its own process.
+
+It listens (``--listen``, default ``tcp/127.0.0.1:7447``) and waits for a
+plant and a controller started with the same scenario, run id and
+``--connect`` to this endpoint; then it runs every step, records, and prints
+the summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(subparsers) -> None:
+    from orchestrator.commands.run import add_zenoh_arguments
+    from orchestrator.scenario import add_scenario_arguments
+
+    p = subparsers.add_parser("orchestrate", help="run only the orchestrator of a run (participants join)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_scenario_arguments(p)
+    p.add_argument("--run-id", required=True, help="run identifier the participants use")
+    p.add_argument("--realtime", action="store_true", help="pace the steps to the wall clock")
+    p.add_argument("--json", action="store_true", help="print the run summary as JSON")
+    rec = p.add_mutually_exclusive_group()
+    rec.add_argument("--record", metavar="PATH", help="record to this .rrd file")
+    rec.add_argument("--no-record", action="store_true", help="do not record")
+    add_zenoh_arguments(p)
+    p.set_defaults(handler=handle)
+
+
+def handle(args) -> int:
+    from orchestrator.commands.run import (
+        Progress, finish, open_sink, orchestrator_config, recording_path, zenoh_settings,
+    )
+    from orchestrator.orchestrator import Orchestrator
+    from orchestrator.protocol import validate_run_id
+    from orchestrator.scenario import check_scenario_runs, load_scenario, scenario_overrides_from_args
+    from orchestrator.zenoh_transport import ZenohTransport
+
+    scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
+    check_scenario_runs(scn)
+    run_id = validate_run_id(args.run_id)
+    realtime = bool(args.realtime or scn.realtime)
+    settings = zenoh_settings(args)
+    transport = ZenohTransport(settings, default_listen=("tcp/127.0.0.1:7447",))
+    try:
+        rec_path = recording_path(scn, args)
+        sink = open_sink(scn, rec_path, run_id, "orchestrate")
+        log = (lambda m: print(m, file=sys.stderr)) if not args.json else None
+        result = Orchestrator(transport, orchestrator_config(scn, run_id, realtime), sink=sink,
+                              progress=Progress(sys.stderr.isatty() and not args.json, scn.dt), log=log).run()
+    finally:
+        transport.close()
+    return finish(result, scn, rec_path, args, "orchestrate", realtime)

@@ -1,0 +1,42 @@
+"""``smcspo paper --out DIR``: regenerate the reproduction of the paper's Section IV from scratch."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "paper",
+        help="reproduce the paper: Table II, Figs. 3-7, baselines, DIR/report.md",
+        description=(
+            "Runs the paper-sim and paper-exp scenarios through the lock-step runtime (in-process "
+            "transport): the iterative ES protocol for the four costs of Table II, the experiment "
+            "(manual vs auto-tuned gains), the baselines (fixed-gain SMCSPO, PD, plain SMC, computed "
+            "torque), the options past the paper; writes PNG figures, results.json and report.md into DIR."),
+    )
+    p.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    p.add_argument("--quick", action="store_true", help="short scenarios and 2 iterations (tests)")
+    p.add_argument("--plant", choices=("pybullet", "fmu"), help="override both scenarios' plant.kind")
+    p.add_argument("--max-iterations", type=int, default=30, help="iteration limit per cost (default 30)")
+    p.add_argument("--costs", nargs="+", choices=("es", "ie", "ise", "tise"), default=["es", "ie", "ise", "tise"],
+                   help="Table II columns to run (default all four)")
+    p.set_defaults(handler=_handler)
+
+
+def _handler(args) -> int:
+    from controller.errors import ScenarioError
+    from orchestrator import paper
+
+    if args.max_iterations < 1:
+        raise ScenarioError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    log = (lambda m: print(m, file=sys.stderr, flush=True)) if sys.stderr.isatty() else (lambda m: None)
+    data = paper.generate(args.out, quick=args.quick, plant=args.plant, costs=args.costs,
+                          max_iterations=args.max_iterations, log=log)
+    print(f"wrote {args.out / 'report.md'} and {len(data['figures'])} figures "
+          f"({data['wall_time_s']:.0f} s)")
+    for c, r in data["table_ii"].items():
+        print(f"  {c:>4}: converged {r['converged']}, iterations {r['iterations_to_converge']}, "
+              f"lambda* {r['lambda_star']:.4f}, e_mean {r['e_mean_deg']:.4f} deg")
+    return 0

@@ -1,0 +1,49 @@
+"""``smcspo plant [SCENARIO] --run-id ID``: the plant participant as its own process."""
+
+from __future__ import annotations
+
+import sys
+
+
+def register(subparsers) -> None:
+    from orchestrator.commands.run import add_zenoh_arguments
+    from orchestrator.scenario import add_scenario_arguments
+
+    p = subparsers.add_parser("plant", help="run the plant participant of a run (PyBullet or FMU)")
+    add_scenario_arguments(p)
+    p.add_argument("--run-id", required=True, help="the run to join (printed by `smcspo run --join`)")
+    add_zenoh_arguments(p)
+    p.set_defaults(handler=handle)
+
+
+def participant_config(scn, run_id: str):
+    from orchestrator.participants import ParticipantConfig
+    from orchestrator.protocol import validate_run_id
+
+    return ParticipantConfig(validate_run_id(run_id), scn.sha256(), scn.joint_names, scn.dt,
+                             startup_timeout_s=scn.startup_timeout_s,
+                             silence_timeout_s=max(10.0, 4 * scn.step_deadline_s))
+
+
+def handle(args) -> int:
+    from orchestrator.commands.run import zenoh_settings
+    from orchestrator.participants import PlantParticipant
+    from orchestrator.scenario import load_scenario, scenario_overrides_from_args
+    from orchestrator.zenoh_transport import ZenohTransport
+
+    scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
+    cfg = participant_config(scn, args.run_id)
+    settings = zenoh_settings(args)
+    plant = scn.build_plant()
+    try:
+        transport = ZenohTransport(settings)
+        try:
+            part = PlantParticipant(transport, cfg, plant, scn.q0, scn.qd0, scn.actuation_delay_steps)
+            code = part.run()
+        finally:
+            transport.close()
+    finally:
+        plant.close()
+    if part.rejected:
+        print(f"plant: rejected {sum(part.rejected.values())} messages: {dict(part.rejected)}", file=sys.stderr)
+    return code

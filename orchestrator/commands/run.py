@@ -1,0 +1,296 @@
+"""``smcspo run [SCENARIO]``: run a scenario to the end, distributed (default) or in-process.
+
+Distributed: this process is the orchestrator; it listens on a free loopback
+TCP port and starts the plant and the controller as subprocesses
+(``smcspo plant`` / ``smcspo controller`` with the same scenario, overrides
+and run id, through the scenario's launcher template). ``--join`` starts no
+one and prints the command line for each participant instead. ``--in-process``
+runs all three in this process over the in-process transport.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+import uuid
+
+from controller.errors import ScenarioError, TransportError
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE.json5", help="start from this Zenoh configuration file")
+
+
+def zenoh_settings(args):
+    from orchestrator.zenoh_transport import ZenohSettings, check_endpoint
+
+    for e in list(args.connect) + list(args.listen):
+        check_endpoint(e)
+    if args.zenoh_config and not os.path.isfile(args.zenoh_config):
+        raise TransportError(f"--zenoh-config {args.zenoh_config}: no such file")
+    return ZenohSettings(tuple(args.listen), tuple(args.connect), args.zenoh_config)
+
+
+def new_run_id(scenario_name: str) -> str:
+    return f"{scenario_name[:40]}-{uuid.uuid4().hex[:12]}".replace(".", "_")
+
+
+def register(subparsers) -> None:
+    from orchestrator.scenario import add_scenario_arguments
+
+    p = subparsers.add_parser("run", help="run a scenario to the end (controller, plant, orchestrator)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_scenario_arguments(p)
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--in-process", action="store_true",
+                      help="every participant in this process (in-process transport)")
+    mode.add_argument("--join", action="store_true",
+                      help="start no participant: print their command lines and wait for them")
+    p.add_argument("--realtime", action="store_true", help="pace the steps to the wall clock (one per dt)")
+    p.add_argument("--json", action="store_true", help="print the run summary as JSON")
+    rec = p.add_mutually_exclusive_group()
+    rec.add_argument("--record", metavar="PATH", help="record to this .rrd file")
+    rec.add_argument("--no-record", action="store_true", help="do not record")
+    p.add_argument("--run-id", help="run identifier (default: <scenario>-<random>)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the orchestrator listens on when --listen is not given (default 127.0.0.1)")
+    add_zenoh_arguments(p)
+    p.set_defaults(handler=handle)
+
+
+# --------------------------------------------------------------------------- shared
+
+
+def recording_path(scn, args) -> str | None:
+    if getattr(args, "no_record", False):
+        return None
+    if getattr(args, "record", None):
+        return args.record
+    if not scn.recording_enabled:
+        return None
+    if scn.recording_path:
+        return scn.recording_path
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    return os.path.join("recordings", f"{scn.name}-{stamp}.rrd")
+
+
+def open_sink(scn, path: str | None, run_id: str, mode: str):
+    """The recorder for ``path`` behind a BackgroundSink (None when not recording)."""
+    if path is None:
+        return None
+    from orchestrator.orchestrator import BackgroundSink
+    from orchestrator.protocol import PROTOCOL_VERSION
+    from orchestrator.recording import Recorder
+
+    meta = {"protocol_version": PROTOCOL_VERSION, "run_id": run_id, "mode": mode, "plant": scn.plant_kind,
+            "robot": scn.robot, "dt": scn.dt, "n_steps": scn.n_steps, "overrides": list(scn.overrides),
+            "scenario_source": scn.source}
+    rec = Recorder(path, scenario_name=scn.name, scenario_text=scn.text, joint_names=scn.joint_names,
+                   dt=scn.dt, metadata=meta, urdf_path=scn.urdf_path)
+    return BackgroundSink(rec)
+
+
+class Progress:
+    """A one-line progress bar on stderr, shown only on a TTY once a run has taken > 2 s."""
+
+    def __init__(self, enabled: bool, dt: float):
+        self.enabled = enabled
+        self.dt = dt
+        self.t0 = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if done == 0:  # the first grant: measure steps/s from here, not from the start-up
+            self.t0 = time.perf_counter()
+            return
+        el = time.perf_counter() - self.t0
+        if not self.enabled or (el < 2.0 and done < total) or (done == total and not self.shown):
+            return
+        self.shown = True
+        width = 30
+        fill = int(width * done / total)
+        sys.stderr.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {done}/{total} steps  "
+                         f"t = {done * self.dt:.2f} s  {done / el:,.0f} steps/s ")
+        if done == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def orchestrator_config(scn, run_id: str, realtime: bool = False):
+    from orchestrator.orchestrator import OrchestratorConfig
+
+    return OrchestratorConfig(run_id=run_id, n_steps=scn.n_steps, dt=scn.dt, joint_names=scn.joint_names,
+                              scenario_sha256=scn.sha256(), step_deadline_s=scn.step_deadline_s,
+                              startup_timeout_s=scn.startup_timeout_s, realtime=realtime or scn.realtime,
+                              grant_window=scn.grant_window)
+
+
+def participant_command(role: str, scn, run_id: str, zenoh_args: list[str]) -> list[str]:
+    """The exact command line of a participant for this run (``python -m orchestrator ROLE ...``)."""
+    cmd = [sys.executable, "-m", "orchestrator", role, scn.source, "--run-id", run_id]
+    for o in scn.overrides:
+        cmd += ["--set", o]
+    return cmd + zenoh_args
+
+
+def launch_command(template: str, host: str | None, cmd: list[str]) -> list[str]:
+    if template == "{command}":
+        return cmd
+    try:
+        text = template.format(host=host or "", command=shlex.join(cmd))
+    except (KeyError, IndexError) as exc:
+        raise ScenarioError(f"launcher.template {template!r}: unknown placeholder {exc}; "
+                            "use {host} and {command}") from exc
+    return shlex.split(text)
+
+
+def print_summary(summary: dict, as_json: bool, out=None) -> None:
+    out = sys.stdout if out is None else out  # looked up at call time, not import time
+    if as_json:
+        json.dump(summary, out, indent=2, allow_nan=True)
+        out.write("\n")
+        return
+    print(f"{summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.3f} s simulated in "
+          f"{summary['wall_time_s']:.2f} s wall ({summary['steps_per_s']:,.0f} steps/s)", file=out)
+    print(f"{'joint':<20} {'rmse':>9} {'max|e|':>9} {'mean|e|':>9} {'lambda_d':>9}   (deg, 1/s)", file=out)
+    for j in summary["joints"]:
+        print(f"{j['name']:<20} {j['rmse_deg']:9.4f} {j['max_abs_err_deg']:9.4f} "
+              f"{j['mean_abs_err_deg']:9.4f} {j['lambda_d_final']:9.3f}", file=out)
+    if "timing" in summary and summary["timing"]:
+        tm = summary["timing"]
+        print(f"realtime: {tm['deadline_misses']} deadline misses; step time p50/p99/max = "
+              + "/".join(f"{tm['step_time_s'][p] * 1e6:.0f}" for p in ("p50", "p99", "max"))
+              + " us; grant jitter p50/p99/max = "
+              + "/".join(f"{tm['grant_jitter_s'][p] * 1e6:.0f}" for p in ("p50", "p99", "max")) + " us",
+              file=out)
+    print(f"trajectory_sha256 {summary['trajectory_sha256']}", file=out)
+    if summary.get("recording"):
+        print(f"recording: {summary['recording']}", file=out)
+
+
+def finish(result, scn, rec_path, args, mode: str, realtime: bool, extra: dict | None = None) -> int:
+    ex = {"mode": mode, "scenario": scn.name}
+    if realtime:
+        ex["timing"] = result.timing()
+    if extra:
+        ex.update(extra)
+    summary = result.summary(recording=rec_path, extra=ex)
+    print_summary(summary, args.json)
+    if not result.ok:
+        print(f"smcspo: run failed: {result.error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+# --------------------------------------------------------------------------- handler
+
+
+def run_in_process_scenario(scn, run_id: str, sink=None, progress=None, realtime: bool = False):
+    from orchestrator.participants import run_in_process
+
+    plant = scn.build_plant()
+    try:
+        return run_in_process(orchestrator_config(scn, run_id, realtime), plant, scn.q0, scn.qd0,
+                              scn.build_controller(), scn.build_trajectory(), sink=sink, progress=progress,
+                              actuation_delay_steps=scn.actuation_delay_steps)
+    finally:
+        plant.close()
+
+
+def handle(args) -> int:
+    from orchestrator.protocol import validate_run_id
+    from orchestrator.scenario import check_scenario_runs, load_scenario, scenario_overrides_from_args
+
+    scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
+    check_scenario_runs(scn)
+    run_id = validate_run_id(args.run_id) if args.run_id else new_run_id(scn.name)
+    realtime = bool(args.realtime or scn.realtime)
+    rec_path = recording_path(scn, args)
+    progress = Progress(sys.stderr.isatty() and not args.json, scn.dt)
+
+    if args.in_process:
+        sink = open_sink(scn, rec_path, run_id, "in-process")
+        result = run_in_process_scenario(scn, run_id, sink, progress, realtime)
+        return finish(result, scn, rec_path, args, "in-process", realtime)
+    return run_distributed(scn, args, run_id, rec_path, progress, realtime)
+
+
+def run_distributed(scn, args, run_id, rec_path, progress, realtime) -> int:
+    from orchestrator.orchestrator import Orchestrator
+    from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+
+    settings = zenoh_settings(args)
+    if not settings.listen and not settings.config_file:
+        settings = ZenohSettings((f"tcp/{args.host}:{free_tcp_port(args.host)}",), settings.connect, None)
+    zargs: list[str] = []
+    for e in settings.listen:
+        zargs += ["--connect", e.replace("0.0.0.0", args.host)]
+    if any(not _is_loopback(e) for e in settings.listen):
+        # participants on other hosts: listen on every interface so the plant and the
+        # controller can connect to each other directly (Zenoh gossip) instead of through us
+        zargs += ["--listen", "tcp/0.0.0.0:0"]
+    if settings.config_file:
+        zargs += ["--zenoh-config", settings.config_file]
+    transport = ZenohTransport(settings)
+    procs: list[tuple[str, subprocess.Popen]] = []
+    sink = None
+    try:
+        sink = open_sink(scn, rec_path, run_id, "join" if args.join else "distributed")
+        cmds = {role: participant_command(role, scn, run_id, zargs) for role in ("plant", "controller")}
+        if args.join:
+            print(f"run {run_id}: waiting for the participants; start each with:", file=sys.stderr)
+            for role, cmd in cmds.items():
+                host = scn.launcher_hosts.get(role)
+                line = shlex.join(launch_command(scn.launcher_template, host, cmd)) if host else shlex.join(cmd)
+                print(f"  {role}: {line}", file=sys.stderr)
+            sys.stderr.flush()
+        else:
+            for role, cmd in cmds.items():
+                full = launch_command(scn.launcher_template, scn.launcher_hosts.get(role), cmd)
+                procs.append((role, subprocess.Popen(full, stdin=subprocess.DEVNULL)))
+        log = (lambda m: print(m, file=sys.stderr)) if not args.json else None
+        def startup_check():
+            for role, proc in procs:
+                if proc.poll() is not None:
+                    return f"the {role} process exited with code {proc.returncode} (see its message above)"
+            return None
+
+        orch = Orchestrator(transport, orchestrator_config(scn, run_id, realtime), sink=sink,
+                            progress=progress, log=log, startup_check=startup_check)
+        result = orch.run()
+        sink = None  # closed by the orchestrator
+    finally:
+        if sink is not None:
+            sink.close("error: orchestrator failed to start")
+        codes = reap(procs, timeout=10.0)
+        transport.close()
+    return finish(result, scn, rec_path, args, "join" if args.join else "distributed", realtime,
+                  {"participant_exit": codes} if codes else None)
+
+
+def _is_loopback(endpoint: str) -> bool:
+    addr = endpoint.partition("/")[2].rsplit(":", 1)[0].strip("[]")
+    return addr in ("localhost", "::1") or addr.startswith("127.")
+
+
+def reap(procs, timeout: float) -> dict[str, int]:
+    """Wait for each subprocess up to ``timeout`` s in total, then kill what is left; return exit codes."""
+    deadline = time.monotonic() + timeout
+    codes: dict[str, int] = {}
+    for role, p in procs:
+        try:
+            codes[role] = p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            codes[role] = p.wait()
+    return codes

@@ -1,0 +1,98 @@
+"""``smcspo tune SCENARIO --cost {es,ie,ise,tise}``: the paper's iterative ES tuning protocol."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "tune",
+        help="tune lambda_d with the paper's iterative protocol (each iteration a full run with ES online)",
+        description=(
+            "Runs the scenario repeatedly through the lock-step runtime (in-process transport), ES online; "
+            "each iteration starts from the previous iteration's maximum lambda_d (paper, Section IV); "
+            "stops when mean |ehat| of the tracked joint (joint 2 by default) over t >= t_hold is below "
+            "the threshold (0.05 deg), or at the iteration limit. Prints a per-iteration table, or JSON "
+            "with --json."),
+    )
+    p.add_argument("scenario", help="scenario name (shipped, e.g. paper-sim, paper-exp) or TOML file")
+    p.add_argument("--cost", choices=("es", "ie", "ise", "tise"), default="tise",
+                   help="cost of Table II (default tise, eq. 47)")
+    p.add_argument("--max-iterations", type=int, default=30, help="iteration limit (default 30)")
+    p.add_argument("--threshold-deg", type=float, default=0.05, help="stop criterion, deg (default 0.05)")
+    p.add_argument("--joint", type=int, default=2, help="tracked joint, 1-based (default 2)")
+    p.add_argument("--rule", choices=("paper", "final", "secant"), default="paper",
+                   help="next initial gain: paper (previous maximum), final (previous last value), "
+                        "secant (option past the paper, see docs/paper)")
+    p.add_argument("--plant", choices=("pybullet", "fmu"), help="override plant.kind")
+    p.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE", help="override a scenario key")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(handler=_handler)
+
+
+class _Bar:
+    """One progress line on stderr (TTY only): iterations done, the current run's steps, the last result."""
+
+    def __init__(self, enabled: bool, total: int, protocol):
+        self.enabled, self.total, self.protocol = enabled, total, protocol
+        self.done_its, self.last = 0, ""
+
+    def _draw(self, frac: float) -> None:
+        w = 30
+        fill = int(w * min(1.0, (self.done_its + frac) / self.total))
+        sys.stderr.write(f"\r[{'#' * fill}{'.' * (w - fill)}] iteration {min(self.done_its + 1, self.total)}"
+                         f"/{self.total} {frac * 100:3.0f}%  {self.last}   ")
+        sys.stderr.flush()
+
+    def step(self, done: int, n_steps: int) -> None:
+        if self.enabled:
+            self._draw(done / max(1, n_steps))
+
+    def __call__(self, i, it) -> None:
+        self.done_its = i
+        self.last = (f"last: lambda_d {it.lambda_d_min:.2f}..{it.lambda_d_max:.2f}, mean|ehat| "
+                     f"{self.protocol.criterion_deg(it):.4f} deg")
+        if self.enabled:
+            self._draw(0.0)
+
+    def done(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _handler(args) -> int:
+    from controller.errors import ScenarioError
+    from orchestrator import paper
+    from orchestrator.tuning import TuningProtocol, format_table
+
+    if args.max_iterations < 1:
+        raise ScenarioError(f"--max-iterations must be >= 1, got {args.max_iterations}")
+    if args.joint < 1:
+        raise ScenarioError(f"--joint is 1-based and must be >= 1, got {args.joint}")
+    scn = paper.load_paper_scenario(args.scenario, plant=args.plant, overrides=args.set or [])
+    if args.joint > scn.n_joints:
+        raise ScenarioError(f"--joint {args.joint}: {scn.name} has {scn.n_joints} joints")
+    protocol = TuningProtocol(joint=args.joint - 1, threshold_deg=args.threshold_deg,
+                              max_iterations=args.max_iterations,
+                              carry="final" if args.rule == "final" else "max")
+    bar = _Bar(sys.stderr.isatty() and not args.json, args.max_iterations, protocol)
+    if args.rule == "secant":
+        import numpy as np
+        lam0 = float(np.asarray(scn.controller.get("lambda_d_ini", 10.0)).flat[0])
+        res = paper.tune_secant(paper.make_run_once(scn, args.cost, joint=protocol.joint, step_progress=bar.step),
+                                lam0, protocol,
+                                lambda_max=float(np.max(scn.controller.get("lambda_max", 60.0))), progress=bar)
+    else:
+        res = paper.tune_scenario(scn, args.cost, protocol, progress=bar, step_progress=bar.step)
+    bar.done()
+    if args.json:
+        out = res.to_json()
+        out.update({"scenario": scn.name, "cost": args.cost, "plant": scn.plant_kind, "rule": args.rule})
+        json.dump(out, sys.stdout, indent=2, allow_nan=True)
+        sys.stdout.write("\n")
+    else:
+        print(f"{scn.name} on {scn.plant_kind}, cost {args.cost}, rule {args.rule}")
+        print(format_table(res))
+    return 0

@@ -1,0 +1,1033 @@
+"""Rerun recordings of runs: the one place that writes and reads ``.rrd`` files.
+
+Every call into the Rerun SDK for recording runs goes through this module (the
+Rerun chokepoint, docs/recording.md has the schema). Two halves:
+
+- :class:`Recorder` writes one run: :meth:`Recorder.log_step` copies a
+  :class:`~orchestrator.records.StepRecord`'s arrays into the current batch
+  (their raw float64 bytes: about 5 us for 7 joints, no Rerun call); every
+  ``flush_every`` steps the batch goes to a writer thread that turns it into
+  numpy columns and one Arrow record batch (``send_record_batch``) and asks
+  Rerun's file sink to write it out. :meth:`Recorder.close` flushes the
+  rest, writes the end-of-run property and the file footer. It is also called
+  from ``with`` exit, from an ``atexit`` hook, and (through the SIGTERM/SIGINT
+  handling described on :class:`Recorder`) when the orchestrator is
+  terminated, so an aborted run still leaves a valid file up to the abort.
+- :func:`read_recording` reads a file back with Rerun's own reader
+  (:class:`rerun.chunk.RrdReader`) into a :class:`RecordedRun` of numpy
+  arrays, checking the schema version.
+
+Units are SI (docs/conventions.md): rad, rad/s, N m, s.
+"""
+
+from __future__ import annotations
+
+import atexit
+import datetime as _dt
+import json
+import math
+import operator
+import os
+import platform
+import queue
+import signal
+import subprocess
+import threading
+import uuid
+import warnings
+import weakref
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from controller.errors import RecordingError
+from orchestrator.records import StepRecord
+
+#: Version of the entity/property layout written by this module (docs/recording.md).
+#: Bump it whenever an entity path, a component or a property key changes meaning.
+SCHEMA_VERSION = 1
+
+#: Rerun application id of every smcspo recording.
+APPLICATION_ID = "smcspo-cosim"
+
+#: Default number of steps buffered between two writes to the file. It bounds
+#: what a SIGKILL of the orchestrator can lose (0.5 s of simulated time at 2 ms).
+DEFAULT_FLUSH_EVERY = 250
+
+#: Default decimation of the 3D robot's joint transforms: one pose every this
+#: many steps (every 20 ms of simulated time at 2 ms; the joint angles
+#: themselves are recorded at every step).
+DEFAULT_ROBOT_EVERY = 10
+
+#: Per-joint :class:`StepRecord` fields recorded as one entity with one
+#: instance per joint (joint order), with their entity path. ``q`` and
+#: ``q_ref`` are additionally split per joint (see :data:`PER_JOINT_FIELDS`).
+MULTI_JOINT_FIELDS: tuple[tuple[str, str], ...] = (
+    ("qd", "/state/qd"),
+    ("qd_ref", "/reference/qd_ref"),
+    ("qdd_ref", "/reference/qdd_ref"),
+    ("tau_cmd", "/torque/tau_cmd"),
+    ("tau", "/torque/tau"),
+    ("tau_applied", "/torque/tau_applied"),
+    ("saturated", "/torque/saturated"),
+    ("xhat1", "/observer/xhat1"),
+    ("xhat2", "/observer/xhat2"),
+    ("xhat3", "/observer/xhat3"),
+    ("psi_hat", "/observer/psi_hat"),
+    ("s_hat", "/observer/s_hat"),
+    ("lambda_d", "/es/lambda_d"),
+    ("lambda_hat", "/es/lambda_hat"),
+    ("cost", "/es/cost"),
+    ("cost_hp", "/es/cost_hp"),
+)
+
+#: Derived per-joint signal: ``e = q - q_ref`` (rad), docs/conventions.md.
+ERROR_PATH = "/tracking/error"
+
+#: Per-joint fields recorded as one single-scalar entity per joint, so the
+#: blueprint can put ``q`` and ``q_ref`` of one joint in one panel.
+PER_JOINT_FIELDS: tuple[str, ...] = ("q", "q_ref")
+
+#: Per-step scalars: StepRecord field -> entity path.
+STEP_FIELDS: tuple[tuple[str, str], ...] = (
+    ("t", "/timing/t"),
+    ("exchange_latency_s", "/timing/exchange_latency_s"),
+    ("step_wall_s", "/timing/step_wall_s"),
+)
+
+#: Entity under which the URDF robot model is logged (static).
+ROBOT_PATH = "/robot"
+#: Entity holding the animated joint transforms (one row per joint per pose).
+ROBOT_JOINTS_PATH = "/robot/joint_transforms"
+#: Entity holding the URDF's static transforms.
+ROBOT_TF_STATIC_PATH = "/robot/tf_static"
+
+#: Names of the recording properties (``/__properties/<name>``).
+PROP_RUN = "smcspo"
+PROP_SCENARIO = "scenario"
+PROP_METADATA = "metadata"
+PROP_ENVIRONMENT = "environment"
+PROP_END = "end"
+
+_PACKAGES = ("smcspo-cosim", "numpy", "rerun-sdk", "pybullet", "fmpy", "eclipse-zenoh",
+             "matplotlib", "scipy", "pin")
+
+_BOOL_FIELDS = frozenset({"saturated"})
+
+#: Every per-joint StepRecord field, in the order of the logging buffer's columns.
+#: The float ones first, ``saturated`` (bool) last: one buffered row is their raw bytes.
+_JOINT_FIELDS: tuple[str, ...] = tuple(
+    name for name, _ in MULTI_JOINT_FIELDS if name not in _BOOL_FIELDS) + PER_JOINT_FIELDS + ("saturated",)
+_FLOAT_INDEX = {name: i for i, name in enumerate(_JOINT_FIELDS[:-1])}
+_STEP_INDEX = {name: i + 1 for i, (name, _) in enumerate(STEP_FIELDS)}  # column 0 is k
+
+
+_tobytes = np.ndarray.tobytes
+
+
+def joint_path(joint_name: str, field_name: str) -> str:
+    """Entity path of a per-joint single-scalar signal (``q`` or ``q_ref``)."""
+    return f"/joints/{joint_name}/{field_name}"
+
+
+def _utc_now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def _rerun():
+    """Import Rerun lazily (it is heavy) and turn an import failure into RecordingError."""
+    try:
+        import rerun as rr
+    except ImportError as exc:  # pragma: no cover - rerun-sdk is a hard dependency
+        raise RecordingError(
+            f"cannot import the Rerun SDK ({exc}); install rerun-sdk==0.41.* (pip install -e .)"
+        ) from exc
+    return rr
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages a run depends on (``""`` when absent)."""
+    from importlib import metadata as md
+
+    out: dict[str, str] = {}
+    for name in _PACKAGES:
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = ""
+    return out
+
+
+def git_commit() -> tuple[str, bool]:
+    """``(commit, dirty)`` of the source tree this package runs from, or ``("", False)``."""
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return "", False
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
+                              capture_output=True, text=True, timeout=5, check=False)
+        if head.returncode != 0:
+            return "", False
+        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=5, check=False)
+        return head.stdout.strip(), bool(status.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return "", False
+
+
+def _json_default(obj: Any) -> Any:
+    """JSON for numpy arrays/scalars and paths in metadata; ``str`` for anything else."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj)
+    return str(obj)
+
+
+def _property_values(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Values Rerun's ``AnyValues`` can hold: str/bool/int/float or flat lists of them.
+
+    ``None`` is dropped; anything else (dicts, mixed lists, objects) is stored
+    as its JSON text. The exact caller dict is always kept in ``json`` too.
+    """
+    out: dict[str, Any] = {}
+    for key, val in values.items():
+        if val is None:
+            continue
+        if isinstance(val, (bool, int, float, str)):
+            out[key] = val
+        elif isinstance(val, (list, tuple)) and val and all(isinstance(v, str) for v in val):
+            out[key] = list(val)
+        elif (isinstance(val, (list, tuple)) and val
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in val)):
+            out[key] = [float(v) for v in val]
+        else:
+            out[key] = json.dumps(val, default=_json_default, sort_keys=True)
+    return out
+
+
+# --------------------------------------------------------------------------- #
+# 3D robot: joint transforms from joint angles (pure numpy)
+# --------------------------------------------------------------------------- #
+def _quat_from_rpy(rpy: Sequence[float]) -> np.ndarray:
+    """Quaternion (x, y, z, w) of URDF fixed-axis roll-pitch-yaw, ``R = Rz Ry Rx``."""
+    r, p, y = (0.5 * float(a) for a in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy,
+                     cr * cp * cy + sr * sp * sy])
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b`` of quaternions (x, y, z, w); ``b`` may be (m, 4)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+
+
+@dataclass(frozen=True)
+class _RobotJoint:
+    index: int            # column in the joint arrays
+    joint_type: str       # revolute | continuous | prismatic
+    parent_frame: str
+    child_frame: str
+    origin_xyz: np.ndarray
+    origin_quat: np.ndarray
+    axis: np.ndarray
+
+    def transforms(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Translations (m, 3) and quaternions (m, 4) of parent->child at joint values (m,).
+
+        The URDF joint transform: origin (xyz, rpy), then the joint motion about
+        (revolute) or along (prismatic) ``axis`` expressed in the joint frame.
+        """
+        m = values.shape[0]
+        if self.joint_type == "prismatic":
+            quat = np.broadcast_to(self.origin_quat, (m, 4)).copy()
+            rot = _quat_to_matrix(self.origin_quat)
+            trans = self.origin_xyz[None, :] + values[:, None] * (rot @ self.axis)[None, :]
+            return trans, quat
+        half = 0.5 * values
+        q_axis = np.concatenate([np.sin(half)[:, None] * self.axis[None, :], np.cos(half)[:, None]], axis=1)
+        return np.broadcast_to(self.origin_xyz, (m, 3)).copy(), _quat_mul(self.origin_quat, q_axis)
+
+
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+# --------------------------------------------------------------------------- #
+# Abort paths: atexit and SIGTERM/SIGINT
+# --------------------------------------------------------------------------- #
+_OPEN: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
+_SIG_LOCK = threading.Lock()
+_SAVED_HANDLERS: dict[int, Any] = {}
+_PENDING_SIGNAL: list[int] = []
+
+
+def _busy() -> bool:
+    return any(r._busy for r in list(_OPEN))
+
+
+def _raise_for_signal(signum: int) -> None:
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise SystemExit(128 + signum)
+
+
+def _on_signal(signum: int, frame: FrameType | None) -> None:
+    """SIGTERM/SIGINT while a recording is open: unwind at a safe point.
+
+    The signal becomes an exception (``SystemExit(143)`` for SIGTERM,
+    ``KeyboardInterrupt`` for SIGINT) so ``with``/``finally`` blocks, and with
+    them :meth:`Recorder.close`, run. If it arrives while a recorder is
+    closing, it is raised once the file is complete.
+    """
+    if not any(not r._closed for r in list(_OPEN)):
+        # No recording open any more: behave as the interpreter's default would.
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+        return
+    if _busy():
+        _PENDING_SIGNAL.append(signum)
+        return
+    _raise_for_signal(signum)
+
+
+def _install_signal_handlers() -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return
+    with _SIG_LOCK:
+        if _SAVED_HANDLERS:
+            return
+        for signum, default in ((signal.SIGTERM, signal.SIG_DFL), (signal.SIGINT, signal.default_int_handler)):
+            current = signal.getsignal(signum)
+            # Only replace the interpreter's defaults: a handler the orchestrator
+            # installed itself stays in charge.
+            if current is default:
+                _SAVED_HANDLERS[signum] = current
+                signal.signal(signum, _on_signal)
+
+
+def _restore_signal_handlers() -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return
+    with _SIG_LOCK:
+        if any(not r._closed for r in list(_OPEN)):
+            return
+        for signum, previous in list(_SAVED_HANDLERS.items()):
+            if signal.getsignal(signum) is _on_signal:
+                signal.signal(signum, previous)
+            del _SAVED_HANDLERS[signum]
+
+
+_ATEXIT_REGISTERED = False
+
+
+def _register_atexit() -> None:
+    """Register :func:`_close_open_recorders` once, after Rerun is imported.
+
+    ``atexit`` runs hooks last-registered-first: registering after Rerun's own
+    shutdown hook makes ours run before it, while the file sink still works.
+    """
+    global _ATEXIT_REGISTERED
+    if not _ATEXIT_REGISTERED:
+        atexit.register(_close_open_recorders)
+        _ATEXIT_REGISTERED = True
+
+
+def _close_open_recorders() -> None:  # pragma: no cover - exercised in subprocess tests
+    for rec in list(_OPEN):
+        try:
+            rec.close(status="aborted: interpreter exited before close()")
+        except Exception:  # noqa: BLE001 - best effort at exit
+            pass
+
+
+# --------------------------------------------------------------------------- #
+# Writer
+# --------------------------------------------------------------------------- #
+class Recorder:
+    """Write one run to a Rerun ``.rrd`` file (schema: docs/recording.md).
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.rrd`` file to create (parent folders are created). An existing
+        file is overwritten.
+    scenario_name : str
+        Scenario name; also the recording's display name (with the start time).
+    scenario_text : str
+        The scenario file's full contents (TOML), stored as a property so the
+        run can be reproduced (``smcspo replay --controller``).
+    joint_names : sequence of str
+        The plant's joint names, in joint order (docs/conventions.md).
+    dt : float
+        Sample time, s.
+    metadata : dict
+        Caller's run metadata (protocol version, plant, robot, run id, ...):
+        stored as the ``metadata`` property, each key as a field plus the whole
+        dict as JSON text in ``json``.
+    urdf_path : str or Path, optional
+        URDF of the robot. When given, the model is logged under ``/robot``
+        and animated from the recorded ``q`` for the blueprint's 3D view.
+    flush_every : int
+        Steps per batch handed to the writer thread (default 250). A SIGKILL
+        loses at most the steps not yet handed off (< ``flush_every``) and a
+        batch still being written; every other abort path loses none.
+    robot_every : int
+        One 3D pose every this many steps (default 10).
+    handle_signals : bool
+        Install the SIGTERM/SIGINT handler (see below) while recording.
+
+    Notes
+    -----
+    Abort safety. ``with Recorder(...)`` closes on exit with status
+    ``completed`` / ``interrupted`` (KeyboardInterrupt) / ``terminated``
+    (SystemExit) / ``error: <type>: <message>``. An ``atexit`` hook closes a
+    recorder left open. If the interpreter's default SIGTERM/SIGINT handlers
+    are in place (and this runs in the main thread), they are replaced while
+    a recording is open by one that raises ``SystemExit(143)`` /
+    ``KeyboardInterrupt`` at a point where no batch is half-written, so the
+    ``finally`` paths flush everything. SIGKILL cannot be caught: everything
+    up to the last completed batch (at most ``flush_every`` steps before the
+    kill) is in the file, which then has no footer (``rerun rrd verify
+    --check-footers false`` accepts it; :func:`read_recording` reads it).
+
+    :meth:`log_step` and :meth:`close` must be called from one thread.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        scenario_name: str,
+        scenario_text: str,
+        joint_names: Sequence[str],
+        dt: float,
+        metadata: Mapping[str, Any],
+        urdf_path: str | os.PathLike[str] | None = None,
+        flush_every: int = DEFAULT_FLUSH_EVERY,
+        robot_every: int = DEFAULT_ROBOT_EVERY,
+        handle_signals: bool = True,
+    ) -> None:
+        self._closed = True  # until fully opened (close() and the atexit hook check it)
+        self._busy = False
+        self._writer_error: BaseException | None = None
+        names = tuple(joint_names)
+        if not names or not all(isinstance(n, str) and n for n in names):
+            raise RecordingError(f"joint_names must be a non-empty sequence of non-empty strings, got {joint_names!r}")
+        if len(set(names)) != len(names):
+            raise RecordingError(f"joint_names must be unique, got {names!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise RecordingError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        if not isinstance(flush_every, int) or flush_every < 1:
+            raise RecordingError(f"flush_every must be an integer >= 1, got {flush_every!r}")
+        if not isinstance(robot_every, int) or robot_every < 1:
+            raise RecordingError(f"robot_every must be an integer >= 1, got {robot_every!r}")
+        if not isinstance(metadata, Mapping):
+            raise RecordingError(f"metadata must be a dict, got {type(metadata).__name__}")
+
+        self.path = Path(path)
+        self.joint_names = names
+        self.n = len(names)
+        self.dt = float(dt)
+        self.flush_every = flush_every
+        self.robot_every = robot_every
+        self._last_k: int | None = None
+        self._first_k: int | None = None
+        self._steps_written = 0
+        self._checked_first = False
+
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.path, "wb"):
+                pass
+        except OSError as exc:
+            raise RecordingError(f"cannot create recording file {self.path}: {exc.strerror or exc}; "
+                                 "pass another --record PATH or fix the folder's permissions") from exc
+
+        self._robot_joints: tuple[_RobotJoint, ...] = ()
+        self._tree = None
+        if urdf_path is not None:
+            self._tree, self._robot_joints = self._load_urdf(Path(urdf_path))
+
+        rr = _rerun()
+        import pyarrow as pa
+
+        _register_atexit()
+
+        self._pa = pa
+        self._rr = rr
+        self._new_buffers()
+        self._get_scalars = operator.attrgetter("k", *(name for name, _ in STEP_FIELDS))
+        self._row_dtype = np.dtype([("f", "<f8", (len(_JOINT_FIELDS) - 1, self.n)), ("sat", "?", (self.n,))])
+        self._row_bytes = self._row_dtype.itemsize
+        self._get_joint_arrays = operator.attrgetter(*_JOINT_FIELDS)
+        self._queue: queue.Queue = queue.Queue()
+        self._schema = self._build_schema()
+        self._offsets_n = pa.array(np.arange(0, self.n * (flush_every + 1), self.n, dtype=np.int32))
+        self._offsets_1 = pa.array(np.arange(0, flush_every + 1, dtype=np.int32))
+
+        self.started_utc = _utc_now()
+        try:
+            self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
+            self._rec.save(self.path, default_blueprint=build_blueprint(
+                names, robot_name=self._tree.name if self._tree is not None else None))
+            self._rec.send_recording_name(f"{scenario_name} {self.started_utc}")
+            self._send_properties(scenario_name, scenario_text, metadata)
+            self._send_static()
+            self._rec.flush()
+        except RecordingError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint: any SDK failure
+            raise RecordingError(f"cannot start recording {self.path} with Rerun {rr.__version__}: {exc}") from exc
+
+        self._writer = threading.Thread(target=self._writer_loop, name=f"smcspo-recorder {self.path.name}",
+                                        daemon=True)
+        self._writer.start()
+        self._closed = False
+        _OPEN.add(self)
+        if handle_signals:
+            _install_signal_handlers()
+
+    # ------------------------------------------------------------------ setup
+    def _load_urdf(self, urdf_path: Path):
+        rr = _rerun()
+        if not urdf_path.is_file():
+            raise RecordingError(f"URDF {urdf_path} does not exist; pass the robot's urdf_path or None")
+        try:
+            tree = rr.urdf.UrdfTree.from_file_path(urdf_path, ROBOT_PATH.lstrip("/"),
+                                                   static_transform_entity_path=ROBOT_TF_STATIC_PATH)
+        except Exception as exc:  # noqa: BLE001
+            raise RecordingError(f"Rerun cannot load URDF {urdf_path}: {exc}") from exc
+        by_name = {j.name: j for j in tree.joints()}
+        joints = []
+        for idx, name in enumerate(self.joint_names):
+            j = by_name.get(name)
+            if j is None:
+                raise RecordingError(
+                    f"joint {name!r} is not in URDF {urdf_path} (its joints: {sorted(by_name)}); "
+                    "joint_names must be the plant's URDF joint names")
+            if j.joint_type not in ("revolute", "continuous", "prismatic"):
+                raise RecordingError(f"joint {name!r} of URDF {urdf_path} is {j.joint_type}, not a movable joint")
+            axis = np.asarray(j.axis, dtype=float)
+            norm = float(np.linalg.norm(axis))
+            joints.append(_RobotJoint(
+                index=idx, joint_type=j.joint_type, parent_frame=j.parent_link, child_frame=j.child_link,
+                origin_xyz=np.asarray(j.origin_xyz, dtype=float), origin_quat=_quat_from_rpy(j.origin_rpy),
+                axis=axis / norm if norm > 0 else np.array([0.0, 0.0, 1.0])))
+        return tree, tuple(joints)
+
+    def _new_buffers(self) -> None:
+        # One batch: the per-joint arrays of each step as raw bytes (a copy, so
+        # the caller may reuse its arrays), and the per-step scalars. The full
+        # lists go to the writer thread, which turns them into numpy columns.
+        self._batch: list[tuple[bytes, tuple]] = []  # (row bytes, (k, t, latency, wall)) per step
+
+    def _build_schema(self):
+        pa = self._pa
+
+        def data_field(path: str):
+            meta = {b"rerun:kind": b"data", b"rerun:entity_path": path.encode(),
+                    b"rerun:component": b"Scalars:scalars", b"rerun:archetype": b"rerun.archetypes.Scalars",
+                    b"rerun:component_type": b"rerun.components.Scalar"}
+            return pa.field(f"{path}:Scalars:scalars", pa.list_(pa.float64()), metadata=meta)
+
+        fields = [pa.field("step", pa.int64(), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"step"}),
+                  pa.field("sim_time", pa.duration("ns"),
+                           metadata={b"rerun:kind": b"index", b"rerun:index_name": b"sim_time"})]
+        self._columns: list[tuple[str, str, int | None]] = []  # (source, path, joint index or None=all)
+        for name, path in MULTI_JOINT_FIELDS:
+            self._columns.append((name, path, None))
+        self._columns.append(("error", ERROR_PATH, None))
+        for name in PER_JOINT_FIELDS:
+            for j, joint in enumerate(self.joint_names):
+                self._columns.append((name, joint_path(joint, name), j))
+        for name, path in STEP_FIELDS:
+            self._columns.append((name, path, -1))
+        fields += [data_field(path) for _, path, _ in self._columns]
+        return pa.schema(fields)
+
+    def _send_properties(self, scenario_name: str, scenario_text: str, metadata: Mapping[str, Any]) -> None:
+        rr, rec = self._rr, self._rec
+        rec.send_property(PROP_RUN, rr.AnyValues(
+            schema_version=SCHEMA_VERSION, application=APPLICATION_ID, scenario_name=str(scenario_name),
+            joint_names=list(self.joint_names), n_joints=self.n, dt=self.dt, started_utc=self.started_utc,
+            rerun_version=rr.__version__, flush_every=self.flush_every, robot_every=self.robot_every,
+            has_robot=bool(self._robot_joints)))
+        rec.send_property(PROP_SCENARIO, rr.AnyValues(name=str(scenario_name), text=str(scenario_text)))
+        try:
+            meta_json = json.dumps(dict(metadata), default=_json_default, sort_keys=True)
+        except (TypeError, ValueError) as exc:
+            raise RecordingError(f"metadata must be JSON-serialisable (str keys): {exc}") from exc
+        rec.send_property(PROP_METADATA, rr.AnyValues(json=meta_json, **_property_values(
+            {str(k): v for k, v in metadata.items() if str(k) != "json"})))
+        commit, dirty = git_commit()
+        env = {"python": platform.python_version(), "platform": platform.platform(),
+               "git_commit": commit, "git_dirty": dirty}
+        env.update({f"version_{k.replace('-', '_')}": v for k, v in package_versions().items()})
+        rec.send_property(PROP_ENVIRONMENT, rr.AnyValues(json=json.dumps(env, sort_keys=True), **env))
+
+    def _send_static(self) -> None:
+        rr, rec = self._rr, self._rec
+        for name, path in MULTI_JOINT_FIELDS:
+            rec.log(path, rr.SeriesLines(names=[f"{j} {name}" for j in self.joint_names]), static=True)
+        rec.log(ERROR_PATH, rr.SeriesLines(names=[f"{j} error" for j in self.joint_names]), static=True)
+        for joint in self.joint_names:
+            rec.log(joint_path(joint, "q"), rr.SeriesLines(names="q", widths=1.5), static=True)
+            rec.log(joint_path(joint, "q_ref"), rr.SeriesLines(names="q_ref", widths=1.0), static=True)
+        for name, path in STEP_FIELDS:
+            rec.log(path, rr.SeriesLines(names=name), static=True)
+        if self._tree is not None:
+            self._tree.log_urdf_to_recording(rec)
+
+    # ------------------------------------------------------------------- API
+    @property
+    def steps_logged(self) -> int:
+        """Steps given to :meth:`log_step` so far (written or still buffered)."""
+        return self._steps_written + len(self._batch)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def log_step(self, record: StepRecord) -> None:
+        """Buffer step ``record.k``: a copy of its arrays' bytes into the current batch, no Rerun call.
+
+        Every ``flush_every`` steps the batch is handed to the writer thread
+        (which builds the Arrow record batch and sends it to the file) and a
+        new one is started. The caller may reuse its arrays afterwards.
+
+        Raises
+        ------
+        RecordingError
+            The recorder is closed or its writer failed, the step is not the one
+            after the previous one (no step may be skipped, repeated or
+            reordered), or (first step only) an array has the wrong shape.
+        """
+        if self._closed:
+            raise RecordingError(f"recording {self.path} is closed; step {record.k} not recorded")
+        k = record.k
+        if self._last_k is None:
+            self._check_first(record)
+        elif k != self._last_k + 1:
+            raise RecordingError(f"recording {self.path}: step {k} follows step {self._last_k}; "
+                                 "steps must be logged once each, in order")
+        row = b"".join(map(_tobytes, self._get_joint_arrays(record)))
+        if len(row) != self._row_bytes:
+            raise RecordingError(f"recording {self.path}: step {k} has per-joint arrays of the wrong size or "
+                                 f"dtype (expected float64 of shape ({self.n},), saturated bool)")
+        batch = self._batch
+        batch.append((row, self._get_scalars(record)))  # one append: a step is in the batch or not
+        self._last_k = k
+        if len(batch) == self.flush_every:
+            self._hand_off()
+
+    def _check_first(self, record: StepRecord) -> None:
+        for name in _JOINT_FIELDS:
+            arr = getattr(record, name)
+            want = np.bool_ if name in _BOOL_FIELDS else np.float64
+            if not isinstance(arr, np.ndarray) or arr.shape != (self.n,) or arr.dtype != want:
+                got = (f"{type(arr).__name__} {getattr(arr, 'dtype', '')} of shape {np.shape(arr)}")
+                raise RecordingError(f"StepRecord.{name} is {got}, expected a {np.dtype(want).name} array of "
+                                     f"shape ({self.n},) for joints {self.joint_names}")
+        self._first_k = record.k
+
+    def _hand_off(self) -> None:
+        """Give the filled buffers to the writer thread and start fresh ones."""
+        if self._writer_error is not None:
+            raise RecordingError(f"writing {self.path} failed: {self._writer_error}") from self._writer_error
+        m = len(self._batch)
+        if m == 0:
+            return
+        was_busy, self._busy = self._busy, True  # a signal now would hand the batch off twice
+        try:
+            self._queue.put(self._batch)
+            self._steps_written += m
+            self._new_buffers()
+        finally:
+            self._busy = was_busy
+        if _PENDING_SIGNAL and not _busy():
+            _raise_for_signal(_PENDING_SIGNAL.pop())
+
+    def flush(self) -> None:
+        """Write every buffered step to the file now and wait until it is written."""
+        if self._closed:
+            return
+        self._hand_off()
+        self._queue.join()
+        if self._writer_error is not None:
+            raise RecordingError(f"writing {self.path} failed: {self._writer_error}") from self._writer_error
+        try:
+            self._rec.flush()
+        except Exception as exc:  # noqa: BLE001
+            raise RecordingError(f"cannot flush recording {self.path}: {exc}") from exc
+
+    def _writer_loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            try:
+                if item is None:
+                    return
+                if self._writer_error is None:
+                    self._send_batch(item)
+            except BaseException as exc:  # noqa: BLE001 - reported to the logging thread
+                self._writer_error = exc
+            finally:
+                self._queue.task_done()
+
+    def _send_batch(self, batch: list[tuple[bytes, tuple]]) -> None:
+        """Build one Arrow record batch of the buffered steps and send it (writer thread)."""
+        pa = self._pa
+        m = len(batch)
+        rows, scalars = zip(*batch)
+        data = np.frombuffer(b"".join(rows), dtype=self._row_dtype)
+        jb = data["f"]                                   # (m, fields, n)
+        sat = data["sat"].astype(float)                  # (m, n), 0/1
+        sc = np.array(scalars, dtype=float)              # (m, 1 + len(STEP_FIELDS))
+        k = np.array([s[0] for s in scalars], dtype=np.int64)
+        t = sc[:, _STEP_INDEX["t"]]
+        q, q_ref = jb[:, _FLOAT_INDEX["q"]], jb[:, _FLOAT_INDEX["q_ref"]]
+        error = q - q_ref  # e = q - q_ref (docs/conventions.md)
+        t_ns = np.round(t * 1e9).astype(np.int64)
+        cols = [pa.array(k), pa.array(t_ns.astype("timedelta64[ns]"))]
+        off_n = self._offsets_n.slice(0, m + 1)
+        off_1 = self._offsets_1.slice(0, m + 1)
+        for source, _path, j in self._columns:
+            if j is None:
+                if source == "error":
+                    vals = error
+                elif source in _BOOL_FIELDS:
+                    vals = sat
+                else:
+                    vals = np.ascontiguousarray(jb[:, _FLOAT_INDEX[source]])
+                cols.append(pa.ListArray.from_arrays(off_n, pa.array(vals.reshape(-1))))
+            elif j == -1:
+                cols.append(pa.ListArray.from_arrays(off_1, pa.array(np.ascontiguousarray(sc[:, _STEP_INDEX[source]]))))
+            else:
+                cols.append(pa.ListArray.from_arrays(off_1, pa.array(np.ascontiguousarray(jb[:, _FLOAT_INDEX[source], j]))))
+        try:
+            self._rec.send_record_batch(pa.RecordBatch.from_arrays(cols, schema=self._schema))
+            if self._robot_joints:
+                self._send_robot(k, t_ns, q)
+            # Start writing this batch to the file now (non-blocking): bounds what a SIGKILL loses.
+            self._rec.flush(timeout_sec=0.0)
+        except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint
+            raise RecordingError(f"cannot write steps {int(k[0])}..{int(k[-1])} to {self.path}: {exc}") from exc
+
+    def _send_robot(self, k: np.ndarray, t_ns: np.ndarray, q: np.ndarray) -> None:
+        rr = self._rr
+        sel = np.flatnonzero(k % self.robot_every == 0)
+        if sel.size == 0:
+            return
+        nj = len(self._robot_joints)
+        qs = q[sel]
+        trans = np.empty((sel.size, nj, 3))
+        quats = np.empty((sel.size, nj, 4))
+        for c, joint in enumerate(self._robot_joints):
+            trans[:, c], quats[:, c] = joint.transforms(qs[:, joint.index])
+        self._rec.send_columns(
+            ROBOT_JOINTS_PATH,
+            indexes=[rr.TimeColumn("step", sequence=np.repeat(k[sel], nj)),
+                     rr.TimeColumn("sim_time", duration=np.repeat(t_ns[sel], nj).astype("timedelta64[ns]"))],
+            columns=rr.Transform3D.columns(
+                translation=trans.reshape(-1, 3), quaternion=quats.reshape(-1, 4),
+                parent_frame=[j.parent_frame for j in self._robot_joints] * sel.size,
+                child_frame=[j.child_frame for j in self._robot_joints] * sel.size))
+
+    def close(self, status: str = "completed") -> None:
+        """Write every buffered step, record the end-of-run status, finalise the file.
+
+        Idempotent. ``status`` is stored in the ``end`` property (``completed``,
+        ``interrupted``, ``terminated (...)``, ``aborted: ...``, ``error: ...``).
+        A SIGTERM/SIGINT arriving meanwhile is raised once the file is complete.
+        """
+        if self._closed:
+            return
+        self._busy = True
+        error: BaseException | None = None
+        try:
+            try:
+                self._hand_off()
+            except RecordingError as exc:
+                error = exc
+            self._queue.put(None)
+            self._writer.join()
+            self._closed = True
+            if error is None and self._writer_error is not None:
+                error = self._writer_error
+            self._rec.send_property(PROP_END, self._rr.AnyValues(
+                status=str(status) if error is None else f"{status}; recording error: {error}",
+                steps=self._steps_written,
+                first_k=-1 if self._first_k is None else self._first_k,
+                last_k=-1 if self._last_k is None else self._last_k, closed_utc=_utc_now()))
+            self._rec.flush()
+            self._rec.disconnect()  # drops the file sink: writes the footer
+        except Exception as exc:  # noqa: BLE001
+            raise RecordingError(f"cannot finalise recording {self.path}: {exc}") from exc
+        finally:
+            self._closed = True
+            self._busy = False
+            _OPEN.discard(self)
+            _restore_signal_handlers()
+        if error is not None:
+            raise RecordingError(f"writing {self.path} failed: {error}") from error
+        if _PENDING_SIGNAL and not _busy():
+            _raise_for_signal(_PENDING_SIGNAL.pop())
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            status = "completed"
+        elif issubclass(exc_type, KeyboardInterrupt):
+            status = "interrupted"
+        elif issubclass(exc_type, SystemExit):
+            status = f"terminated (exit code {getattr(exc, 'code', None)})"
+        else:
+            status = f"error: {exc_type.__name__}: {exc}"
+        self.close(status=status)
+
+
+# --------------------------------------------------------------------------- #
+# Blueprint
+# --------------------------------------------------------------------------- #
+def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None):
+    """The default viewer layout of a recording.
+
+    Left: the 3D robot (when a URDF was given), ``lambda_d``, the ES cost.
+    Middle: ``q`` vs ``q_ref`` per joint (tabs of up to 4 per page).
+    Right: tracking errors and torques. The time panel starts on ``sim_time``.
+    """
+    import rerun.blueprint as rrb
+
+    left = []
+    if robot_name is not None:
+        left.append(rrb.Spatial3DView(
+            name=f"robot ({robot_name})", origin="/", contents=[f"{ROBOT_PATH}/**"],
+            overrides={f"{ROBOT_PATH}/{robot_name}/collision_geometries": rrb.EntityBehavior(visible=False)}))
+    left += [rrb.TimeSeriesView(name="lambda_d (1/s)", origin="/es/lambda_d"),
+             rrb.TimeSeriesView(name="ES cost J and high-passed eta", contents=["/es/cost", "/es/cost_hp"])]
+    joints = [rrb.TimeSeriesView(name=f"{j}: q vs q_ref (rad)",
+                                 contents=[joint_path(j, "q"), joint_path(j, "q_ref")]) for j in joint_names]
+    pages = [rrb.Vertical(*joints[i:i + 4], name=f"joints {i + 1}-{min(i + 4, len(joints))}")
+             for i in range(0, len(joints), 4)]
+    right = [rrb.TimeSeriesView(name="tracking error e = q - q_ref (rad)", origin=ERROR_PATH),
+             rrb.TimeSeriesView(name="torque tau sent (N m)", origin="/torque/tau"),
+             rrb.TimeSeriesView(name="torque tau_cmd unclipped (N m)", origin="/torque/tau_cmd")]
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Vertical(*left), rrb.Tabs(*pages), rrb.Vertical(*right), column_shares=[1, 1, 1]),
+        rrb.TimePanel(timeline="sim_time"),
+        collapse_panels=True,
+    )
+
+
+# --------------------------------------------------------------------------- #
+# Reader
+# --------------------------------------------------------------------------- #
+@dataclass
+class RecordedRun:
+    """A recording read back: properties and one numpy array per recorded signal.
+
+    Per-joint arrays have shape ``(N, n)`` (steps x joints, joint order),
+    per-step arrays ``(N,)``, sorted by step. Units as in :class:`StepRecord`.
+    """
+
+    path: Path
+    schema_version: int
+    scenario_name: str
+    scenario_text: str
+    joint_names: tuple[str, ...]
+    dt: float
+    metadata: dict[str, Any]
+    environment: dict[str, Any]
+    run: dict[str, Any]
+    status: str | None  # None: the run never closed (killed) - see ``complete``
+    has_footer: bool
+    k: np.ndarray
+    signals: dict[str, np.ndarray] = field(repr=False)
+    dropped_partial_steps: int = 0
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.k.shape[0])
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def complete(self) -> bool:
+        """True when the recorder was closed (the ``end`` property exists)."""
+        return self.status is not None
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        signals = self.__dict__.get("signals", {})
+        if name in signals:
+            return signals[name]
+        raise AttributeError(name)
+
+    def step_record(self, i: int) -> StepRecord:
+        """The :class:`StepRecord` of row ``i`` (``k = self.k[i]``)."""
+        s = self.signals
+        kwargs = {name: s[name][i].copy() for name in _joint_field_names()}
+        return StepRecord(k=int(self.k[i]), t=float(s["t"][i]),
+                          exchange_latency_s=float(s["exchange_latency_s"][i]),
+                          step_wall_s=float(s["step_wall_s"][i]), **kwargs)
+
+
+def _joint_field_names() -> list[str]:
+    return [name for name, _ in MULTI_JOINT_FIELDS] + list(PER_JOINT_FIELDS)
+
+
+def _first(values: Any) -> Any:
+    return values[0] if isinstance(values, list) and len(values) == 1 else values
+
+
+def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
+    """Read an smcspo ``.rrd`` file with Rerun's reader (:class:`rerun.chunk.RrdReader`).
+
+    A file without footer (the writer was killed) is read too; steps present
+    in only some entities (a batch cut by the kill) are dropped and counted in
+    ``dropped_partial_steps``.
+
+    Raises
+    ------
+    RecordingError
+        The file does not exist, Rerun cannot read it (not an .rrd file, or
+        written by an incompatible Rerun version), it is not an smcspo
+        recording, its schema version is not :data:`SCHEMA_VERSION`, or its
+        steps are duplicated / not contiguous.
+    """
+    rr = _rerun()
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"recording {p} does not exist")
+    has_footer = True
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            reader = rr.chunk.RrdReader(p)
+            stores = reader.recordings()
+            if not stores:
+                raise RecordingError(f"{p} holds no recording (only {len(reader.blueprints())} blueprint store(s))")
+            store = next((s for s in stores if s.application_id == APPLICATION_ID), stores[0])
+            chunks = list(reader.stream(store=store))
+        has_footer = not any("no footer" in str(w.message) for w in caught)
+    except RecordingError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint
+        raise RecordingError(
+            f"Rerun {rr.__version__} cannot read {p}: {exc}. It is not an .rrd file, or it was written by an "
+            f"incompatible Rerun version (this smcspo reads files of Rerun 0.41; `rerun rrd migrate {p}` "
+            "upgrades files of older versions)") from exc
+
+    props: dict[str, dict[str, Any]] = {}
+    series: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for chunk in chunks:
+        ep = chunk.entity_path
+        if ep.startswith("/__properties/"):
+            rows = chunk.to_record_batch().to_pylist()
+            if rows:
+                props[ep.removeprefix("/__properties/")] = {
+                    key: _first(val) for key, val in rows[-1].items() if not key.startswith("rerun.")}
+            continue
+        if chunk.is_static or "step" not in chunk.timeline_names:
+            continue
+        rb = chunk.to_record_batch()
+        if "Scalars:scalars" not in rb.schema.names:
+            continue
+        col = rb.column("Scalars:scalars")
+        offsets = col.offsets.to_numpy()
+        lengths = np.diff(offsets)
+        if lengths.size and not np.all(lengths == lengths[0]):
+            raise RecordingError(f"{p}: entity {ep} has rows of different widths; the file is corrupt")
+        width = int(lengths[0]) if lengths.size else 0
+        vals = col.values.to_numpy(zero_copy_only=False)[offsets[0]:offsets[-1]].reshape(-1, max(width, 1))
+        series.setdefault(ep, []).append((rb.column("step").to_numpy(), vals))
+
+    run = props.get(PROP_RUN)
+    if run is None or run.get("application") != APPLICATION_ID:
+        raise RecordingError(f"{p} is not an smcspo recording (no '{PROP_RUN}' recording property)")
+    version = run.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise RecordingError(
+            f"{p} uses recording schema version {version}, this smcspo reads version {SCHEMA_VERSION} "
+            f"(written with Rerun {run.get('rerun_version')}); read it with the smcspo version that wrote it, "
+            "or re-record the run")
+    names = run.get("joint_names")
+    joint_names = (names,) if isinstance(names, str) else tuple(names)
+
+    def gather(ep: str) -> tuple[np.ndarray, np.ndarray]:
+        parts = series.get(ep)
+        if not parts:
+            return np.empty(0, dtype=np.int64), np.empty((0, 1))
+        steps = np.concatenate([s for s, _ in parts])
+        vals = np.concatenate([v for _, v in parts])
+        order = np.argsort(steps, kind="stable")
+        return steps[order], vals[order]
+
+    wanted: list[tuple[str, str, int | None]] = [(name, path, None) for name, path in MULTI_JOINT_FIELDS]
+    wanted.append(("error", ERROR_PATH, None))
+    wanted += [(name, joint_path(j, name), i) for name in PER_JOINT_FIELDS for i, j in enumerate(joint_names)]
+    wanted += [(name, path, -1) for name, path in STEP_FIELDS]
+    gathered = {path: gather(path) for _, path, _ in wanted}
+    for path, (steps, _) in gathered.items():
+        if steps.size and np.any(np.diff(steps) == 0):
+            dup = int(steps[np.flatnonzero(np.diff(steps) == 0)[0]])
+            raise RecordingError(f"{p}: step {dup} is recorded twice in {path}; the file is corrupt")
+    step_sets = [steps for steps, _ in gathered.values()]
+    common = step_sets[0]
+    for s in step_sets[1:]:
+        common = np.intersect1d(common, s, assume_unique=True)
+    union = np.unique(np.concatenate(step_sets)) if step_sets else common
+    dropped = int(union.size - common.size)
+    if common.size and np.any(np.diff(common) != 1):
+        gap = int(common[np.flatnonzero(np.diff(common) != 1)[0]])
+        raise RecordingError(f"{p}: the steps after {gap} are missing; the file is corrupt")
+
+    n = len(joint_names)
+    signals: dict[str, np.ndarray] = {}
+    per_joint: dict[str, np.ndarray] = {name: np.empty((common.size, n)) for name in PER_JOINT_FIELDS}
+    for name, path, j in wanted:
+        steps, vals = gathered[path]
+        keep = np.isin(steps, common, assume_unique=True)
+        vals = vals[keep]
+        if j is None:
+            if vals.shape[1] != n:
+                raise RecordingError(f"{p}: {path} has {vals.shape[1]} values per step, expected {n} joints")
+            signals[name] = vals.astype(bool) if name in _BOOL_FIELDS else vals
+        elif j == -1:
+            signals[name] = vals[:, 0]
+        else:
+            per_joint[name][:, j] = vals[:, 0]
+    signals.update(per_joint)
+
+    end = props.get(PROP_END)
+    scenario = props.get(PROP_SCENARIO, {})
+    meta = props.get(PROP_METADATA, {})
+    env = props.get(PROP_ENVIRONMENT, {})
+    return RecordedRun(
+        path=p, schema_version=int(version), scenario_name=str(run.get("scenario_name", "")),
+        scenario_text=str(scenario.get("text", "")), joint_names=joint_names, dt=float(run["dt"]),
+        metadata=json.loads(meta["json"]) if "json" in meta else {},
+        environment=json.loads(env["json"]) if "json" in env else {},
+        run=run, status=None if end is None else str(end.get("status")), has_footer=has_footer,
+        k=common.astype(np.int64), signals=signals, dropped_partial_steps=dropped)

@@ -1,0 +1,473 @@
+"""A plant backed by an FMI 2.0 / 3.0 co-simulation FMU (any, via a variable mapping).
+
+:class:`FmuPlant` runs a co-simulation FMU one communication step of ``dt``
+per :meth:`FmuPlant.step`. Which FMU variables are the joint torques, positions
+and velocities (and which parameters to set) is declared by an
+:class:`FmuMapping`, so a user's own plant FMU (Modelica, Simulink, ...) plugs
+in from a scenario without code. :meth:`FmuPlant.for_robot` runs our own arm
+FMU (``fmu/arm``, built from source on first use).
+
+All fmpy calls go through :mod:`plant.fmi`. Problems are raised as
+:class:`controller.errors.FmuError` before the run starts where possible
+(not an FMU, model exchange only, no binary for this platform, mapped variables
+missing or of the wrong type/causality); a ``doStep`` that fails mid-run
+raises :class:`FmuError` naming the step and the time, and the plant refuses
+further steps (the runtime stops and keeps what it recorded).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controller.errors import FmuError, PlantError
+from plant.base import JointSpec, Plant, PlantSample
+from plant.fmi import BOOLEAN_TYPES, INTEGER_TYPES, REAL_TYPES, FmuInfo, FmuInstance, FmuVariable, read_fmu
+
+log = logging.getLogger(__name__)
+
+
+class FmuValidationWarning(UserWarning):
+    """fmpy's validator found problems in an FMU's model description."""
+
+
+@dataclass(frozen=True)
+class FmuMapping:
+    """Which FMU variables are the plant's joints (one entry per joint, base to tip).
+
+    Attributes
+    ----------
+    torque_inputs : sequence of str
+        Real inputs that receive the joint torques, N m. Their count is the joint count.
+    position_outputs, velocity_outputs : sequence of str
+        Real outputs read as ``q`` (rad) and ``qd`` (rad/s) after each step.
+    applied_torque_outputs : sequence of str, optional
+        Real outputs reporting the torque the FMU actually applied (after its own
+        saturation), N m. Without them ``tau_applied`` is the torque sent
+        (after clipping at ``effort_limit``).
+    initial_position_parameters, initial_velocity_parameters : sequence of str, optional
+        Parameters set to ``q0`` / ``qd0`` at every :meth:`FmuPlant.reset`. Without
+        them the FMU must already start at the requested ``q0``/``qd0`` (checked).
+    parameters : mapping str -> float | int | bool
+        Further start values set at every reset (parameters or inputs).
+    joint_names : sequence of str, optional
+        Joint names; default: the torque inputs' names.
+    lower, upper, velocity_limit, effort_limit : sequence of float, optional
+        Joint limits (rad, rad, rad/s, N m); default unbounded. Torques are
+        clipped to ``effort_limit`` before they are sent.
+
+    A scenario gives the same as a table, e.g. in TOML::
+
+        [plant.fmu]
+        path = "my_arm.fmu"
+        torque_inputs = ["tau1", "tau2"]
+        position_outputs = ["q1", "q2"]
+        velocity_outputs = ["w1", "w2"]
+        initial_position_parameters = ["q1_start", "q2_start"]
+        effort_limit = [50.0, 30.0]
+        [plant.fmu.parameters]
+        "damping" = 0.1
+    """
+
+    torque_inputs: tuple[str, ...]
+    position_outputs: tuple[str, ...]
+    velocity_outputs: tuple[str, ...]
+    applied_torque_outputs: tuple[str, ...] | None = None
+    initial_position_parameters: tuple[str, ...] | None = None
+    initial_velocity_parameters: tuple[str, ...] | None = None
+    parameters: Mapping[str, float | int | bool] = field(default_factory=dict)
+    joint_names: tuple[str, ...] | None = None
+    lower: tuple[float, ...] | None = None
+    upper: tuple[float, ...] | None = None
+    velocity_limit: tuple[float, ...] | None = None
+    effort_limit: tuple[float, ...] | None = None
+
+    KEYS = ("torque_inputs", "position_outputs", "velocity_outputs", "applied_torque_outputs",
+            "initial_position_parameters", "initial_velocity_parameters", "parameters", "joint_names",
+            "lower", "upper", "velocity_limit", "effort_limit")
+
+    @classmethod
+    def from_dict(cls, d: Mapping, where: str = "FMU mapping") -> "FmuMapping":
+        """Build from a scenario table; unknown keys and wrong shapes raise :class:`FmuError`."""
+        unknown = sorted(set(d) - set(cls.KEYS) - {"path", "dt"})
+        if unknown:
+            raise FmuError(f"{where}: unknown keys {unknown}; known: {', '.join(cls.KEYS)}")
+        missing = [k for k in ("torque_inputs", "position_outputs", "velocity_outputs") if k not in d]
+        if missing:
+            raise FmuError(f"{where}: missing keys {missing} (lists of FMU variable names, one per joint)")
+        kw = {}
+        for k in cls.KEYS:
+            if k not in d or d[k] is None:
+                continue
+            v = d[k]
+            if k == "parameters":
+                if not isinstance(v, Mapping):
+                    raise FmuError(f"{where}: 'parameters' must be a table of name = value, got {v!r}")
+                kw[k] = dict(v)
+            elif k in ("lower", "upper", "velocity_limit", "effort_limit"):
+                kw[k] = tuple(float(x) for x in v)
+            else:
+                if isinstance(v, str) or not all(isinstance(x, str) for x in v):
+                    raise FmuError(f"{where}: {k!r} must be a list of variable names, got {v!r}")
+                kw[k] = tuple(v)
+        m = cls(**kw)
+        m.check_lengths(where)
+        return m
+
+    @property
+    def n(self) -> int:
+        return len(self.torque_inputs)
+
+    def check_lengths(self, where: str = "FMU mapping") -> None:
+        n = self.n
+        if n == 0:
+            raise FmuError(f"{where}: torque_inputs is empty; list one torque input per joint")
+        for k in self.KEYS:
+            v = getattr(self, k)
+            if k == "parameters" or v is None:
+                continue
+            if len(v) != n:
+                raise FmuError(f"{where}: {k!r} has {len(v)} entries, torque_inputs has {n} (one per joint)")
+
+
+def _check_var(info: FmuInfo, name: str, role: str, causalities: tuple[str, ...], types: tuple[str, ...]) -> FmuVariable:
+    v = info.variable(name, role=role)
+    if v.causality not in causalities:
+        raise FmuError(f"{info.label}: {role} {name!r} has causality {v.causality!r}, expected "
+                       f"{' or '.join(causalities)}")
+    if v.type not in types:
+        raise FmuError(f"{info.label}: {role} {name!r} has type {v.type}, expected {'/'.join(types)}")
+    return v
+
+
+class FmuPlant(Plant):
+    """A co-simulation FMU as a :class:`plant.base.Plant`.
+
+    Parameters
+    ----------
+    fmu_path : path
+        The ``.fmu`` file (FMI 2.0 or 3.0, co-simulation, with a binary for this platform).
+    mapping : FmuMapping or mapping
+        Which variables are torques, positions, velocities, parameters (see :class:`FmuMapping`).
+    dt : float, optional
+        Communication step, s; default the FMU's default experiment step or 0.002.
+    strict : bool
+        Raise :class:`FmuError` for any finding of fmpy's validator (default:
+        warn with :class:`FmuValidationWarning` and log them).
+    reinstantiate_on_reset : bool
+        Free and instantiate the FMU on every :meth:`reset` instead of calling
+        ``fmi2Reset``/``fmi3Reset`` (for FMUs whose reset is unreliable).
+    """
+
+    def __init__(self, fmu_path: str | Path, mapping: FmuMapping | Mapping, dt: float | None = None, *,
+                 strict: bool = False, reinstantiate_on_reset: bool = False, instance_name: str = "plant"):
+        self.info = info = read_fmu(fmu_path, validate=True)
+        if info.problems:
+            text = "; ".join(info.problems)
+            if strict:
+                raise FmuError(f"{info.label}: fmpy's validator found {len(info.problems)} problems: {text}")
+            log.warning("%s: fmpy validator: %s", info.label, text)
+            warnings.warn(f"{info.label}: fmpy's validator found problems: {text}", FmuValidationWarning,
+                          stacklevel=2)
+        self.mapping = mapping = mapping if isinstance(mapping, FmuMapping) else \
+            FmuMapping.from_dict(mapping, f"FMU mapping for {Path(fmu_path).name}")
+        mapping.check_lengths()
+        n = mapping.n
+        self._tau = [_check_var(info, s, "torque input", ("input",), REAL_TYPES) for s in mapping.torque_inputs]
+        self._q = [_check_var(info, s, "position output", ("output", "local"), REAL_TYPES)
+                   for s in mapping.position_outputs]
+        self._qd = [_check_var(info, s, "velocity output", ("output", "local"), REAL_TYPES)
+                    for s in mapping.velocity_outputs]
+        self._tau_out = None if mapping.applied_torque_outputs is None else [
+            _check_var(info, s, "applied-torque output", ("output", "local"), REAL_TYPES)
+            for s in mapping.applied_torque_outputs]
+        settable = ("parameter", "input")
+        self._q0 = None if mapping.initial_position_parameters is None else [
+            _check_var(info, s, "initial-position parameter", settable, REAL_TYPES)
+            for s in mapping.initial_position_parameters]
+        self._qd0 = None if mapping.initial_velocity_parameters is None else [
+            _check_var(info, s, "initial-velocity parameter", settable, REAL_TYPES)
+            for s in mapping.initial_velocity_parameters]
+        self._params = []
+        for name, value in mapping.parameters.items():
+            var = _check_var(info, name, "parameter", settable, REAL_TYPES + INTEGER_TYPES + BOOLEAN_TYPES)
+            number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            if var.type in BOOLEAN_TYPES and not isinstance(value, bool):
+                raise FmuError(f"{info.label}: parameter {name!r} is Boolean, got {value!r}")
+            if var.type in INTEGER_TYPES and not (number and float(value).is_integer()):
+                raise FmuError(f"{info.label}: parameter {name!r} is {var.type}, got {value!r} (an integer is needed)")
+            if var.type in REAL_TYPES and not (number and np.isfinite(value)):
+                raise FmuError(f"{info.label}: parameter {name!r} is {var.type}, got {value!r} (a finite number is needed)")
+            self._params.append((var, value))
+
+        if dt is None:
+            dt = info.default_step if info.default_step else 0.002
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt > 0):
+            raise PlantError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.dt = dt
+        names = mapping.joint_names or mapping.torque_inputs
+        inf = float("inf")
+        lo = mapping.lower or (-inf,) * n
+        hi = mapping.upper or (inf,) * n
+        vl = mapping.velocity_limit or (inf,) * n
+        el = mapping.effort_limit or (inf,) * n
+        self.joints = tuple(JointSpec(name=str(a), lower=float(b), upper=float(c), velocity_limit=float(d),
+                                      effort_limit=float(e)) for a, b, c, d, e in zip(names, lo, hi, vl, el))
+        self._tau_max = self.effort_limits
+        self._neg_tau_max = -self._tau_max
+        self._vr_tau = [v.value_reference for v in self._tau]
+        out = self._q + self._qd + (self._tau_out or [])
+        self._vr_out = [v.value_reference for v in out]
+        self._reinstantiate = reinstantiate_on_reset
+        self._instance_name = instance_name
+        self._inst: FmuInstance | None = None
+        self._k: int | None = None
+        self._failed: str | None = None
+        self._fresh = False
+        # load the library now: a broken binary fails here, not at the first reset
+        self._inst = FmuInstance(info, instance_name=instance_name)
+        try:
+            self._inst.instantiate()
+        except BaseException:
+            self.close()
+            raise
+        self._fresh = True
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def for_robot(cls, robot: str = "kuka_iiwa", dt: float = 0.002, *,
+                  viscous=0.0, coulomb=0.0, coulomb_velocity_scale: float | None = None,
+                  armature=0.0, n_substeps: int | None = None, gravity: float | Sequence[float] = 9.81,
+                  effort_limit=None, build: bool = True, fmu_path: str | Path | None = None,
+                  fmi_version: str = "2.0") -> "FmuPlant":
+        """Our arm FMU for ``robot`` (``"kuka_iiwa"``, ``"indy7"``), built from source if missing.
+
+        Parameters
+        ----------
+        viscous : float or (n,)
+            Viscous joint friction, N m s/rad (default 0, like PyBullet with no joint damping).
+        coulomb : float or (n,)
+            Coulomb friction torque, N m, smoothed as ``coulomb * tanh(qd / coulomb_velocity_scale)``.
+        coulomb_velocity_scale : float, optional
+            rad/s (FMU default 0.05).
+        armature : float or (n,)
+            Rotor inertia added to the mass-matrix diagonal, kg m^2 (default 0).
+        n_substeps : int, optional
+            RK4 sub-steps per ``dt`` (FMU default 2).
+        gravity : float or 3-vector
+            Magnitude along ``-z`` (m/s^2) or a base-frame vector.
+        effort_limit : float or (n,), optional
+            Torque saturation, N m (default the URDF's effort limits).
+        build : bool
+            Build the FMU from source when it is missing or out of date (cached).
+        fmu_path : path, optional
+            Use this already built arm FMU instead.
+        fmi_version : "2.0" or "3.0"
+            Which interface of our arm FMU to run (same model and results).
+        """
+        from plant.fmu_build import arm_model_identifier, build_arm_fmu, DEFAULT_OUT_DIR
+        from plant.robots import get_robot
+
+        info = get_robot(robot)
+        n = info.n_joints
+        if fmu_path is None:
+            suffix = "" if fmi_version == "2.0" else "_fmi3"
+            fmu_path = (build_arm_fmu(robot, fmi_version=fmi_version).fmu if build
+                        else DEFAULT_OUT_DIR / f"{arm_model_identifier(robot)}{suffix}.fmu")
+            if not Path(fmu_path).is_file():
+                raise FmuError(f"arm FMU {fmu_path} is missing; build it with: smcspo fmu build --robot {robot}"
+                               + (" --fmi3" if fmi_version != "2.0" else ""))
+        def vec(x, name):
+            a = np.broadcast_to(np.asarray(x, dtype=float), (n,)) if np.ndim(x) == 0 else np.asarray(x, float)
+            if a.shape != (n,) or not np.all(np.isfinite(a)):
+                raise PlantError(f"{name} must be a number or {n} numbers for {robot}, got {x!r}")
+            return a
+
+        g = np.asarray(gravity, dtype=float)
+        g = np.array([0.0, 0.0, -float(g)]) if g.shape == () else g
+        if g.shape != (3,):
+            raise PlantError(f"gravity must be a magnitude (m/s^2) or a 3-vector, got {gravity!r}")
+        eff = vec(info.effort_limit if effort_limit is None else effort_limit, "effort_limit")
+        params: dict = {}
+        for block, val in (("viscous", vec(viscous, "viscous")), ("coulomb", vec(coulomb, "coulomb")),
+                           ("armature", vec(armature, "armature")), ("effort_limit", eff)):
+            for i in range(n):
+                params[f"{block}[{i+1}]"] = float(val[i])
+        for k in range(3):
+            params[f"gravity[{k+1}]"] = float(g[k])
+        if coulomb_velocity_scale is not None:
+            params["coulomb_velocity_scale"] = float(coulomb_velocity_scale)
+        if n_substeps is not None:
+            params["n_substeps"] = int(n_substeps)
+        idx = lambda b: tuple(f"{b}[{i+1}]" for i in range(n))  # noqa: E731
+        mapping = FmuMapping(
+            torque_inputs=idx("tau"), position_outputs=idx("q"), velocity_outputs=idx("qd"),
+            applied_torque_outputs=idx("tau_applied"), initial_position_parameters=idx("q0"),
+            initial_velocity_parameters=idx("qd0"), parameters=params, joint_names=info.joint_names,
+            lower=tuple(info.lower), upper=tuple(info.upper), velocity_limit=tuple(info.velocity_limit),
+            effort_limit=tuple(eff))
+        plant = cls(fmu_path, mapping, dt, strict=True)
+        plant.robot = info
+        return plant
+
+    #: Keys of a scenario's ``[plant.fmu]`` table for our arm FMU (see :meth:`from_config`).
+    ROBOT_KEYS = ("robot", "viscous", "coulomb", "coulomb_velocity_scale", "armature", "n_substeps",
+                  "gravity", "effort_limit", "fmi_version", "dt")
+
+    @classmethod
+    def from_config(cls, config: Mapping, base_dir: str | Path | None = None,
+                    dt: float | None = None, where: str = "[plant.fmu]") -> "FmuPlant":
+        """An FmuPlant from a scenario table.
+
+        Either our arm FMU, ``{robot = "indy7", viscous = 0.1, ...}`` (keys
+        :attr:`ROBOT_KEYS`, passed to :meth:`for_robot`), or a user FMU,
+        ``{path = "my_plant.fmu", torque_inputs = [...], ...}`` (the keys of
+        :class:`FmuMapping`; a relative ``path`` is resolved against ``base_dir``,
+        e.g. the scenario file's directory). ``dt`` overrides the table's ``dt``.
+        """
+        if not isinstance(config, Mapping):
+            raise FmuError(f"{where}: expected a table, got {config!r}")
+        dt = dt if dt is not None else config.get("dt")
+        if "robot" in config:
+            unknown = sorted(set(config) - set(cls.ROBOT_KEYS))
+            if unknown:
+                raise FmuError(f"{where}: unknown keys {unknown} for our arm FMU; known: {', '.join(cls.ROBOT_KEYS)}")
+            kw = {k: config[k] for k in cls.ROBOT_KEYS if k in config and k not in ("robot", "dt")}
+            return cls.for_robot(str(config["robot"]), dt=0.002 if dt is None else float(dt), **kw)
+        if "path" not in config:
+            raise FmuError(f"{where}: give either robot = \"kuka_iiwa\"|\"indy7\" (our arm FMU) or "
+                           f"path = \"file.fmu\" with the variable mapping")
+        path = Path(str(config["path"]))
+        if not path.is_absolute() and base_dir is not None:
+            path = Path(base_dir) / path
+        mapping = FmuMapping.from_dict({k: v for k, v in config.items() if k not in ("path", "dt")}, where)
+        return cls(path, mapping, dt)
+
+    # ------------------------------------------------------------------ Plant interface
+    def _vector(self, name, x, unit) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n_joints,):
+            raise PlantError(f"{name} has shape {x.shape}, expected ({self.n_joints},) "
+                             f"for joints {list(self.joint_names)} ({unit})")
+        if not np.all(np.isfinite(x)):
+            raise PlantError(f"{name} is not finite: {x.tolist()} ({unit})")
+        return x
+
+    def reset(self, q0, qd0=None) -> PlantSample:
+        """Start the FMU at ``q0`` (rad), ``qd0`` (rad/s, default 0), ``t = 0``; return that sample.
+
+        The FMU is reset (or re-instantiated), the mapped parameters and initial
+        values are set, the torque inputs are set to 0 and initialization is
+        completed; the same torque sequence then gives bit-identical samples.
+        """
+        q0 = self._vector("q0", q0, "rad")
+        qd0 = np.zeros(self.n_joints) if qd0 is None else self._vector("qd0", qd0, "rad/s")
+        lo = np.array([j.lower for j in self.joints])
+        hi = np.array([j.upper for j in self.joints])
+        out = (q0 < lo) | (q0 > hi)
+        if np.any(out):
+            raise PlantError(f"q0 is outside the position limits of joints "
+                             f"{[self.joint_names[i] for i in np.flatnonzero(out)]}: q0 = {q0.tolist()} rad")
+        if self._inst is None:
+            raise FmuError(f"{self.info.label}: the plant is closed; create a new FmuPlant")
+        self._k = None
+        self._failed = None
+        if not self._fresh:
+            if self._reinstantiate:
+                self._inst.free()
+                self._inst = FmuInstance(self.info, instance_name=self._instance_name)
+                self._inst.instantiate()
+            else:
+                self._inst.reset()
+        self._fresh = False
+        inst = self._inst
+        inst.enter_initialization(0.0)
+        if self._params:
+            inst.set_values([p[0] for p in self._params], [p[1] for p in self._params])
+        if self._q0 is not None:
+            inst.set_real([v.value_reference for v in self._q0], q0)
+        if self._qd0 is not None:
+            inst.set_real([v.value_reference for v in self._qd0], qd0)
+        inst.set_real(self._vr_tau, np.zeros(self.n_joints))
+        inst.exit_initialization()
+        q, qd, _ = self._read()
+        for name, want, got, mapped in (("q0", q0, q, self._q0), ("qd0", qd0, qd, self._qd0)):
+            if not np.allclose(got, want, rtol=0.0, atol=1e-9):
+                how = ("the mapped initial parameters did not take effect" if mapped is not None else
+                       f"map initial_{'position' if name == 'q0' else 'velocity'}_parameters to set it")
+                raise FmuError(f"{self.info.label}: after initialization the FMU is at {got.tolist()}, "
+                               f"not the requested {name} = {want.tolist()}; {how}")
+        self._k = 0
+        return PlantSample(t=0.0, q=q, qd=qd, tau_applied=np.zeros(self.n_joints))
+
+    def _read(self):
+        v = self._inst.get_real(self._vr_out)
+        n = self.n_joints
+        return v[:n], v[n:2 * n], (v[2 * n:3 * n] if self._tau_out is not None else None)
+
+    def step(self, tau) -> PlantSample:
+        """Hold ``tau`` (N m, clipped to the effort limits) over one ``dt``; return the next sample.
+
+        Raises :class:`FmuError` naming the step and time if ``doStep`` fails;
+        the plant then refuses further steps until :meth:`reset`.
+        """
+        if self._k is None:
+            raise PlantError(f"{self.info.label}: call reset(q0, qd0) before step()")
+        if self._failed:
+            raise FmuError(f"{self.info.label}: the FMU failed earlier ({self._failed}); call reset() to start over")
+        tau = np.asarray(tau, dtype=float)
+        # fast path of Plant.check_torque (same errors): a sum is finite iff all entries are,
+        # unless it overflowed, in which case check_torque decides
+        if tau.shape != self._tau_max.shape or not math.isfinite(np.add.reduce(tau)):
+            tau = self.check_torque(tau)
+        tau = tau.clip(self._neg_tau_max, self._tau_max)
+        k = self._k
+        t = k * self.dt
+        try:
+            self._inst.set_real(self._vr_tau, tau)
+            self._inst.do_step(t, self.dt)
+            q, qd, tau_applied = self._read()
+        except FmuError as exc:
+            self._failed = f"step {k} at t = {t:.6g} s"
+            detail = str(exc).removeprefix(f"{self.info.label}: ")
+            raise FmuError(f"{self.info.label}: step {k} from t = {t:.6g} s to {t + self.dt:.6g} s failed; "
+                           f"the run stops here: {detail}") from exc
+        self._k = k + 1
+        return PlantSample(t=self._k * self.dt, q=q, qd=qd, tau_applied=tau if tau_applied is None else tau_applied)
+
+    @property
+    def t(self) -> float:
+        """Time of the latest sample, s."""
+        return 0.0 if self._k is None else self._k * self.dt
+
+    def get_outputs(self, names: Sequence[str]) -> np.ndarray:
+        """Current values of further Real variables by name (e.g. ``"qdd[1]"``), for tests and logging."""
+        vrs = [_check_var(self.info, s, "variable", ("output", "local", "parameter", "input",
+                                                      "calculatedParameter"), REAL_TYPES).value_reference
+               for s in names]
+        return self._inst.get_real(vrs)
+
+    def close(self) -> None:
+        """Terminate and free the FMU (idempotent)."""
+        inst, self._inst = self._inst, None
+        if inst is not None:
+            try:
+                if self._k is not None and not self._failed:
+                    inst.terminate()
+            except FmuError:
+                pass
+            inst.free()
+        self._k = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass

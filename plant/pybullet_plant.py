@@ -1,0 +1,435 @@
+"""The PyBullet plant: a fixed-base arm from a URDF, torque-driven, DIRECT mode.
+
+This module is the project's one chokepoint for PyBullet: every ``pybullet``
+call goes through :meth:`PyBulletPlant._call`, which checks that the plant's
+own physics client is still connected and turns PyBullet's exceptions into
+:class:`controller.errors.PlantError`.
+
+What the plant does, and why (the "torque control done right" list):
+
+- **Own client.** Each instance connects its own DIRECT-mode physics server
+  and passes ``physicsClientId`` to every call, so several plants in one
+  process do not interfere.
+- **Inertias from the file.** The URDF is loaded with
+  ``URDF_USE_INERTIA_FROM_FILE``; without it PyBullet recomputes inertias
+  from the collision shapes. Fixed base (``useFixedBase=True``).
+- **Velocity motors off.** PyBullet creates a velocity motor on every joint
+  that holds it still; the plant disables them once after loading and again
+  at every reset with ``VELOCITY_CONTROL`` and force 0.
+- **Torque every step.** ``TORQUE_CONTROL`` forces act for one
+  ``stepSimulation`` only, so :meth:`step` sends the torque every step
+  (zero-order hold over ``dt``).
+- **Link damping set explicitly.** PyBullet damps every link by default with
+  ``linearDamping = angularDamping = 0.04`` (a velocity-proportional plus
+  velocity-squared force on each link, not part of any rigid-body model).
+  :attr:`PyBulletOptions.link_damping` defaults to **0**: the arm is then pure
+  rigid-body dynamics, which the FMU plant and an independent rigid-body
+  library can reproduce, and every damping the controller sees is one we
+  chose. ``link_damping=0.04`` restores PyBullet's default.
+- **Joint damping handled explicitly.** PyBullet reads ``<dynamics
+  damping>`` from the URDF and *does apply it*, as an explicit torque
+  ``-d * qd(t_k)`` added at the start of each step (checked: the first-step
+  acceleration equals ``-d M^-1 qd``). The KUKA URDF gives ``d = 0.5`` N m s/rad
+  on every joint; on its wrist joint 7 the free-joint inverse inertia
+  ``(M^-1)_77`` is about 1/(9.6e-4 kg m^2), so ``dt d (M^-1)_77`` is 1.05 at
+  ``q_initial``: the explicit update multiplies ``qd`` by about -0.05 per step
+  (a sign flip, not the decay ``exp(-1.05)`` of a continuous model), and the
+  identified ``J_7`` comes out near 0 (``J - d dt``). The plant refuses
+  damping with a factor above 2 (unstable) and reports the factors in
+  :attr:`PyBulletPlant.damping_step_factor`. :attr:`PyBulletOptions.joint_damping`
+  therefore defaults to ``"none"`` (0 on every joint, set with
+  ``changeDynamics(jointDamping=0)``); ``"urdf"`` applies the URDF's values,
+  a number or an array applies those (N m s/rad, a stated assumption). The
+  Indy-7 URDF has no damping, so both settings agree there.
+- **Solver.** Joints move freely except at their URDF position limits, which
+  PyBullet enforces as unilateral constraints solved with
+  ``numSolverIterations`` (50, PyBullet's default, set explicitly);
+  ``numSubSteps = 0`` (one integration step per ``dt``). The integrator is
+  PyBullet's semi-implicit Euler on the Featherstone forward dynamics:
+  ``qd(t+dt) = qd + dt qdd(q, qd, tau)``, then ``q(t+dt) = q + dt qd(t+dt)``.
+  Velocity limits are declared in :attr:`joints`, not enforced.
+- **Determinism.** No randomness, no contacts, no wall clock: the same torque
+  sequence from the same reset gives bit-identical samples, run after run,
+  on the same instance and across instances (tested).
+
+Model access (:meth:`mass_matrix`, :meth:`gravity_torque`,
+:meth:`inverse_dynamics`) reads the plant's internals for tests and
+identification checks. **The controller must never use it**: the controller
+knows only ``J``, ``B`` and the measured samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence, Union
+
+import numpy as np
+
+from controller.errors import PlantError
+from plant.base import Plant, PlantSample
+from plant.robots import RobotInfo, get_robot
+
+#: PyBullet's default link damping (btMultiBody), for reference.
+PYBULLET_DEFAULT_LINK_DAMPING = 0.04
+
+JointDamping = Union[str, float, Sequence[float], np.ndarray]
+
+
+@dataclass(frozen=True)
+class PyBulletOptions:
+    """Physics options of a :class:`PyBulletPlant` (all stated, none hidden).
+
+    Attributes
+    ----------
+    link_damping : float
+        PyBullet's per-link linear and angular damping (dimensionless
+        coefficients); 0 by default, PyBullet's own default is 0.04.
+    joint_damping : "none" | "urdf" | float | array (n,)
+        Viscous joint damping applied by PyBullet, N m s/rad: ``"none"``
+        (default, 0), ``"urdf"`` (the URDF's ``<dynamics damping>``), or
+        explicit values (an assumption the scenario must state).
+    num_solver_iterations : int
+        Constraint-solver iterations (only the joint-limit constraints use it).
+    num_substeps : int
+        PyBullet sub-steps per ``dt`` (0 = none).
+    armature : float or sequence of n floats
+        Rotor inertia reflected through the gear, kg m^2 per joint, added to
+        the mass-matrix diagonal (0 by default: the bare URDF). PyBullet has
+        no joint armature, so the plant adds it exactly for PyBullet's
+        semi-implicit Euler step: with ``qdd = (M + A)^-1 (tau - h - d qd)`` at
+        the step's start state it sends ``tau - A qdd``, which PyBullet
+        integrates as ``M^-1 (tau - A qdd - h - d qd) = qdd``. Needs
+        ``link_damping = 0`` (PyBullet's link damping is not a joint torque).
+        Costs one mass-matrix and one inverse-dynamics call per step.
+    """
+
+    link_damping: float = 0.0
+    joint_damping: JointDamping = "none"
+    num_solver_iterations: int = 50
+    num_substeps: int = 0
+    armature: float | Sequence[float] = 0.0
+
+
+def _import_pybullet():
+    try:
+        import pybullet
+    except ImportError as exc:  # pragma: no cover - pybullet is a dependency
+        raise PlantError("pybullet is not importable; install it with `pip install pybullet`") from exc
+    return pybullet
+
+
+class PyBulletPlant(Plant):
+    """A fixed-base arm simulated by PyBullet, driven by joint torques.
+
+    Parameters
+    ----------
+    robot : str or RobotInfo
+        Registry name (``"kuka_iiwa"``, ``"indy7"``; see :mod:`plant.robots`)
+        or a :class:`plant.robots.RobotInfo`.
+    dt : float
+        Step, s (default 0.002).
+    gravity : float or sequence of 3 floats
+        Gravity, m/s^2: a magnitude along ``-z`` of the world (default 9.81)
+        or a world vector.
+    options : PyBulletOptions, optional
+        Damping and solver settings (defaults documented there).
+
+    Notes
+    -----
+    After construction the arm is at ``q_home`` at rest; call :meth:`reset`
+    before the first :meth:`step`.
+    """
+
+    def __init__(self, robot: str | RobotInfo = "kuka_iiwa", dt: float = 0.002,
+                 gravity: float | Sequence[float] = 9.81,
+                 options: PyBulletOptions | None = None):
+        self._pb = _import_pybullet()
+        self._client: int | None = None
+        self.robot = robot if isinstance(robot, RobotInfo) else get_robot(robot)
+        self.options = options if options is not None else PyBulletOptions()
+        try:
+            dt = float(dt)
+        except (TypeError, ValueError):
+            raise PlantError(f"dt must be a number of seconds, got {dt!r}") from None
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise PlantError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.dt = dt
+        g = np.asarray(gravity, dtype=float)
+        if g.shape == ():
+            g = np.array([0.0, 0.0, -float(g)])
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise PlantError(f"gravity must be a magnitude (m/s^2) or a 3-vector, got {gravity!r}")
+        self.gravity = g
+        self.joints = self.robot.joint_specs()
+        self._tau_max = self.effort_limits
+        self._tau_max_list = self._tau_max.tolist()
+        self._lower = np.array([j.lower for j in self.joints])
+        self._upper = np.array([j.upper for j in self.joints])
+        self.joint_damping = self._resolve_joint_damping(self.options.joint_damping)
+        self.armature = self._resolve_armature(self.options.armature)
+        #: ``dt * d_j * (M^-1)_jj`` at ``q_initial`` (0 without damping); above 1
+        #: PyBullet's explicit damping flips the joint's velocity sign each step.
+        self.damping_step_factor = np.zeros(self.n_joints)
+        opts = self.options
+        if not (np.isfinite(opts.link_damping) and opts.link_damping >= 0.0):
+            raise PlantError(f"options.link_damping must be >= 0, got {opts.link_damping!r}")
+        if int(opts.num_solver_iterations) < 1 or int(opts.num_substeps) < 0:
+            raise PlantError("options.num_solver_iterations must be >= 1 and num_substeps >= 0, "
+                             f"got {opts.num_solver_iterations!r}, {opts.num_substeps!r}")
+
+        pb = self._pb
+        try:
+            self._client = pb.connect(pb.DIRECT)
+        except pb.error as exc:
+            raise PlantError(f"could not start a PyBullet DIRECT physics client: {exc}") from None
+        if self._client < 0:
+            self._client = None
+            raise PlantError("could not start a PyBullet DIRECT physics client")
+        try:
+            self._setup()
+        except BaseException:
+            self.close()
+            raise
+        self._k: int | None = None  # step count since reset; None before the first reset
+
+    # ------------------------------------------------------------------ #
+    # chokepoint
+    # ------------------------------------------------------------------ #
+    def _call(self, fn, *args, **kwargs):
+        """Call ``pybullet.<fn>`` on this plant's client; errors become PlantError."""
+        if self._client is None:
+            raise PlantError(f"PyBullet plant ({self.robot.name}) is closed; create a new one")
+        try:
+            return getattr(self._pb, fn)(*args, physicsClientId=self._client, **kwargs)
+        except self._pb.error as exc:
+            connected = False
+            try:
+                connected = bool(self._pb.isConnected(physicsClientId=self._client))
+            except self._pb.error:
+                pass
+            if not connected:
+                raise PlantError(f"PyBullet client of the {self.robot.name} plant is disconnected "
+                                 f"(in {fn}): {exc}") from None
+            raise PlantError(f"pybullet.{fn} failed for the {self.robot.name} plant: {exc}") from None
+
+    def _setup(self) -> None:
+        pb, opts = self._pb, self.options
+        self._call("resetSimulation")
+        self._call("setGravity", *self.gravity.tolist())
+        self._call("setPhysicsEngineParameter", fixedTimeStep=self.dt,
+                   numSolverIterations=int(opts.num_solver_iterations),
+                   numSubSteps=int(opts.num_substeps),
+                   deterministicOverlappingPairs=1)
+        self._body = self._call("loadURDF", str(self.robot.urdf_path), useFixedBase=True,
+                                flags=pb.URDF_USE_INERTIA_FROM_FILE)
+        # map the registry's joint names to PyBullet joint indices
+        index = {}
+        for i in range(self._call("getNumJoints", self._body)):
+            info = self._call("getJointInfo", self._body, i)
+            index[info[1].decode()] = (i, info[2])
+        missing = [n for n in self.robot.joint_names if n not in index]
+        if missing:
+            raise PlantError(f"{self.robot.urdf_path}: PyBullet found no joints {missing}")
+        self._idx = [index[n][0] for n in self.robot.joint_names]
+        bad = [n for n in self.robot.joint_names if index[n][1] != pb.JOINT_REVOLUTE]
+        if bad:
+            raise PlantError(f"{self.robot.urdf_path}: joints {bad} are not revolute")
+        for link in [-1] + list(range(self._call("getNumJoints", self._body))):
+            self._call("changeDynamics", self._body, link,
+                       linearDamping=float(opts.link_damping),
+                       angularDamping=float(opts.link_damping))
+        for i, d in zip(self._idx, self.joint_damping):
+            self._call("changeDynamics", self._body, i, jointDamping=float(d))
+        self._disable_velocity_motors()
+        self._check_damping_step()
+
+    def _check_damping_step(self) -> None:
+        """Refuse joint damping that PyBullet's explicit update makes unstable.
+
+        PyBullet applies ``-d qd(t_k)`` over the whole step, so a joint alone
+        evolves as ``qd <- (1 - dt d (M^-1)_jj) qd``: for ``dt d (M^-1)_jj > 1``
+        the velocity flips sign every step, for ``> 2`` it grows. Checked at
+        ``q_initial`` (the free-joint inverse inertia ``(M^-1)_jj``).
+        """
+        if not np.any(self.joint_damping > 0):
+            return
+        q = np.asarray(self.robot.q_initial, dtype=float)
+        inv_m = np.diag(np.linalg.inv(self.mass_matrix(q)))
+        factor = self.dt * self.joint_damping * inv_m
+        if np.any(factor > 2.0):
+            bad = {self.joint_names[i]: round(float(factor[i]), 3) for i in np.flatnonzero(factor > 2.0)}
+            raise PlantError(
+                f"options.joint_damping is unstable under PyBullet's explicit damping at dt = {self.dt} s: "
+                f"dt * d * (M^-1)_jj = {bad} (> 2); lower the damping or dt")
+        self.damping_step_factor = factor
+
+    def _disable_velocity_motors(self) -> None:
+        self._call("setJointMotorControlArray", self._body, self._idx,
+                   self._pb.VELOCITY_CONTROL, forces=[0.0] * len(self._idx))
+
+    def _resolve_armature(self, spec) -> np.ndarray:
+        n = self.n_joints
+        a = np.asarray(spec, dtype=float)
+        if a.ndim == 0:
+            a = np.full(n, float(a))
+        if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+            raise PlantError(f"options.armature must be >= 0 kg m^2, a number or {n} numbers "
+                             f"(joints {list(self.joint_names)}), got {spec!r}")
+        if np.any(a > 0) and self.options.link_damping != 0.0:
+            raise PlantError("options.armature needs options.link_damping = 0: PyBullet's link damping "
+                             "is not a joint torque, so the armature cannot be added exactly with it")
+        return a
+
+    def _resolve_joint_damping(self, spec: JointDamping) -> np.ndarray:
+        n = self.n_joints
+        if isinstance(spec, str):
+            if spec == "none":
+                return np.zeros(n)
+            if spec == "urdf":
+                return np.array(self.robot.joint_damping, dtype=float)
+            raise PlantError(f"options.joint_damping must be 'none', 'urdf', a number or "
+                             f"{n} numbers (N m s/rad), got {spec!r}")
+        d = np.broadcast_to(np.asarray(spec, dtype=float), (n,)).copy() \
+            if np.ndim(spec) == 0 else np.asarray(spec, dtype=float)
+        if d.shape != (n,) or not np.all(np.isfinite(d)) or np.any(d < 0):
+            raise PlantError(f"options.joint_damping must be >= 0 with shape ({n},), got {spec!r}")
+        return d
+
+    # ------------------------------------------------------------------ #
+    # the Plant interface
+    # ------------------------------------------------------------------ #
+    def _check_vector(self, name: str, x, unit: str) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n_joints,):
+            raise PlantError(f"{name} has shape {x.shape}, expected ({self.n_joints},) "
+                             f"for joints {list(self.joint_names)} ({unit})")
+        if not np.all(np.isfinite(x)):
+            raise PlantError(f"{name} is not finite: {x.tolist()} ({unit})")
+        return x
+
+    def reset(self, q0, qd0=None) -> PlantSample:
+        """Put the arm at ``q0`` (rad) with ``qd0`` (rad/s, default 0), ``t = 0``.
+
+        Raises :class:`PlantError` for a wrong shape, a non-finite value or a
+        position outside the joint limits.
+        """
+        q0 = self._check_vector("q0", q0, "rad")
+        qd0 = np.zeros(self.n_joints) if qd0 is None else self._check_vector("qd0", qd0, "rad/s")
+        out = (q0 < self._lower) | (q0 > self._upper)
+        if np.any(out):
+            names = [self.joint_names[i] for i in np.flatnonzero(out)]
+            raise PlantError(f"q0 is outside the position limits of joints {names}: "
+                             f"q0 = {q0.tolist()} rad, limits {self._lower.tolist()} .. {self._upper.tolist()}")
+        for i, q, qd in zip(self._idx, q0.tolist(), qd0.tolist()):
+            self._call("resetJointState", self._body, i, targetValue=q, targetVelocity=qd)
+        self._disable_velocity_motors()
+        self._k = 0
+        q, qd = self._read_state()
+        self._q, self._qd = q, qd
+        return PlantSample(t=0.0, q=q, qd=qd, tau_applied=np.zeros(self.n_joints))
+
+    def step(self, tau) -> PlantSample:
+        """Apply ``tau`` (N m, clipped to the effort limits) over one ``dt``; return the sample at ``t + dt``.
+
+        ``tau_applied`` in the returned sample is the clipped torque.
+        """
+        if self._k is None:
+            raise PlantError(f"{self.robot.name} plant: call reset(q0, qd0) before step()")
+        # the checks of Plant.check_torque, on Python floats (numpy ufuncs on
+        # 7-element arrays cost more than the physics step itself)
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.n_joints,):
+            self.check_torque(tau)  # raises the standard message
+        values = tau.tolist()
+        if not all(map(math.isfinite, values)):
+            self.check_torque(tau)
+        applied = [hi if x > hi else (-hi if x < -hi else x) for x, hi in zip(values, self._tau_max_list)]
+        sent = self._with_armature(applied) if self._has_armature else applied
+        self._call("setJointMotorControlArray", self._body, self._idx,
+                   self._pb.TORQUE_CONTROL, forces=sent)
+        self._call("stepSimulation")
+        self._k += 1
+        q, qd = self._read_state()
+        self._q, self._qd = q, qd
+        return PlantSample(t=self._k * self.dt, q=q, qd=qd, tau_applied=np.array(applied))
+
+    @property
+    def _has_armature(self) -> bool:
+        return bool(np.any(self.armature > 0))
+
+    def _with_armature(self, applied: list[float]) -> list[float]:
+        """The torque to send so PyBullet's step integrates the arm with its armature.
+
+        ``qdd = (M(q) + A)^-1 (tau - h(q, qd) - d qd)`` at the step's start
+        state; PyBullet then integrates ``M^-1 (sent - h - d qd) = qdd``.
+        """
+        q, qd = self._q, self._qd
+        M = self.mass_matrix(q)
+        M[np.diag_indices_from(M)] += self.armature
+        h = np.array(self._call("calculateInverseDynamics", self._body, q.tolist(), qd.tolist(),
+                                [0.0] * self.n_joints), dtype=float)
+        tau = np.array(applied)
+        qdd = np.linalg.solve(M, tau - h - self.joint_damping * qd)
+        return (tau - self.armature * qdd).tolist()
+
+    def _read_state(self) -> tuple[np.ndarray, np.ndarray]:
+        states = self._call("getJointStates", self._body, self._idx)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    @property
+    def t(self) -> float:
+        """Time of the latest sample, s (0 right after reset)."""
+        return 0.0 if self._k is None else self._k * self.dt
+
+    def close(self) -> None:
+        """Disconnect this plant's physics client (idempotent)."""
+        if self._client is not None:
+            try:
+                self._pb.disconnect(physicsClientId=self._client)
+            except self._pb.error:
+                pass
+            self._client = None
+
+    def __del__(self):  # best effort; close() is the contract
+        try:
+            self.close()
+        except Exception:
+            pass
+
+    # ------------------------------------------------------------------ #
+    # model access: tests and identification checks only, never the controller
+    # ------------------------------------------------------------------ #
+    def mass_matrix(self, q) -> np.ndarray:
+        """MODEL ACCESS (not for the controller): joint-space mass matrix ``M(q)``, kg m^2, (n, n).
+
+        From ``pybullet.calculateMassMatrix``; does not change the simulated state.
+        """
+        q = self._check_vector("q", q, "rad")
+        return np.array(self._call("calculateMassMatrix", self._body, q.tolist()), dtype=float)
+
+    def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
+        """MODEL ACCESS (not for the controller): ``tau = M(q) qdd + C(q, qd) qd + g(q)``, N m, (n,).
+
+        From ``pybullet.calculateInverseDynamics`` with this plant's gravity;
+        rigid body only: it excludes the joint and link damping PyBullet applies.
+        """
+        q = self._check_vector("q", q, "rad")
+        qd = self._check_vector("qd", qd, "rad/s")
+        qdd = self._check_vector("qdd", qdd, "rad/s^2")
+        return np.array(self._call("calculateInverseDynamics", self._body, q.tolist(),
+                                   qd.tolist(), qdd.tolist()), dtype=float)
+
+    def gravity_torque(self, q) -> np.ndarray:
+        """MODEL ACCESS (not for the controller): gravity torque ``g(q)``, N m, (n,) (what holds the arm still)."""
+        z = np.zeros(self.n_joints)
+        return self.inverse_dynamics(q, z, z)
+
+    def forward_dynamics(self, q, qd, tau) -> np.ndarray:
+        """MODEL ACCESS (not for the controller): rigid-body ``qdd = M^-1 (tau - C qd - g)``, rad/s^2, (n,).
+
+        Excludes PyBullet's joint and link damping (see :meth:`inverse_dynamics`).
+        """
+        tau = self._check_vector("tau", tau, "N m")
+        bias = self.inverse_dynamics(q, qd, np.zeros(self.n_joints))
+        return np.linalg.solve(self.mass_matrix(q), tau - bias)

@@ -1,0 +1,471 @@
+"""Pure URDF parsing: the kinematic chain and link inertials of a serial arm.
+
+No PyBullet here: this module reads a URDF with :mod:`xml.etree` and returns
+plain dataclasses of numpy arrays, so the PyBullet plant, the plant FMU's
+parameter generator and the tests all read the *same* numbers from the same
+file.
+
+Frames and conventions (those of the URDF spec):
+
+- A joint's ``origin`` (xyz, rpy) is the pose of the joint frame in the
+  parent link's frame; the child link's frame *is* the joint frame (rotated
+  by ``q`` about ``axis``, which is expressed in that joint frame).
+- ``rpy`` is fixed-axis roll-pitch-yaw: ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
+- A link's ``<inertial>`` gives the centre of mass (``origin xyz``) and the
+  inertia tensor about the centre of mass, in a frame rotated by
+  ``origin rpy`` from the link frame. :func:`serial_chain` rotates it into the
+  link frame: ``I_link = R @ I @ R.T``.
+
+Units: m, rad, kg, kg m^2, N m, rad/s, N m s/rad.
+
+The two entry points:
+
+- :func:`parse_urdf` returns every link and joint as written
+  (:class:`UrdfModel`).
+- :func:`serial_chain` reduces it to the movable joints from base to tip
+  (:class:`SerialChain`): fixed joints are folded in (a fixed joint's
+  transform is composed into the next movable joint's origin, and the
+  inertials of fixed-attached links are merged into the moving body they
+  ride on), which is what a recursive rigid-body algorithm needs.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controller.errors import PlantError
+
+#: Joint types that move (one degree of freedom each). ``continuous`` is a
+#: revolute joint without position limits.
+MOVABLE_TYPES = ("revolute", "continuous", "prismatic")
+
+
+# --------------------------------------------------------------------------- #
+# Rotation helpers (pure)
+# --------------------------------------------------------------------------- #
+def rpy_to_matrix(rpy) -> np.ndarray:
+    """Rotation matrix of URDF roll-pitch-yaw (rad): ``Rz(y) @ Ry(p) @ Rx(r)``, shape (3, 3)."""
+    r, p, y = (float(v) for v in rpy)
+    cr, sr = math.cos(r), math.sin(r)
+    cp, sp = math.cos(p), math.sin(p)
+    cy, sy = math.cos(y), math.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`rpy_to_matrix` (rad, shape (3,)); pitch in ``[-pi/2, pi/2]``."""
+    R = np.asarray(R, dtype=float)
+    sp = -R[2, 0]
+    if abs(sp) < 1.0 - 1e-12:
+        p = math.asin(sp)
+        r = math.atan2(R[2, 1], R[2, 2])
+        y = math.atan2(R[1, 0], R[0, 0])
+    else:  # gimbal lock: put everything in yaw
+        p = math.copysign(math.pi / 2, sp)
+        r = 0.0
+        y = math.atan2(-R[0, 1], R[1, 1])
+    return np.array([r, p, y])
+
+
+# --------------------------------------------------------------------------- #
+# Inertia checks (pure)
+# --------------------------------------------------------------------------- #
+def inertia_matrix(ixx, iyy, izz, ixy=0.0, iyz=0.0, ixz=0.0) -> np.ndarray:
+    """Symmetric 3x3 inertia tensor (kg m^2) from the six URDF entries."""
+    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]], dtype=float)
+
+
+@dataclass(frozen=True)
+class InertiaCheck:
+    """Physical-consistency check of one inertia tensor about its centre of mass.
+
+    Attributes
+    ----------
+    eigenvalues : ndarray, shape (3,)
+        Principal moments, kg m^2, ascending.
+    positive_definite : bool
+        All principal moments > 0.
+    triangle : bool
+        Each principal moment <= the sum of the other two (a real mass
+        distribution satisfies this; equality for a flat body).
+    triangle_margin : float
+        ``min_i (sum of the other two - I_i)``, kg m^2 (>= 0 when ``triangle``).
+    """
+
+    eigenvalues: np.ndarray
+    positive_definite: bool
+    triangle: bool
+    triangle_margin: float
+
+    @property
+    def ok(self) -> bool:
+        return self.positive_definite and self.triangle
+
+
+def check_inertia(inertia: np.ndarray, rtol: float = 1e-9) -> InertiaCheck:
+    """Check an inertia tensor (kg m^2, about the COM) for physical consistency.
+
+    The triangle inequality is checked on the principal moments with a
+    relative slack ``rtol * trace`` so that flat bodies (equality) pass.
+    """
+    inertia = np.asarray(inertia, dtype=float)
+    if inertia.shape != (3, 3) or not np.allclose(inertia, inertia.T, rtol=0, atol=1e-15):
+        raise PlantError(f"inertia must be a symmetric 3x3 matrix, got {inertia.tolist()}")
+    ev = np.linalg.eigvalsh(inertia)
+    total = float(ev.sum())
+    margin = float(min(total - 2.0 * e for e in ev))
+    return InertiaCheck(
+        eigenvalues=ev,
+        positive_definite=bool(ev[0] > 0.0),
+        triangle=bool(margin >= -rtol * abs(total)),
+        triangle_margin=margin,
+    )
+
+
+# --------------------------------------------------------------------------- #
+# The URDF as written
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class UrdfInertial:
+    """A link's ``<inertial>``: mass, kg; ``com_xyz``, m, and ``com_rpy``, rad, in
+    the link frame; ``inertia`` (3, 3), kg m^2, about the COM in the frame
+    rotated by ``com_rpy``."""
+
+    mass: float
+    com_xyz: np.ndarray
+    com_rpy: np.ndarray
+    inertia: np.ndarray
+
+    def inertia_in_link_frame(self) -> np.ndarray:
+        """The COM inertia rotated into the link frame, kg m^2, (3, 3)."""
+        R = rpy_to_matrix(self.com_rpy)
+        return R @ self.inertia @ R.T
+
+
+@dataclass(frozen=True)
+class UrdfLink:
+    name: str
+    inertial: UrdfInertial  # zero mass / zero inertia when the URDF has none
+
+
+@dataclass(frozen=True)
+class UrdfJoint:
+    """One ``<joint>`` as written. Limits are ``inf``/``nan`` where absent
+    (position limits ``-inf``/``inf`` for ``continuous``); ``damping``
+    (N m s/rad) and ``friction`` (N m) are 0 where no ``<dynamics>``."""
+
+    name: str
+    type: str
+    parent: str
+    child: str
+    origin_xyz: np.ndarray
+    origin_rpy: np.ndarray
+    axis: np.ndarray
+    lower: float
+    upper: float
+    velocity_limit: float
+    effort_limit: float
+    damping: float
+    friction: float
+
+    @property
+    def movable(self) -> bool:
+        return self.type in MOVABLE_TYPES
+
+
+@dataclass(frozen=True)
+class UrdfModel:
+    """Every link and joint of a URDF, in file order."""
+
+    name: str
+    path: Path
+    links: tuple[UrdfLink, ...]
+    joints: tuple[UrdfJoint, ...]
+
+    def link(self, name: str) -> UrdfLink:
+        for link in self.links:
+            if link.name == name:
+                return link
+        raise PlantError(f"{self.path}: no link named {name!r}")
+
+    @property
+    def root_link(self) -> str:
+        children = {j.child for j in self.joints}
+        roots = [l.name for l in self.links if l.name not in children]
+        if len(roots) != 1:
+            raise PlantError(f"{self.path}: expected exactly one root link, found {roots}")
+        return roots[0]
+
+
+def _floats(text: str | None, n: int, default: float, where: str) -> np.ndarray:
+    if text is None:
+        return np.full(n, default, dtype=float)
+    parts = text.split()
+    if len(parts) != n:
+        raise PlantError(f"{where}: expected {n} numbers, got {text!r}")
+    try:
+        return np.array([float(p) for p in parts])
+    except ValueError:
+        raise PlantError(f"{where}: not numbers: {text!r}") from None
+
+
+def _attr_float(elem, key: str, default: float, where: str) -> float:
+    text = elem.get(key) if elem is not None else None
+    if text is None:
+        return default
+    try:
+        return float(text)
+    except ValueError:
+        raise PlantError(f"{where}: attribute {key}={text!r} is not a number") from None
+
+
+def parse_urdf(path: str | Path) -> UrdfModel:
+    """Read a URDF file into a :class:`UrdfModel` (pure; raises :class:`PlantError`)."""
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except FileNotFoundError:
+        raise PlantError(f"URDF file not found: {path}") from None
+    except ET.ParseError as exc:
+        raise PlantError(f"{path}: not valid XML: {exc}") from None
+    if root.tag != "robot":
+        raise PlantError(f"{path}: root element is <{root.tag}>, expected <robot>")
+
+    links = []
+    for le in root.findall("link"):
+        name = le.get("name")
+        where = f"{path}: link {name!r}"
+        ie = le.find("inertial")
+        if ie is None:
+            inertial = UrdfInertial(0.0, np.zeros(3), np.zeros(3), np.zeros((3, 3)))
+        else:
+            oe = ie.find("origin")
+            xyz = _floats(oe.get("xyz") if oe is not None else None, 3, 0.0, where + " inertial origin xyz")
+            rpy = _floats(oe.get("rpy") if oe is not None else None, 3, 0.0, where + " inertial origin rpy")
+            mass = _attr_float(ie.find("mass"), "value", 0.0, where + " mass")
+            te = ie.find("inertia")
+            vals = {k: _attr_float(te, k, 0.0, where + " inertia")
+                    for k in ("ixx", "iyy", "izz", "ixy", "iyz", "ixz")}
+            inertial = UrdfInertial(mass, xyz, rpy, inertia_matrix(**vals))
+        links.append(UrdfLink(name, inertial))
+
+    joints = []
+    for je in root.findall("joint"):
+        name = je.get("name")
+        jtype = je.get("type")
+        where = f"{path}: joint {name!r}"
+        pe, ce = je.find("parent"), je.find("child")
+        if pe is None or ce is None:
+            raise PlantError(f"{where}: needs <parent> and <child>")
+        oe = je.find("origin")
+        xyz = _floats(oe.get("xyz") if oe is not None else None, 3, 0.0, where + " origin xyz")
+        rpy = _floats(oe.get("rpy") if oe is not None else None, 3, 0.0, where + " origin rpy")
+        ae = je.find("axis")
+        axis = _floats(ae.get("xyz") if ae is not None else None, 3, 0.0, where + " axis")
+        if ae is None:
+            axis = np.array([1.0, 0.0, 0.0])  # URDF default
+        if jtype in MOVABLE_TYPES:
+            norm = float(np.linalg.norm(axis))
+            if norm == 0.0:
+                raise PlantError(f"{where}: axis is zero")
+            axis = axis / norm
+        lim = je.find("limit")
+        if jtype == "continuous":
+            lower, upper = -math.inf, math.inf
+        else:
+            lower = _attr_float(lim, "lower", 0.0, where + " limit")
+            upper = _attr_float(lim, "upper", 0.0, where + " limit")
+        dyn = je.find("dynamics")
+        joints.append(UrdfJoint(
+            name=name, type=jtype, parent=pe.get("link"), child=ce.get("link"),
+            origin_xyz=xyz, origin_rpy=rpy, axis=axis,
+            lower=lower, upper=upper,
+            velocity_limit=_attr_float(lim, "velocity", math.inf, where + " limit"),
+            effort_limit=_attr_float(lim, "effort", math.inf, where + " limit"),
+            damping=_attr_float(dyn, "damping", 0.0, where + " dynamics"),
+            friction=_attr_float(dyn, "friction", 0.0, where + " dynamics"),
+        ))
+    return UrdfModel(name=root.get("name", path.stem), path=path,
+                     links=tuple(links), joints=tuple(joints))
+
+
+# --------------------------------------------------------------------------- #
+# The serial chain of movable joints
+# --------------------------------------------------------------------------- #
+@dataclass(frozen=True)
+class SerialChain:
+    """Movable joints of a serial arm from base to tip, with the bodies they move.
+
+    Body ``i`` is the child link of movable joint ``i`` plus every link
+    attached to it by fixed joints (merged); its frame is the child link's
+    frame. Arrays are indexed by joint, ``n`` = number of movable joints.
+
+    Attributes
+    ----------
+    name : str
+        Robot name from the URDF.
+    base_link : str
+        The fixed base (root) link.
+    joint_names, joint_types, link_names : tuple of str, length n
+    origin_xyz : ndarray (n, 3)
+        Position of joint frame ``i`` in body ``i-1``'s frame (body ``-1`` is
+        the base link), m. Fixed joints in between are composed in.
+    origin_rpy : ndarray (n, 3)
+        Its orientation as URDF rpy, rad.
+    origin_R : ndarray (n, 3, 3)
+        The same orientation as a rotation matrix.
+    axis : ndarray (n, 3)
+        Unit joint axis in joint frame ``i``.
+    mass : ndarray (n,)
+        Body mass, kg.
+    com : ndarray (n, 3)
+        Body centre of mass in its frame, m.
+    inertia : ndarray (n, 3, 3)
+        Body inertia about its COM, in its frame, kg m^2.
+    lower, upper, velocity_limit, effort_limit : ndarray (n,)
+        Limits, rad, rad/s, N m.
+    damping, friction : ndarray (n,)
+        URDF ``<dynamics>``: viscous damping, N m s/rad; friction, N m.
+    tip_xyz, tip_R : ndarray (3,), (3, 3)
+        Pose of the last fixed-attached frame (e.g. a TCP) in the last body's
+        frame; identity when there is none.
+    """
+
+    name: str
+    base_link: str
+    joint_names: tuple[str, ...]
+    joint_types: tuple[str, ...]
+    link_names: tuple[str, ...]
+    origin_xyz: np.ndarray
+    origin_rpy: np.ndarray
+    origin_R: np.ndarray
+    axis: np.ndarray
+    mass: np.ndarray
+    com: np.ndarray
+    inertia: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity_limit: np.ndarray
+    effort_limit: np.ndarray
+    damping: np.ndarray
+    friction: np.ndarray
+    tip_xyz: np.ndarray
+    tip_R: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+
+def _merge_inertial(acc: tuple[float, np.ndarray, np.ndarray],
+                    mass: float, com: np.ndarray, inertia: np.ndarray):
+    """Combine (mass, com, inertia about com) pairs expressed in one frame."""
+    m0, c0, I0 = acc
+    m = m0 + mass
+    if m <= 0.0:
+        return (0.0, np.zeros(3), np.zeros((3, 3)))
+    c = (m0 * c0 + mass * com) / m
+
+    def shift(mi, ci, Ii):
+        d = ci - c
+        return Ii + mi * (float(d @ d) * np.eye(3) - np.outer(d, d))
+
+    return (m, c, shift(m0, c0, I0) + shift(mass, com, inertia))
+
+
+def serial_chain(model: UrdfModel | str | Path) -> SerialChain:
+    """Reduce a URDF to its serial chain of movable joints (pure).
+
+    Raises :class:`PlantError` if the tree branches into more than one
+    movable sub-chain (a gripper with two fingers would), since the decoupled
+    joint model and the FMU assume a serial arm.
+    """
+    if not isinstance(model, UrdfModel):
+        model = parse_urdf(model)
+    by_parent: dict[str, list[UrdfJoint]] = {}
+    for j in model.joints:
+        by_parent.setdefault(j.parent, []).append(j)
+    base = model.root_link
+
+    names, types, links = [], [], []
+    o_xyz, o_R, o_rpy, axes = [], [], [], []
+    bodies = []  # (mass, com, inertia) per movable joint
+    lims = []
+    # Walk the tree; each frontier entry is (link, body it rides on (-1 = base),
+    # pose of the link's frame in that body's frame).
+    frontier = [(base, -1, np.zeros(3), np.eye(3))]
+    while frontier:
+        movable_below = [f for f in frontier if _has_movable_below(f[0], by_parent)]
+        if len(movable_below) > 1:
+            raise PlantError(f"{model.path}: the tree branches into several movable "
+                             f"chains at {[f[0] for f in movable_below]}; only serial arms are supported")
+        link_name, body, p, R = frontier.pop(0)
+        # merge this link's inertial into the body it rides on (the base's is dropped)
+        if body >= 0:
+            ine = model.link(link_name).inertial
+            com_b = p + R @ ine.com_xyz
+            I_b = R @ ine.inertia_in_link_frame() @ R.T
+            bodies[body] = _merge_inertial(bodies[body], ine.mass, com_b, I_b)
+        for j in by_parent.get(link_name, []):
+            pj = p + R @ j.origin_xyz
+            Rj = R @ rpy_to_matrix(j.origin_rpy)
+            if j.movable:
+                names.append(j.name)
+                types.append(j.type)
+                links.append(j.child)
+                o_xyz.append(pj)
+                o_R.append(Rj)
+                # keep the rpy as written when no fixed joint was composed in
+                # (matrix_to_rpy would pick another, equivalent triple at pitch = +-pi/2)
+                composed = bool(np.any(p != 0.0) or np.any(R != np.eye(3)))
+                o_rpy.append(matrix_to_rpy(Rj) if composed else j.origin_rpy.copy())
+                axes.append(j.axis)
+                lims.append((j.lower, j.upper, j.velocity_limit, j.effort_limit, j.damping, j.friction))
+                bodies.append((0.0, np.zeros(3), np.zeros((3, 3))))
+                frontier.append((j.child, len(bodies) - 1, np.zeros(3), np.eye(3)))
+            else:
+                frontier.append((j.child, body, pj, Rj))
+    if not names:
+        raise PlantError(f"{model.path}: no movable joints")
+    # tip: last fixed frame hanging off the last body (first leaf found)
+    tip_p, tip_R = np.zeros(3), np.eye(3)
+    last = links[-1]
+    p, R = np.zeros(3), np.eye(3)
+    while by_parent.get(last):
+        j = by_parent[last][0]
+        if j.movable:
+            break
+        p = p + R @ j.origin_xyz
+        R = R @ rpy_to_matrix(j.origin_rpy)
+        last = j.child
+        tip_p, tip_R = p, R
+    lims_a = np.array(lims, dtype=float).reshape(-1, 6)
+    o_R_a = np.array(o_R)
+    return SerialChain(
+        name=model.name, base_link=base,
+        joint_names=tuple(names), joint_types=tuple(types), link_names=tuple(links),
+        origin_xyz=np.array(o_xyz), origin_rpy=np.array(o_rpy),
+        origin_R=o_R_a, axis=np.array(axes),
+        mass=np.array([b[0] for b in bodies]), com=np.array([b[1] for b in bodies]),
+        inertia=np.array([b[2] for b in bodies]),
+        lower=lims_a[:, 0].copy(), upper=lims_a[:, 1].copy(),
+        velocity_limit=lims_a[:, 2].copy(), effort_limit=lims_a[:, 3].copy(),
+        damping=lims_a[:, 4].copy(), friction=lims_a[:, 5].copy(),
+        tip_xyz=tip_p, tip_R=tip_R,
+    )
+
+
+def _has_movable_below(link: str, by_parent: dict[str, list[UrdfJoint]]) -> bool:
+    for j in by_parent.get(link, []):
+        if j.movable or _has_movable_below(j.child, by_parent):
+            return True
+    return False

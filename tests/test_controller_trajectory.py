@@ -1,0 +1,66 @@
+"""Reference trajectories: CubicTrajectory (hold, cubic move, hold) and ConstantTrajectory."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from controller.errors import ParameterError
+from controller.trajectory import ConstantTrajectory, CubicTrajectory
+
+Q0 = np.radians([45.0, -45.0, -45.0, 0.0, 90.0, 0.0])   # the paper's Indy-7 experiment
+Q1 = np.zeros(6)
+
+
+def test_cubic_hold_move_hold_and_end_conditions():
+    tr = CubicTrajectory(Q0, Q1, t_hold=1.0, t_move=5.0)
+    for t in (0.0, 0.5, 1.0):
+        q, qd, qdd = tr.sample(t)
+        assert_array_equal(q, Q0)
+        assert_array_equal(qd, 0.0)
+        assert_array_equal(qdd, 0.0)
+    for t in (6.0, 7.5):
+        q, qd, qdd = tr.sample(t)
+        assert_array_equal(q, Q1)
+        assert_array_equal(qd, 0.0)
+    q, qd, qdd = tr.sample(3.5)                              # midpoint: half way, peak speed 1.5 d/T
+    assert_allclose(q, (Q0 + Q1) / 2, atol=1e-15)
+    assert_allclose(qd, 1.5 * (Q1 - Q0) / 5.0, rtol=1e-12)
+    assert_allclose(qdd, 0.0, atol=1e-15)
+    # near the ends the position and velocity are continuous (velocity -> 0)
+    qa, qda, _ = tr.sample(1.0 + 1e-6)
+    assert_allclose(qa, Q0, atol=1e-10)
+    assert np.abs(qda).max() < 1e-5
+
+
+def test_cubic_derivatives_are_consistent():
+    """qd and qdd equal central differences of q and qd (error O(h^2) = 1e-10 for h = 1e-5)."""
+    tr = CubicTrajectory(Q0, Q1, t_hold=0.5, t_move=2.0)
+    h = 1e-5
+    for t in np.linspace(0.6, 2.4, 7):
+        qp, qdp, _ = tr.sample(t + h)
+        qm, qdm, _ = tr.sample(t - h)
+        _, qd, qdd = tr.sample(t)
+        assert_allclose(qd, (qp - qm) / (2 * h), atol=1e-8)
+        assert_allclose(qdd, (qdp - qdm) / (2 * h), atol=1e-8)
+
+
+def test_fresh_arrays_and_constant():
+    tr = CubicTrajectory(Q0, Q1, 0.0, 1.0)
+    a = tr.sample(0.0)[0]
+    a[:] = 99.0
+    assert_array_equal(tr.sample(0.0)[0], Q0)
+    c = ConstantTrajectory([0.1, 0.2])
+    q, qd, qdd = c.sample(3.0)
+    assert_array_equal(q, [0.1, 0.2])
+    assert_array_equal(qd, 0.0)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(q_start=Q0, q_goal=np.zeros(5), t_hold=0.0, t_move=1.0), "q_goal"),
+    (dict(q_start=Q0, q_goal=Q1, t_hold=-1.0, t_move=1.0), "t_hold"),
+    (dict(q_start=Q0, q_goal=Q1, t_hold=0.0, t_move=0.0), "t_move"),
+    (dict(q_start=[np.nan] * 6, q_goal=Q1, t_hold=0.0, t_move=1.0), "q_start"),
+])
+def test_bad_trajectory_parameters(kwargs, name):
+    with pytest.raises(ParameterError, match=name):
+        CubicTrajectory(**kwargs)

@@ -1,0 +1,203 @@
+"""Orchestration with fake participants over the in-process transport.
+
+Asserts the order of the steps and the data each participant received, and
+the failure paths (deadline, a participant's own error, a participant that
+dies, start-up), with no PyBullet and no network.
+"""
+
+import hashlib
+import threading
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from controller.errors import ParticipantError
+from orchestrator.lockstep_fakes import FakeController, FakePlant, FakeTrajectory
+from orchestrator.orchestrator import ListSink, Orchestrator, OrchestratorConfig
+from orchestrator.participants import EXIT_ABORTED, EXIT_ERROR, EXIT_OK, ParticipantConfig, run_in_process
+from orchestrator.protocol import Codec, EndCode, Keys, PROTOCOL_VERSION, Role
+from orchestrator.transport import InProcessBus
+
+NJ = 3
+SHA = hashlib.sha256(b"lockstep test").digest()
+NAMES = tuple(f"fake_joint_{i + 1}" for i in range(NJ))
+Q0 = np.array([0.1, -0.2, 0.3])
+
+
+def config(n_steps=50, run_id="lockstep", **kw):
+    kw.setdefault("step_deadline_s", 5.0)
+    kw.setdefault("startup_timeout_s", 10.0)
+    return OrchestratorConfig(run_id, n_steps, 0.002, NAMES, SHA, **kw)
+
+
+def run(n_steps=50, plant=None, controller=None, delay=0, bus=None, **kw):
+    plant = plant or FakePlant(NJ)
+    controller = controller or FakeController(NJ)
+    sink = ListSink()
+    res = run_in_process(config(n_steps, **kw), plant, Q0, np.zeros(NJ), controller, FakeTrajectory(NJ),
+                         sink=sink, actuation_delay_steps=delay, bus=bus)
+    return res, sink, plant, controller
+
+
+def test_steps_in_order_and_each_participant_got_the_right_data():
+    res, sink, plant, ctrl = run(50)
+    assert res.ok, res.error
+    assert res.steps == 50 and sink.status == "completed"
+    assert [r.k for r in sink.records] == list(range(50))
+    assert res.participant_exit == {"plant": EXIT_OK, "controller": EXIT_OK}
+    # the controller saw samples 0..49 in order, each exactly the one the orchestrator recorded
+    assert [s[0] for s in ctrl.seen] == list(range(50))
+    for (k, t, q, qd), rec in zip(ctrl.seen, sink.records):
+        assert t == pytest.approx(k * 0.002, abs=0, rel=1e-15)
+        assert_array_equal(q, rec.q)
+        assert_array_equal(qd, rec.qd)
+    assert_array_equal(sink.records[0].q, Q0)
+    # the plant applied tau_k to produce sample k+1, for k = 0..48, and nothing else
+    assert len(plant.taus) == 49
+    for k, tau in enumerate(plant.taus):
+        assert_array_equal(tau, sink.records[k].tau)
+        assert_array_equal(sink.records[k + 1].tau_applied, tau)
+    # the recorded reference is the trajectory at t_k
+    traj = FakeTrajectory(NJ)
+    for rec in sink.records[::7]:
+        assert_array_equal(rec.q_ref, traj.sample(rec.t)[0])
+
+
+def test_one_step_actuation_delay_applies_the_previous_torque():
+    res, sink, plant, _ = run(30, delay=1)
+    assert res.ok
+    assert_array_equal(plant.taus[0], np.zeros(NJ))  # tau_{-1} = 0
+    for k in range(1, len(plant.taus)):
+        assert_array_equal(plant.taus[k], sink.records[k - 1].tau)
+
+
+def test_deterministic_and_grant_window_does_not_change_the_trajectory():
+    a = run(200)[0]
+    b = run(200)[0]
+    c = run(200, grant_window=16)[0]
+    assert a.ok and b.ok and c.ok
+    assert a.trajectory_sha256() == b.trajectory_sha256() == c.trajectory_sha256()
+    # and the hash is of the measured q, float64 little-endian, step-major
+    assert a.trajectory_sha256() == hashlib.sha256(a.q.astype("<f8").tobytes()).hexdigest()
+
+
+def test_foreign_malformed_duplicate_messages_are_counted_and_ignored():
+    clean = run(40)[0]
+    bus = InProcessBus()
+    keys = Keys("lockstep")
+    intruder = bus.endpoint()
+    own = Codec("lockstep", NJ, Role.CONTROLLER)
+    foreign = Codec("another-run", NJ, Role.PLANT)
+    sent = {}
+
+    def inject(k):
+        if k == 5:
+            z = np.zeros(NJ)
+            intruder.publish(keys.sample, foreign.sample(6, 0.012, z, z, z))            # another run
+            intruder.publish(keys.sample, own.sample(6, 0.012, np.full(NJ, np.nan), z, z))  # NaN
+            intruder.publish(keys.command, sent["cmd2"])                                 # duplicate
+            bad = bytearray(own.grant(6, 0.012))
+            bad[4:6] = (PROTOCOL_VERSION + 1).to_bytes(2, "little")                     # wrong version
+            intruder.publish(keys.grant, bytes(bad))
+
+    ctrl = FakeController(NJ, on_step=inject)
+    # a copy of the real command of step 2, to replay later as a duplicate
+    spy = bus.endpoint()
+    spy.subscribe(keys.command)
+
+    orig_step = ctrl.step
+
+    def step(k, *a):
+        out = orig_step(k, *a)
+        if k == 2:
+            from orchestrator.participants import command_arrays
+            sent["cmd2"] = own.command(2, 0.004, command_arrays(out, *FakeTrajectory(NJ).sample(0.004)))
+        return out
+
+    ctrl.step = step
+    res, sink, _, _ = run(40, controller=ctrl, bus=bus)
+    intruder.close()
+    spy.close()
+    assert res.ok, res.error
+    assert res.trajectory_sha256() == clean.trajectory_sha256()
+    assert len(sink.records) == 40
+    # orchestrator: foreign sample, NaN sample, duplicate command; plant: duplicate command, bad grant;
+    # controller: foreign sample, NaN sample
+    assert sum(res.rejected.values()) == 3, res.rejected
+    assert sum(res.participants["plant"].rejected.values()) == 2, res.participants["plant"].rejected
+    assert sum(res.participants["controller"].rejected.values()) == 2
+
+
+def test_silent_controller_misses_the_deadline_named_with_its_step():
+    release = threading.Event()
+    try:
+        res, sink, _, _ = run(50, controller=FakeController(NJ, hang_at_step=10, release=release),
+                              step_deadline_s=0.3)
+    finally:
+        release.set()
+    assert not res.ok
+    assert isinstance(res.error, ParticipantError)
+    assert "controller" in str(res.error) and "step 10" in str(res.error)
+    assert res.end_code == EndCode.DEADLINE and res.blamed == Role.CONTROLLER
+    assert res.steps == 10 and [r.k for r in sink.records] == list(range(10))
+    assert sink.status.startswith("aborted")
+    assert res.participant_exit["plant"] == EXIT_ABORTED
+
+
+def test_plant_error_ends_the_run_naming_the_plant():
+    res, sink, _, _ = run(50, plant=FakePlant(NJ, fail_at_step=7))
+    assert not res.ok
+    assert "plant" in str(res.error) and "step 7" in str(res.error)
+    assert res.end_code == EndCode.PARTICIPANT_ERROR and res.blamed == Role.PLANT
+    assert res.steps == 7 and len(sink.records) == 7
+    assert res.participant_exit == {"plant": EXIT_ERROR, "controller": EXIT_ABORTED}
+
+
+def test_dead_controller_is_detected_by_liveliness():
+    res, sink, _, _ = run(50, controller=FakeController(NJ, crash_at_step=20))
+    assert not res.ok
+    assert res.end_code == EndCode.DIED and res.blamed == Role.CONTROLLER
+    assert "controller died at step 20" in str(res.error)
+    assert res.steps == 20 and len(sink.records) == 20
+    assert res.participant_exit["plant"] == EXIT_ABORTED
+
+
+def test_startup_timeout_names_the_missing_participants():
+    bus = InProcessBus()
+    sink = ListSink()
+    ep = bus.endpoint()
+    res = Orchestrator(ep, config(10, startup_timeout_s=0.2), sink=sink).run()
+    ep.close()
+    assert not res.ok and res.end_code == EndCode.STARTUP_TIMEOUT
+    assert "controller" in str(res.error) and "plant" in str(res.error)
+    assert res.steps == 0 and sink.status.startswith("aborted")
+
+
+def test_participant_with_another_scenario_is_refused():
+    other = ParticipantConfig("lockstep", hashlib.sha256(b"other").digest(), NAMES, 0.002,
+                              startup_timeout_s=5.0, silence_timeout_s=5.0)
+    res = run_in_process(config(10), FakePlant(NJ), Q0, np.zeros(NJ), FakeController(NJ), FakeTrajectory(NJ),
+                         participant_config=other)
+    assert not res.ok and res.end_code == EndCode.MISMATCH
+    assert "another scenario" in str(res.error)
+    assert set(res.participant_exit.values()) <= {EXIT_ABORTED}
+
+
+def test_two_runs_on_one_bus_do_not_interfere():
+    bus = InProcessBus()
+    out = {}
+
+    def go(run_id, n):
+        out[run_id] = run(n, bus=bus, run_id=run_id)[0]
+
+    threads = [threading.Thread(target=go, args=(rid, n)) for rid, n in (("run-one", 60), ("run-two", 80))]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(60)
+    alone = run(60)[0]
+    assert out["run-one"].ok and out["run-two"].ok
+    assert out["run-one"].steps == 60 and out["run-two"].steps == 80
+    assert out["run-one"].trajectory_sha256() == alone.trajectory_sha256()
+    assert sum(out["run-one"].rejected.values()) == 0 == sum(out["run-two"].rejected.values())

@@ -1,0 +1,53 @@
+"""`smcspo paper --quick`: the report command runs end to end and writes non-trivial files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import main
+from orchestrator.paper import PAPER_TABLE_II
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    assert main(["paper", "--quick", "--out", str(out)]) == 0
+    return out
+
+
+def test_files_exist_and_are_not_trivial(quick_report):
+    names = ["fig3_lambda_d.png", "fig4_delta_lambda_d.png", "fig5_mean_error.png",
+             "fig6_joint2_tracking.png", "fig7_experiment_joint2.png", "fig_baselines_joint2.png"]
+    for n in names:
+        data = (quick_report / n).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n", n
+        assert len(data) > 15_000, n           # a drawn figure, not an empty canvas
+    md = (quick_report / "report.md").read_text()
+    for n in names:
+        assert f"]({n})" in md
+    for heading in ("## Table II", "## Baselines", "## Where and why", "## Going past the paper"):
+        assert heading in md
+    for c, v in PAPER_TABLE_II.items():          # the paper's numbers sit beside ours
+        assert f"{v['lambda_star']:.4f}" in md
+
+
+def test_results_are_consistent(quick_report):
+    r = json.loads((quick_report / "results.json").read_text())
+    assert set(r["table_ii"]) == {"es", "ie", "ise", "tise"}
+    for c, t in r["table_ii"].items():
+        assert len(t["iterations"]) == 2
+        assert t["iterations"][1]["lambda_d_ini"] == pytest.approx(t["iterations"][0]["lambda_d_max"])
+    for scn in ("paper-sim", "paper-exp"):
+        b = r["baselines"][scn]
+        assert {"smcspo_manual", "pd", "smc", "ctc", "smcspo_es"} <= set(b)
+        for name, m in b.items():
+            assert m["ok"], (scn, name, m.get("error"))
+            e = np.array([j["rmse_deg"] for j in m["joints"]])
+            assert np.all(np.isfinite(e)) and len(e) == (7 if scn == "paper-sim" else 6)
+        # the ideal computed-torque reference tracks joint 2 better than PD without gravity compensation
+        assert b["ctc"]["joints"][1]["rmse_deg"] < b["pd"]["joints"][1]["rmse_deg"]
+    st = r["stability"]["paper-sim"]
+    assert max(st["growth_rigid"]) > 0 > max(st["growth_with_armature"])

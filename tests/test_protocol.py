@@ -1,0 +1,152 @@
+"""Wire protocol: round trips, every rejection, and the documented hex dumps."""
+
+import hashlib
+import re
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from controller.errors import ProtocolError
+from orchestrator.protocol import (
+    COMMAND_FIELDS, HEADER_SIZE, HEADER_STRUCT, PROTOCOL_VERSION, Codec, EndCode, Keys, MessageKind, Role,
+    examples_markdown, parse_hexdump, payload_size, run_tag, worked_examples,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+N = 7
+RNG = np.random.default_rng(20261213)
+
+
+@pytest.fixture
+def codec():
+    return Codec("run-a", N, Role.PLANT)
+
+
+def _cmd_arrays():
+    arrays = [RNG.normal(size=N) for _ in COMMAND_FIELDS]
+    arrays[2] = (RNG.random(N) > 0.5).astype(float)
+    return arrays
+
+
+def test_sample_round_trip_is_bit_exact(codec):
+    q, qd, tau = RNG.normal(size=(3, N))
+    buf = codec.sample(12, 0.024, q, qd, tau)
+    assert len(buf) == HEADER_SIZE + payload_size(MessageKind.SAMPLE, N) == 48 + 24 * N
+    m = codec.decode(buf, MessageKind.SAMPLE, 12)
+    assert (m.step, m.t) == (12, 0.024)
+    # raw float64 on the wire: equality, not closeness
+    assert_array_equal(m.q, q)
+    assert_array_equal(m.qd, qd)
+    assert_array_equal(m.tau_applied, tau)
+
+
+def test_command_round_trip_keeps_every_field(codec):
+    arrays = _cmd_arrays()
+    buf = codec.command(3, 0.006, arrays)
+    m = codec.decode(buf, MessageKind.COMMAND, 3)
+    for i, name in enumerate(COMMAND_FIELDS):
+        assert_array_equal(m.field(name), arrays[i], err_msg=name)
+    assert_array_equal(m.tau, arrays[0])
+
+
+def test_hello_grant_end_round_trip(codec):
+    sha = hashlib.sha256(b"s").digest()
+    names = tuple(f"j{i}" for i in range(N))
+    h = codec.decode(codec.hello(123, sha, "plant", names), MessageKind.HELLO)
+    assert (h.role, h.pid, h.scenario_sha256, h.name, h.joint_names) == (Role.PLANT, 123, sha, "plant", names)
+    g = codec.decode(codec.grant(5, 0.01), MessageKind.GRANT, 5)
+    assert (g.step, g.t) == (5, 0.01)
+    e = codec.decode(codec.end(9, 0.018, EndCode.OK))
+    assert (e.kind, e.step, e.code) == (MessageKind.END, 9, EndCode.OK)
+    a = codec.decode(codec.end(4, 0.008, EndCode.DEADLINE, Role.CONTROLLER, "late at step 4"))
+    assert (a.kind, a.code, a.role, a.reason) == (MessageKind.ABORT, EndCode.DEADLINE, Role.CONTROLLER,
+                                                  "late at step 4")
+
+
+def _patch(buf: bytes, **fields) -> bytes:
+    names = ("magic", "version", "kind", "tag", "step", "t", "n", "role", "plen")
+    vals = dict(zip(names, HEADER_STRUCT.unpack_from(buf)))
+    vals.update(fields)
+    return HEADER_STRUCT.pack(*(vals[k] for k in names)) + buf[HEADER_SIZE:]
+
+
+@pytest.mark.parametrize("case, expect", [
+    ("version", "protocol version"),
+    ("magic", "bad magic"),
+    ("kind", "unknown message kind"),
+    ("short", "shorter than"),
+    ("truncated", "payload is"),
+    ("declared", "payload is"),
+    ("joints", "joints, expected"),
+    ("run", "another run"),
+    ("step", "unexpected SAMPLE for step"),
+    ("nan", "NaN or inf"),
+    ("inf", "NaN or inf"),
+    ("time", "time is not finite"),
+    ("wrong_kind", "unexpected GRANT"),
+])
+def test_every_rejection_raises_protocol_error(codec, case, expect):
+    good = codec.sample(1, 0.002, np.zeros(N), np.zeros(N), np.zeros(N))
+    bad = {
+        "version": lambda: _patch(good, version=PROTOCOL_VERSION + 1),
+        "magic": lambda: _patch(good, magic=b"XXXX"),
+        "kind": lambda: _patch(good, kind=99),
+        "short": lambda: good[:20],
+        "truncated": lambda: good[:-8],
+        "declared": lambda: _patch(good, plen=8),
+        "joints": lambda: Codec("run-a", N - 1).sample(1, 0.002, *np.zeros((3, N - 1))),
+        "run": lambda: Codec("run-b", N).sample(1, 0.002, *np.zeros((3, N))),
+        "step": lambda: codec.sample(2, 0.004, *np.zeros((3, N))),
+        "nan": lambda: codec.sample(1, 0.002, np.full(N, np.nan), np.zeros(N), np.zeros(N)),
+        "inf": lambda: codec.sample(1, 0.002, np.zeros(N), np.zeros(N), np.full(N, np.inf)),
+        "time": lambda: codec.sample(1, float("nan"), *np.zeros((3, N))),
+        "wrong_kind": lambda: codec.grant(1, 0.002),
+    }[case]()
+    with pytest.raises(ProtocolError, match=expect):
+        codec.decode(bad, MessageKind.SAMPLE, 1)
+
+
+def test_saturated_must_be_boolean(codec):
+    arrays = _cmd_arrays()
+    arrays[2] = np.full(N, 0.5)
+    with pytest.raises(ProtocolError, match="saturated"):
+        codec.decode(codec.command(0, 0.0, arrays))
+
+
+def test_encoders_check_shapes(codec):
+    with pytest.raises(ProtocolError):
+        codec.sample(0, 0.0, np.zeros(N - 1), np.zeros(N), np.zeros(N))
+    with pytest.raises(ProtocolError):
+        codec.command(0, 0.0, _cmd_arrays()[:-1])
+    with pytest.raises(ProtocolError, match="run id"):
+        Codec("bad/run", N)
+
+
+def test_keys_are_namespaced_by_run_id():
+    a, b = Keys("run-a"), Keys("run-b")
+    assert a.sample == "smcspo/run-a/sample" and b.sample == "smcspo/run-b/sample"
+    assert a.alive(Role.PLANT) == "smcspo/run-a/alive/plant"
+    assert run_tag("run-a") != run_tag("run-b") and len(run_tag("run-a")) == 16
+
+
+def test_header_layout_matches_the_doc():
+    assert HEADER_SIZE == 48 == struct.calcsize("<4sHH16sqdHHI")
+
+
+def _doc_examples() -> dict[str, bytes]:
+    text = (ROOT / "docs" / "protocol.md").read_text()
+    return {name: parse_hexdump(body) for name, body in re.findall(r"```hex (\w+)\n(.*?)```", text, flags=re.S)}
+
+
+def test_doc_examples_decode_and_are_current():
+    doc = _doc_examples()
+    code = worked_examples()
+    assert set(doc) == set(code) == {k.name for k in MessageKind}
+    codec = Codec("example", 2)
+    for name, buf in doc.items():
+        assert buf == code[name], f"docs/protocol.md example {name} is stale: regenerate with python -m orchestrator.protocol"
+        assert codec.decode(buf).__class__.__name__ in ("Hello", "Grant", "Sample", "Command", "End")
+    assert examples_markdown().strip() in (ROOT / "docs" / "protocol.md").read_text()

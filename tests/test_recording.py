@@ -1,0 +1,402 @@
+"""Recordings: what Recorder writes is what Rerun's own reader reads back, every step, every value.
+
+Tolerances: values go through float64 Arrow columns unchanged, so round trips
+are compared exactly (``assert_array_equal``); the 3D joint transforms are
+compared with Rerun's URDF helper, which stores float32 (tolerance 1e-6).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+import rerun as rr
+
+import orchestrator.recording as recording
+from controller.errors import RecordingError
+from orchestrator.recording import (ERROR_PATH, MULTI_JOINT_FIELDS, SCHEMA_VERSION, Recorder, joint_path,
+                                    read_recording)
+from orchestrator.recording_bench import FLOAT_FIELDS, synthetic_records
+
+ROOT = Path(__file__).resolve().parents[1]
+JOINTS = ("j_a", "j_b", "j_c")
+SCENARIO = '[controller]\nlambda_d_ini = 20.0\n# a comment\n'
+
+
+def _record(path, records, *, flush_every=100, **kw):
+    with Recorder(path, scenario_name="unit", scenario_text=SCENARIO, joint_names=JOINTS, dt=0.002,
+                  metadata={"protocol_version": 3, "plant": "pybullet", "nested": {"a": [1, 2]}},
+                  flush_every=flush_every, handle_signals=False, **kw) as rec:
+        for r in records:
+            rec.log_step(r)
+    return rec
+
+
+def _assert_same(run, records):
+    assert run.n_steps == len(records)
+    assert_array_equal(run.k, [r.k for r in records])
+    for name in FLOAT_FIELDS:
+        assert_array_equal(run.signals[name], np.array([getattr(r, name) for r in records]), err_msg=name)
+    assert_array_equal(run.saturated, np.array([r.saturated for r in records]))
+    assert_array_equal(run.t, [r.t for r in records])
+    assert_array_equal(run.exchange_latency_s, [r.exchange_latency_s for r in records])
+    assert_array_equal(run.step_wall_s, [r.step_wall_s for r in records])
+    assert_array_equal(run.error, run.q - run.q_ref)
+
+
+def _verify(path, *extra):
+    return subprocess.run(["rerun", "rrd", "verify", *extra, str(path)], capture_output=True, text=True,
+                          check=False)
+
+
+def test_round_trip_every_step_and_value(tmp_path):
+    # 1234 steps with batches of 100: twelve full batches and a partial one at close.
+    records = synthetic_records(1234, len(JOINTS), seed=1)
+    path = tmp_path / "run.rrd"
+    rec = _record(path, records)
+    assert rec.closed and rec.steps_logged == 1234
+    run = read_recording(path)
+    _assert_same(run, records)
+    assert run.status == "completed" and run.complete and run.has_footer
+    assert run.dropped_partial_steps == 0
+    assert run.schema_version == SCHEMA_VERSION
+    assert run.joint_names == JOINTS
+    assert run.dt == 0.002
+    assert run.scenario_name == "unit" and run.scenario_text == SCENARIO
+    assert run.metadata == {"protocol_version": 3, "plant": "pybullet", "nested": {"a": [1, 2]}}
+    assert run.environment["version_rerun_sdk"] == rr.__version__
+    assert "git_commit" in run.environment and "python" in run.environment
+    rebuilt = run.step_record(17)
+    for name in FLOAT_FIELDS:
+        assert_array_equal(getattr(rebuilt, name), getattr(records[17], name))
+    proc = _verify(path)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_entity_layout_matches_docs(tmp_path):
+    """Read with Rerun's chunk API directly: the paths and widths docs/recording.md promises."""
+    records = synthetic_records(300, len(JOINTS), seed=2)
+    path = tmp_path / "layout.rrd"
+    _record(path, records, flush_every=128)
+    reader = rr.chunk.RrdReader(path)
+    assert [s.application_id for s in reader.recordings()] == [recording.APPLICATION_ID]
+    assert len(reader.blueprints()) == 1  # the default blueprint travels with the file
+    rows: dict[str, int] = {}
+    widths: dict[str, set] = {}
+    timelines: dict[str, set] = {}
+    for chunk in reader.stream():
+        if chunk.is_static:
+            continue
+        rb = chunk.to_record_batch()
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        lengths = np.diff(rb.column("Scalars:scalars").offsets.to_numpy())
+        widths.setdefault(chunk.entity_path, set()).update(lengths.tolist())
+        timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
+    expected = {path: len(JOINTS) for _, path in MULTI_JOINT_FIELDS}
+    expected[ERROR_PATH] = len(JOINTS)
+    expected.update({joint_path(j, f): 1 for j in JOINTS for f in ("q", "q_ref")})
+    expected.update({p: 1 for p in ("/timing/t", "/timing/exchange_latency_s", "/timing/step_wall_s")})
+    assert set(rows) == set(expected)
+    for ep, width in expected.items():
+        assert rows[ep] == 300, ep
+        assert widths[ep] == {width}, ep
+        assert timelines[ep] == {"step", "sim_time"}, ep
+    doc = (ROOT / "docs" / "recording.md").read_text()
+    for ep in expected:
+        shown = ep if not ep.startswith("/joints/") else "/joints/<joint>/" + ep.rsplit("/", 1)[1]
+        assert f"`{shown}`" in doc, f"{shown} is not documented in docs/recording.md"
+
+
+def test_steps_must_be_contiguous_and_shapes_checked(tmp_path):
+    records = synthetic_records(3, len(JOINTS))
+    rec = Recorder(tmp_path / "a.rrd", scenario_name="x", scenario_text="", joint_names=JOINTS, dt=0.002,
+                   metadata={}, handle_signals=False)
+    rec.log_step(records[0])
+    with pytest.raises(RecordingError, match="step 2 follows step 0"):
+        rec.log_step(records[2])
+    rec.close()
+    with pytest.raises(RecordingError, match="closed"):
+        rec.log_step(records[1])
+    bad = synthetic_records(1, 2)[0]  # two joints for a three-joint recorder
+    with Recorder(tmp_path / "b.rrd", scenario_name="x", scenario_text="", joint_names=JOINTS, dt=0.002,
+                  metadata={}, handle_signals=False) as rec2:
+        with pytest.raises(RecordingError, match=r"shape \(3,\)"):
+            rec2.log_step(bad)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"joint_names": ()}, "joint_names"),
+    ({"joint_names": ("a", "a")}, "unique"),
+    ({"dt": 0.0}, "dt must be"),
+    ({"flush_every": 0}, "flush_every"),
+])
+def test_bad_arguments_are_named(tmp_path, kwargs, match):
+    args = dict(scenario_name="x", scenario_text="", joint_names=JOINTS, dt=0.002, metadata={})
+    args.update(kwargs)
+    with pytest.raises(RecordingError, match=match):
+        Recorder(tmp_path / "c.rrd", **args)
+
+
+def test_exception_inside_with_keeps_every_step(tmp_path):
+    records = synthetic_records(150, len(JOINTS), seed=3)
+    path = tmp_path / "err.rrd"
+    with pytest.raises(ZeroDivisionError):
+        with Recorder(path, scenario_name="x", scenario_text="", joint_names=JOINTS, dt=0.002, metadata={},
+                      flush_every=64, handle_signals=False) as rec:
+            for r in records:
+                rec.log_step(r)
+            1 / 0  # noqa: B018
+    run = read_recording(path)
+    _assert_same(run, records)
+    assert run.status.startswith("error: ZeroDivisionError")
+    assert _verify(path).returncode == 0
+
+
+def test_schema_version_mismatch_is_a_clear_error(tmp_path, monkeypatch):
+    path = tmp_path / "future.rrd"
+    monkeypatch.setattr(recording, "SCHEMA_VERSION", 999)
+    _record(path, synthetic_records(5, len(JOINTS)))
+    monkeypatch.undo()
+    with pytest.raises(RecordingError, match=r"schema version 999, this smcspo reads version 1"):
+        read_recording(path)
+
+
+def test_not_an_rrd_and_foreign_rrd_are_clear_errors(tmp_path):
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"this is not a rerun file\n" * 10)
+    with pytest.raises(RecordingError, match="cannot read"):
+        read_recording(junk)
+    other = tmp_path / "other.rrd"
+    with rr.RecordingStream("someone-else") as stream:
+        stream.save(other)
+        stream.log("x", rr.Scalars(1.0))
+    with pytest.raises(RecordingError, match="not an smcspo recording"):
+        read_recording(other)
+    with pytest.raises(RecordingError, match="does not exist"):
+        read_recording(tmp_path / "missing.rrd")
+    # The CLI prints the message, exit code 2, no traceback.
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", "report", str(junk)], capture_output=True,
+                          text=True, check=False)
+    assert proc.returncode == 2
+    assert "cannot read" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_other_rerun_version_header_is_a_clear_error(tmp_path):
+    """Patch the RRD stream header's Rerun version bytes, as a file of another Rerun release has."""
+    path = tmp_path / "v.rrd"
+    _record(path, synthetic_records(5, len(JOINTS)))
+    data = bytearray(path.read_bytes())
+    assert data[:4] == b"RRF2"
+    data[4:8] = bytes([0, 1, 0, 0])  # crate version 0.1.0: far older than 0.41
+    old = tmp_path / "old.rrd"
+    old.write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match=r"Rerun .* cannot read .*incompatible.*rerun rrd migrate"):
+        read_recording(old)
+
+
+def test_urdf_robot_transforms_match_rerun_urdf_helper(tmp_path):
+    import pybullet_data
+
+    urdf = Path(pybullet_data.getDataPath()) / "kuka_iiwa" / "model.urdf"
+    names = tuple(f"lbr_iiwa_joint_{i}" for i in range(1, 8))
+    rec = Recorder(tmp_path / "robot.rrd", scenario_name="x", scenario_text="", joint_names=names, dt=0.002,
+                   metadata={}, urdf_path=urdf, flush_every=40, robot_every=10, handle_signals=False)
+    records = synthetic_records(95, 7, seed=4)
+    for r in records:
+        rec.log_step(r)
+    rec.close()
+    tree = rr.urdf.UrdfTree.from_file_path(urdf)
+    angles = np.array([-1.3, -0.2, 0.0, 0.4, 2.0])
+    for joint in rec._robot_joints:
+        ref = tree.get_joint_by_name(names[joint.index])
+        trans, quat = joint.transforms(angles)
+        for a, tr, qu in zip(angles, trans, quat):
+            t3d = ref.compute_transform(float(a), clamp=False)
+            want_q = np.asarray(t3d.quaternion.as_arrow_array().to_pylist()[0])
+            want_t = np.asarray(t3d.translation.as_arrow_array().to_pylist()[0])
+            # q and -q are the same rotation.
+            sign = 1.0 if np.dot(want_q, qu) >= 0 else -1.0
+            assert_allclose(sign * qu, want_q, atol=1e-6)
+            assert_allclose(tr, want_t, atol=1e-6)
+    # One pose every 10 steps (k = 0, 10, ..., 90), 7 joint transforms each.
+    n_rows = sum(c.num_rows for c in rr.chunk.RrdReader(tmp_path / "robot.rrd").stream()
+                 if c.entity_path == recording.ROBOT_JOINTS_PATH)
+    assert n_rows == 10 * 7
+    geometry = [c.entity_path for c in rr.chunk.RrdReader(tmp_path / "robot.rrd").stream()
+                if c.entity_path.startswith("/robot/") and "visual_geometries" in c.entity_path]
+    assert geometry, "the URDF meshes are not in the recording"
+    # The default blueprint in the file has the 3D view of the robot and a q vs q_ref view per joint.
+    reader = rr.chunk.RrdReader(tmp_path / "robot.rrd")
+    queries, view_names = [], []
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        rb = chunk.to_record_batch()
+        if "ViewContents:query" in rb.schema.names:
+            queries += [tuple(q) for q in rb.column("ViewContents:query").to_pylist()]
+        view_names += [n[0] for col in rb.schema.names if col.endswith("name")
+                       for n in rb.column(col).to_pylist() if n]
+    assert ("/robot/**",) in queries and "robot (lbr_iiwa)" in view_names
+    for j in names:
+        assert (joint_path(j, "q"), joint_path(j, "q_ref")) in queries
+    with pytest.raises(RecordingError, match="not in URDF"):
+        Recorder(tmp_path / "bad.rrd", scenario_name="x", scenario_text="", joint_names=JOINTS, dt=0.002,
+                 metadata={}, urdf_path=urdf, handle_signals=False)
+
+
+# --------------------------------------------------------------------------- #
+# Aborted runs, in a child process
+# --------------------------------------------------------------------------- #
+CHILD = textwrap.dedent("""
+    import sys, time, os
+    import numpy as np
+    from orchestrator.recording import Recorder
+    from orchestrator.recording_bench import synthetic_records
+    mode, path, n_first, flush_every = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    records = synthetic_records(n_first + 1500, 3, seed=7)
+    rec = Recorder(path, scenario_name="child", scenario_text="", joint_names=("a", "b", "c"), dt=0.002,
+                   metadata={}, flush_every=flush_every)
+    def run():
+        for r in records[:n_first]:
+            rec.log_step(r)
+        print("ready", flush=True)
+        if mode == "raise":
+            raise RuntimeError("participant died")
+        if mode == "exit":
+            sys.exit(3)          # never closes: the atexit hook must
+        i = n_first
+        while True:              # wait for the signal, still logging now and then
+            time.sleep(0.01)
+            if mode != "kill" and i < len(records):
+                rec.log_step(records[i]); i += 1
+    if mode == "exit":
+        run()
+    try:
+        with rec:
+            run()
+    except KeyboardInterrupt:
+        sys.exit(130)
+""")
+
+
+def _child(tmp_path, mode, n_first=500, flush_every=64):
+    path = tmp_path / f"{mode}.rrd"
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, str(script), mode, str(path), str(n_first), str(flush_every)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    line = proc.stdout.readline()
+    assert line.strip() == "ready", proc.stderr.read()
+    return proc, path
+
+
+@pytest.mark.parametrize("sig, code, status", [
+    (signal.SIGTERM, 143, "terminated (exit code 143)"),
+    (signal.SIGINT, 130, "interrupted"),
+])
+def test_sigterm_and_ctrl_c_leave_a_complete_file(tmp_path, sig, code, status):
+    proc, path = _child(tmp_path, "signal")
+    time.sleep(0.2)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, err
+    run = read_recording(path)
+    assert run.status == status and run.has_footer
+    assert run.n_steps >= 500
+    _assert_same(run, synthetic_records(run.n_steps, 3, seed=7))
+    assert _verify(path).returncode == 0
+
+
+def test_exception_and_exit_without_close(tmp_path):
+    proc, path = _child(tmp_path, "raise", n_first=300)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1 and "participant died" in err
+    run = read_recording(path)
+    assert run.status == "error: RuntimeError: participant died"
+    _assert_same(run, synthetic_records(300, 3, seed=7))
+
+    proc, path = _child(tmp_path, "exit", n_first=333)
+    proc.communicate(timeout=30)
+    assert proc.returncode == 3
+    run = read_recording(path)
+    assert run.status == "aborted: interpreter exited before close()"
+    _assert_same(run, synthetic_records(333, 3, seed=7))
+    assert _verify(path).returncode == 0
+
+
+def test_sigkill_loses_at_most_the_unflushed_batch(tmp_path):
+    """SIGKILL cannot be caught: the file keeps every handed-off batch but has no footer."""
+    flush_every = 64
+    proc, path = _child(tmp_path, "kill", n_first=1000, flush_every=flush_every)
+    # Let the writer thread and Rerun's file sink catch up: wait until the file stops growing.
+    size, stable_since, deadline = -1, time.monotonic(), time.monotonic() + 20
+    while time.monotonic() - stable_since < 0.5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+        if path.stat().st_size != size:
+            size, stable_since = path.stat().st_size, time.monotonic()
+    proc.kill()
+    proc.communicate(timeout=30)
+    run = read_recording(path)
+    assert run.status is None and not run.complete and not run.has_footer
+    # 1000 = 15 * 64 + 40: the 960 handed-off steps survive, the 40 buffered ones are lost.
+    assert run.n_steps == (1000 // flush_every) * flush_every
+    _assert_same(run, synthetic_records(run.n_steps, 3, seed=7))
+    assert _verify(path).returncode != 0  # "Missing RRD footer"
+    proc2 = _verify(path, "--check-footers", "false")
+    assert proc2.returncode == 0, proc2.stderr
+
+
+# --------------------------------------------------------------------------- #
+# Aborting a real run (the runtime's `smcspo run --in-process`)
+# --------------------------------------------------------------------------- #
+RUN_SCRIPT = textwrap.dedent("""
+    import argparse, sys
+    from orchestrator.commands import run as run_cmd
+    parser = argparse.ArgumentParser()
+    run_cmd.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["run", *sys.argv[1:]])
+    sys.exit(args.handler(args))
+""")
+
+
+def _start_real_run(tmp_path, name):
+    pytest.importorskip("orchestrator.commands.run")
+    path = tmp_path / f"{name}.rrd"
+    script = tmp_path / "run_script.py"
+    script.write_text(RUN_SCRIPT)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, str(script), "--in-process", "--duration", "60", "--record", str(path),
+                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 60
+    while not (path.exists() and path.stat().st_size > 2_000_000):  # the URDF meshes (~1 MB) and several batches
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the run did not start recording"
+        time.sleep(0.05)
+    return proc, path
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGKILL, -9)])
+def test_aborted_real_run_leaves_a_readable_file(tmp_path, sig, code):
+    proc, path = _start_real_run(tmp_path, f"abort{int(sig)}")
+    proc.send_signal(sig)
+    proc.communicate(timeout=60)
+    assert proc.returncode == code
+    run = read_recording(path)
+    assert run.n_steps >= recording.DEFAULT_FLUSH_EVERY
+    assert_array_equal(run.k, np.arange(run.n_steps))  # from step 0, none missing
+    assert_array_equal(run.error, run.q - run.q_ref)
+    if sig == signal.SIGTERM:
+        assert run.complete and run.has_footer and run.status
+        assert _verify(path).returncode == 0
+    else:
+        assert not run.complete and not run.has_footer
+        assert run.n_steps % recording.DEFAULT_FLUSH_EVERY == 0  # whole batches only
+        assert _verify(path, "--check-footers", "false").returncode == 0

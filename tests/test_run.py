@@ -1,0 +1,230 @@
+"""`smcspo run` / `orchestrate` / `plant` / `controller` as processes: summaries, determinism, faults.
+
+Every subprocess is started with a timeout and killed at the end of its test.
+Zenoh talks over loopback TCP only (the default configuration).
+"""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from controller.errors import ScenarioError
+from orchestrator.cli import main
+from orchestrator.scenario import load_scenario
+
+SMCSPO = [sys.executable, "-m", "orchestrator"]
+SUMMARY_KEYS = {"steps", "sim_time_s", "wall_time_s", "steps_per_s", "recording", "trajectory_sha256", "joints"}
+JOINT_KEYS = {"name", "rmse_deg", "max_abs_err_deg", "mean_abs_err_deg", "lambda_d_final"}
+
+
+class Procs:
+    """Subprocesses of one test; all killed at teardown."""
+
+    def __init__(self):
+        self.procs = []
+
+    def start(self, args, **kw):
+        p = subprocess.Popen(SMCSPO + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+        self.procs.append(p)
+        return p
+
+    def kill_all(self):
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+            try:
+                p.communicate(timeout=10)
+            except (subprocess.TimeoutExpired, ValueError):
+                pass
+
+
+@pytest.fixture
+def procs():
+    ps = Procs()
+    yield ps
+    ps.kill_all()
+
+
+def run_json(procs, args, timeout=120):
+    p = procs.start(["run", *args, "--json"])
+    out, err = p.communicate(timeout=timeout)
+    assert p.returncode == 0, err[-3000:]
+    return json.loads(out)
+
+
+def test_default_scenario_distributed_equals_in_process_bit_for_bit(procs):
+    args = ["default", "--duration", "0.4", "--no-record"]
+    dist = run_json(procs, args)
+    inproc = run_json(procs, args + ["--in-process"])
+    for s in (dist, inproc):
+        assert SUMMARY_KEYS <= set(s)
+        assert s["steps"] == 200 and s["sim_time_s"] == pytest.approx(0.4, rel=1e-12)
+        assert s["recording"] is None
+        assert len(s["joints"]) == 7 and all(JOINT_KEYS <= set(j) for j in s["joints"])
+        assert [j["name"] for j in s["joints"]] == [f"lbr_iiwa_joint_{i}" for i in range(1, 8)]
+        assert s["rejected_messages"] == 0
+    assert dist["mode"] == "distributed" and inproc["mode"] == "in-process"
+    assert dist["participant_exit"] == {"plant": 0, "controller": 0}
+    assert dist["trajectory_sha256"] == inproc["trajectory_sha256"]
+    for a, b in zip(dist["joints"], inproc["joints"]):
+        assert a == b
+
+
+def test_in_process_runs_are_deterministic_and_hash_the_measured_q():
+    from orchestrator.commands.run import run_in_process_scenario
+    from orchestrator.orchestrator import ListSink
+
+    scn = load_scenario("default", ["time.duration=0.2"])
+    sinks = [ListSink(), ListSink()]
+    res = [run_in_process_scenario(scn, f"det-{i}", sinks[i]) for i in range(2)]
+    assert res[0].ok and res[1].ok
+    assert res[0].trajectory_sha256() == res[1].trajectory_sha256()
+    q = np.array([r.q for r in sinks[0].records])
+    assert_array_equal(q, res[0].q)
+    import hashlib
+    assert res[0].trajectory_sha256() == hashlib.sha256(q.astype("<f8").tobytes()).hexdigest()
+
+
+def _start_trio(procs, run_id, extra_orch=(), duration="600"):
+    from orchestrator.zenoh_transport import free_tcp_port
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    common = ["fake", "--duration", duration, "--run-id", run_id]
+    orch = procs.start(["orchestrate", *common, "--listen", ep, "--json", "--set", "runtime.realtime=true",
+                        *extra_orch])
+    plant = procs.start(["plant", *common, "--connect", ep, "--set", "runtime.realtime=true"])
+    ctrl = procs.start(["controller", *common, "--connect", ep, "--set", "runtime.realtime=true"])
+    return orch, plant, ctrl
+
+
+def test_killed_controller_ends_the_run_naming_it_and_keeps_the_recording(procs, tmp_path):
+    rec = tmp_path / "killed.rrd"
+    orch, plant, ctrl = _start_trio(procs, "kill-test", ("--record", str(rec)))
+    # realtime fake run: 500 steps/s; let it run a little, then kill the controller
+    time.sleep(4.0)
+    assert orch.poll() is None and ctrl.poll() is None, orch.stderr.read() if orch.poll() is not None else ""
+    ctrl.send_signal(signal.SIGKILL)
+    out, err = orch.communicate(timeout=60)
+    assert orch.returncode == 1, err
+    summary = json.loads(out)
+    m = re.search(r"controller died at step (\d+)", summary["error"])
+    assert m, summary["error"]
+    assert summary["steps"] == int(m.group(1)) > 0
+    assert summary["status"].startswith("aborted")
+    assert "controller died at step" in err
+    plant.communicate(timeout=30)
+    assert plant.returncode == 3  # aborted by the orchestrator, shut down cleanly
+    from orchestrator.recording import read_recording
+    run = read_recording(rec)
+    assert run.n_steps == summary["steps"]
+    assert_array_equal(run.k, np.arange(summary["steps"]))
+    assert run.status is not None and run.status.startswith("aborted")
+
+
+def test_two_runs_at_once_do_not_interfere(procs):
+    args = ["fake", "--duration", "1", "--no-record", "--json"]
+    ps = [procs.start(["run", *args]) for _ in range(2)]
+    outs = []
+    for p in ps:
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+        outs.append(json.loads(out))
+    assert outs[0]["run_id"] != outs[1]["run_id"]
+    assert outs[0]["trajectory_sha256"] == outs[1]["trajectory_sha256"]
+    assert outs[0]["steps"] == outs[1]["steps"] == 500
+    assert outs[0]["rejected_messages"] == outs[1]["rejected_messages"] == 0
+
+
+def test_join_prints_the_participant_commands_and_waits_for_them(procs):
+    p = procs.start(["run", "fake", "--duration", "0.5", "--join", "--json", "--no-record"])
+    lines = {}
+    deadline = time.monotonic() + 60
+    while len(lines) < 2 and time.monotonic() < deadline:
+        line = p.stderr.readline()
+        m = re.match(r"\s+(plant|controller): (.*)$", line)
+        if m:
+            lines[m.group(1)] = m.group(2)
+    assert set(lines) == {"plant", "controller"}
+    import shlex
+    for role, cmd in lines.items():
+        argv = shlex.split(cmd)
+        assert argv[3] == role and "--run-id" in argv and "--connect" in argv
+        procs.procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    s = json.loads(out)
+    assert s["steps"] == 250 and s["mode"] == "join"
+
+
+def test_launcher_template_and_realtime_report(procs):
+    s = run_json(procs, ["fake", "--duration", "0.4", "--no-record", "--realtime",
+                         "--set", 'launcher.template="env SMCSPO_TEST_HOST={host} {command}"',
+                         "--set", 'launcher.hosts.plant="p"', "--set", 'launcher.hosts.controller="c"'])
+    assert s["steps"] == 200 and s["participant_exit"] == {"plant": 0, "controller": 0}
+    tm = s["timing"]
+    assert set(tm) == {"step_time_s", "grant_jitter_s", "deadline_misses"}
+    assert set(tm["step_time_s"]) == {"p50", "p99", "max"}
+    # paced to the wall clock: 200 steps of 2 ms cannot take less than 0.398 s (199 slots)
+    assert s["wall_time_s"] >= 199 * 0.002
+
+
+def test_recording_is_wired_and_complete(procs, tmp_path):
+    rec = tmp_path / "run.rrd"
+    s = run_json(procs, ["default", "--duration", "0.2", "--record", str(rec)])
+    assert s["recording"] == str(rec)
+    from orchestrator.recording import read_recording
+    run = read_recording(rec)
+    assert run.n_steps == s["steps"] == 100
+    assert run.status == "completed"
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_unknown_key_is_rejected_with_file_key_and_suggestion(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text('[time]\ndt = 0.002\ndurtion = 1.0\n')
+    with pytest.raises(ScenarioError, match=r"bad\.toml.*unknown key 'time\.durtion'.*did you mean 'time\.duration'"):
+        load_scenario(str(f))
+
+
+@pytest.mark.parametrize("overrides, match", [
+    (["time.dt=-1"], r"time\.dt: must be > 0"),
+    (['plant.kind="bullet"'], r"plant\.kind: must be one of .*did you mean 'pybullet'"),
+    (['robot.name="ur5"'], r"robot\.name: must be one of"),
+    (["initial.q0=[1, 2]"], r"initial\.q0: must be 7 finite numbers"),
+    (["controller.eps_o=-0.1"], r"\[controller\]: eps_o must be finite and > 0"),
+    (["runtime.actuation_delay_steps=2"], r"runtime\.actuation_delay_steps: must be 0 or 1"),
+    (["nodot=1"], r"must look like table\.key=value"),
+    (['launcher.template="ssh {host}"'], r"launcher\.template: must be a string containing \{command\}"),
+])
+def test_bad_overrides_are_rejected_before_anything_starts(overrides, match):
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario("default", overrides)
+
+
+def test_cli_reports_bad_input_without_traceback(capsys):
+    assert main(["run", "no-such-scenario", "--in-process"]) == 2
+    err = capsys.readouterr().err
+    assert "no such file and no shipped scenario" in err and "Traceback" not in err
+    assert main(["run", "--duration", "-3", "--in-process"]) == 2
+    assert "time.duration: must be > 0" in capsys.readouterr().err
+    assert main(["plant", "--run-id", "bad/id"]) == 2
+    assert "run id" in capsys.readouterr().err
+    assert main(["run", "fake", "--connect", "localhost:7447"]) == 2
+    assert "proto/address" in capsys.readouterr().err
+
+
+def test_participant_that_cannot_start_fails_the_run_at_once(procs):
+    p = procs.start(["run", "fake", "--json", "--no-record", "--set", 'launcher.template="false {command}"'])
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 1
+    s = json.loads(out)
+    assert s["steps"] == 0 and "process exited with code 1" in s["error"]

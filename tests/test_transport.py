@@ -1,0 +1,125 @@
+"""The transport interface: in-process and Zenoh (loopback) behave the same."""
+
+import time
+
+import pytest
+
+from controller.errors import TransportError
+from orchestrator.transport import Delivery, InProcessBus, Presence, key_matches
+
+
+@pytest.mark.parametrize("expr, key, ok", [
+    ("a/b/c", "a/b/c", True), ("a/*/c", "a/b/c", True), ("a/*", "a/b/c", False),
+    ("a/**", "a/b/c", True), ("a/**/c", "a/c", True), ("a/b", "a/b/c", False), ("a/x/c", "a/b/c", False),
+])
+def test_key_matching(expr, key, ok):
+    assert key_matches(expr, key) is ok
+
+
+def _next(tr, kind, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        ev = tr.recv(0.1)
+        if isinstance(ev, kind):
+            return ev
+    raise AssertionError(f"no {kind.__name__} within {timeout} s")
+
+
+def _exercise(a, b):
+    """Pub/sub in order, presence appear/vanish, recv timeout: the contract both implementations meet."""
+    b.subscribe("t/run/*")
+    b.watch_presence("t/run/alive/*")
+    tok = a.declare_presence("t/run/alive/a")
+    ev = _next(b, Presence)
+    assert ev == Presence("t/run/alive/a", True)
+    time.sleep(0.2)  # let the subscription reach the publisher (Zenoh)
+    put = a.publisher("t/run/x")
+    for i in range(50):
+        put(i.to_bytes(2, "little"))
+    got = [_next(b, Delivery) for _ in range(50)]
+    assert [int.from_bytes(d.payload, "little") for d in got] == list(range(50))
+    assert {d.key for d in got} == {"t/run/x"}
+    a.publish("t/other/x", b"not for b")
+    assert b.recv(0.2) is None
+    tok.undeclare()
+    assert _next(b, Presence) == Presence("t/run/alive/a", False)
+
+
+def test_in_process_transport_contract():
+    bus = InProcessBus()
+    a, b = bus.endpoint(), bus.endpoint()
+    try:
+        _exercise(a, b)
+        b.close()
+        with pytest.raises(TransportError):
+            b.subscribe("x")
+    finally:
+        a.close()
+        b.close()
+
+
+def test_in_process_close_withdraws_tokens():
+    bus = InProcessBus()
+    a, b = bus.endpoint(), bus.endpoint()
+    a.declare_presence("r/alive/a")
+    b.watch_presence("r/alive/*")
+    assert _next(b, Presence).alive
+    a.close()
+    assert _next(b, Presence) == Presence("r/alive/a", False)
+    b.close()
+
+
+def test_zenoh_transport_contract_on_loopback():
+    from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    a = ZenohTransport(ZenohSettings(listen=(ep,)))
+    b = ZenohTransport(ZenohSettings(connect=(ep,)))
+    try:
+        _exercise(a, b)
+    finally:
+        b.close()
+        a.close()
+
+
+def test_zenoh_direct_handler_and_bad_endpoint():
+    from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+
+    with pytest.raises(TransportError, match="proto/address"):
+        ZenohTransport(ZenohSettings(connect=("127.0.0.1:7447",)))
+    with pytest.raises(TransportError, match="does not exist"):
+        ZenohTransport(ZenohSettings(config_file="/nonexistent/zenoh.json5"))
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    a = ZenohTransport(ZenohSettings(listen=(ep,)))
+    b = ZenohTransport(ZenohSettings(connect=(ep,)))
+    got = []
+    try:
+        b.subscribe("h/k", lambda key, payload: (got.append((key, payload)), b.wake()))
+        b.watch_presence("h/alive")
+        a.declare_presence("h/alive")
+        _next(b, Presence)
+        time.sleep(0.2)
+        a.publish("h/k", b"direct")
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            b.recv(0.1)
+        assert got == [("h/k", b"direct")]
+    finally:
+        b.close()
+        a.close()
+
+
+def test_zenoh_config_file_is_the_base_and_flags_apply_on_top(tmp_path):
+    from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+
+    port = free_tcp_port()
+    conf = tmp_path / "peer.json5"
+    conf.write_text('{ mode: "peer", scouting: { multicast: { enabled: false } },\n'
+                    f'  listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}\n')
+    a = ZenohTransport(ZenohSettings(config_file=str(conf)))
+    b = ZenohTransport(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
+    try:
+        _exercise(a, b)
+    finally:
+        b.close()
+        a.close()

@@ -96,8 +96,12 @@ def library_path(n: int) -> Path:
 
 
 @contextlib.contextmanager
-def _locked(path: Path):
-    """An exclusive advisory lock on ``path`` (concurrent processes share the build root)."""
+def file_lock(path: Path):
+    """An exclusive advisory lock on ``path`` (concurrent processes share the build root).
+
+    Also used by :mod:`plant.fmu_build`, so every build under :func:`build_root`
+    serialises the same way.
+    """
     with open(path, "a+") as fh:
         try:
             import fcntl
@@ -129,7 +133,7 @@ def build_library(n: int, *, force: bool = False) -> Path:
                           f"({os.environ.get('CC', 'gcc')}) on PATH; {INSTALL_HINT} "
                           f"(or use kernel='modular')")
     lib.parent.mkdir(parents=True, exist_ok=True)
-    with _locked(lib.parent / f"{lib.stem}.lock"):
+    with file_lock(lib.parent / f"{lib.stem}.lock"):
         if lib.is_file() and not force:          # built by another process while we waited
             return lib
         tmp = lib.with_name(f"{lib.stem}.{os.getpid()}.tmp.so")

@@ -19,10 +19,6 @@ from orchestrator import __version__
 
 #: Subcommand modules, in the order ``smcspo --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
-    "orchestrator.commands.identify",
-    "orchestrator.commands.fmu",
-    "orchestrator.commands.replay",
-    "orchestrator.commands.report",
     "orchestrator.commands.run",
     "orchestrator.commands.controller",
     "orchestrator.commands.plant",
@@ -30,6 +26,10 @@ COMMAND_MODULES: tuple[str, ...] = (
     "orchestrator.commands.bench",
     "orchestrator.commands.tune",
     "orchestrator.commands.paper",
+    "orchestrator.commands.replay",
+    "orchestrator.commands.report",
+    "orchestrator.commands.identify",
+    "orchestrator.commands.fmu",
 )
 
 

@@ -54,13 +54,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.errors import FmuError
+from controller.native import build_root, file_lock
 
 #: Bump when the build recipe changes, so cached FMUs are rebuilt.
 BUILDER_VERSION = "1"
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 #: Root of all build output: ``$SMCSPO_BUILD_DIR`` if set, else ``<repo>/build``.
-BUILD_DIR = Path(os.environ.get("SMCSPO_BUILD_DIR") or REPO_ROOT / "build")
+BUILD_DIR = build_root()
 #: Default directory of the built ``.fmu`` files.
 DEFAULT_OUT_DIR = BUILD_DIR / "fmu"
 #: Default root of the cmake build trees.
@@ -238,7 +239,7 @@ def build_fmu(
 
     tools = check_toolchain()
     build_dir.mkdir(parents=True, exist_ok=True)
-    with _locked(build_dir / "smcspo-build.lock"):
+    with file_lock(build_dir / "smcspo-build.lock"):
         # another process may have finished the same build while we waited
         if not force and fmu_path.is_file() and stamp_path.is_file():
             try:
@@ -250,19 +251,6 @@ def build_fmu(
                       files, out_dir, fmu_path)
         stamp_path.write_text(json.dumps({"hash": digest, "fmu": str(fmu_path)}))
     return fmu_path
-
-
-@contextlib.contextmanager
-def _locked(path: Path):
-    """An exclusive advisory lock on ``path`` (concurrent test runs share build/)."""
-    with open(path, "a+") as fh:
-        try:
-            import fcntl
-
-            fcntl.flock(fh, fcntl.LOCK_EX)
-        except ImportError:  # pragma: no cover - non-POSIX
-            pass
-        yield
 
 
 def _build_locked(tools, source_dir, build_dir, model_identifier, defs, md_bytes, platform_folder,
@@ -375,5 +363,5 @@ def build_arm_fmu(robot: str, out_dir: str | Path | None = None, *, fmi_version:
 @contextlib.contextmanager
 def _locked_dir(root: Path, name: str):
     root.mkdir(parents=True, exist_ok=True)
-    with _locked(root / name):
+    with file_lock(root / name):
         yield

@@ -168,6 +168,7 @@ class PyBulletPlant(Plant):
         self._upper = np.array([j.upper for j in self.joints])
         self.joint_damping = self._resolve_joint_damping(self.options.joint_damping)
         self.armature = self._resolve_armature(self.options.armature)
+        self._armature_on = bool(np.any(self.armature > 0))
         #: ``dt * d_j * (M^-1)_jj`` at ``q_initial`` (0 without damping); above 1
         #: PyBullet's explicit damping flips the joint's velocity sign each step.
         self.damping_step_factor = np.zeros(self.n_joints)
@@ -345,7 +346,7 @@ class PyBulletPlant(Plant):
         if not all(map(math.isfinite, values)):
             self.check_torque(tau)
         applied = [hi if x > hi else (-hi if x < -hi else x) for x, hi in zip(values, self._tau_max_list)]
-        sent = self._with_armature(applied) if self._has_armature else applied
+        sent = self._with_armature(applied) if self._armature_on else applied
         self._call("setJointMotorControlArray", self._body, self._idx,
                    self._pb.TORQUE_CONTROL, forces=sent)
         self._call("stepSimulation")
@@ -353,10 +354,6 @@ class PyBulletPlant(Plant):
         q, qd = self._read_state()
         self._q, self._qd = q, qd
         return PlantSample(t=self._k * self.dt, q=q, qd=qd, tau_applied=np.array(applied))
-
-    @property
-    def _has_armature(self) -> bool:
-        return bool(np.any(self.armature > 0))
 
     def _with_armature(self, applied: list[float]) -> list[float]:
         """The torque to send so PyBullet's step integrates the arm with its armature.

@@ -1,5 +1,7 @@
-"""``smcspo fmu``: build our robot-arm plant FMUs from source, inspect FMUs.
+"""``smcspo fmu``: build our robot-arm plant FMUs and the controller FMU from source, inspect FMUs.
 
+``smcspo fmu build --controller [--out DIR] [--force]`` builds the SMCSPO+ES
+controller FMU from ``fmu/smcspo_controller``.
 ``smcspo fmu build [--robot NAME | --all] [--out DIR] [--force] [--fmi3]``
 generates the robot's parameters from its URDF and compiles ``fmu/arm`` with
 cmake + gcc into ``<DIR>/<robot>_arm.fmu`` (FMI 2.0; with ``--fmi3`` also
@@ -19,7 +21,7 @@ ROBOTS = ("kuka_iiwa", "indy7")
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("fmu", help="build the robot-arm plant FMUs from source; check an FMU",
+    p = subparsers.add_parser("fmu", help="build the plant FMUs and the controller FMU from source; check an FMU",
                               description="Build our robot-arm plant FMUs (FMI 2.0 co-simulation) from "
                                           "C source with cmake + gcc, or check any FMU.")
     sub = p.add_subparsers(dest="fmu_command", metavar="ACTION")

@@ -4,7 +4,11 @@ Everything is measured in one run, on the 7-DOF KUKA iiwa on PyBullet:
 
 - ``pingpong_steps_per_s``: raw round trips between two processes over the
   project's Zenoh transport, with the wire sizes of a step (SAMPLE out,
-  COMMAND back; the echo side is a third process-free peer, as in a run);
+  COMMAND back), each side answering inside its receive callback, as the
+  plant and the controller participants do (``pingpong_mode = "direct"``);
+  ``pingpong_inbox_*`` is the same through the transport's inbox (a hand-off
+  to the main thread on both sides: the previous definition, kept for
+  comparison, with ``ratio_distributed_to_ideal_inbox``);
 - ``plant_step_us``: one PyBullet step through the Plant interface (the
   pybullet-plant engineer's ``plant.bench`` when present, else measured here);
 - ``controller_step_us``: one ``AdaptiveController.step`` (the controller
@@ -28,18 +32,26 @@ import numpy as np
 PING_RUN_ID = "bench-pingpong"
 
 
-def _pong_main(endpoint: str, n_joints: int) -> None:
-    """Echo side of the ping-pong: answer every SAMPLE with a COMMAND of the same step."""
+def _pong_main(endpoint: str, n_joints: int, direct: bool = False) -> None:
+    """Echo side of the ping-pong: answer every SAMPLE with a COMMAND of the same step.
+
+    ``direct``: answer inside the receive callback (as the participants do), else from the inbox.
+    """
     from orchestrator.protocol import COMMAND_FIELDS, Codec, Keys, MessageKind, Role
     from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport
 
     keys = Keys(PING_RUN_ID)
     codec = Codec(PING_RUN_ID, n_joints, Role.CONTROLLER)
     tr = ZenohTransport(ZenohSettings(connect=(endpoint,)))
-    tr.subscribe(keys.sample)
-    tr.subscribe(keys.control)
     put = tr.publisher(keys.command)
     arrays = [np.zeros(n_joints)] * len(COMMAND_FIELDS)
+
+    def answer(key: str, payload: bytes) -> None:
+        m = codec.decode(payload, MessageKind.SAMPLE)
+        put(codec.command(m.step, m.t, arrays))
+
+    tr.subscribe(keys.sample, answer if direct else None)
+    tr.subscribe(keys.control)
     token = tr.declare_presence(keys.alive(Role.CONTROLLER))
     try:
         while True:
@@ -53,9 +65,15 @@ def _pong_main(endpoint: str, n_joints: int) -> None:
         tr.close()
 
 
-def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300) -> dict:
-    """Round trips SAMPLE -> COMMAND between this process and a subprocess over Zenoh (loopback TCP)."""
-    from orchestrator.protocol import Codec, EndCode, Keys, MessageKind, Role
+def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, direct: bool = True) -> dict:
+    """Round trips SAMPLE -> COMMAND between this process and a subprocess over Zenoh (loopback TCP).
+
+    ``direct``: both sides answer inside their receive callbacks (no hand-off; the participants'
+    receive path); otherwise through the transport's inbox on both sides.
+    """
+    import threading
+
+    from orchestrator.protocol import HEADER_SIZE, Codec, EndCode, Keys, MessageKind, Role, payload_size
     from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -63,13 +81,34 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300) ->
     codec = Codec(PING_RUN_ID, n_joints, Role.PLANT)
     tr = ZenohTransport(ZenohSettings(listen=(ep,)))
     proc = None
+    z = np.zeros(n_joints)
+    state = {"t0": 0.0, "t1": 0.0, "sizes": (0, 0), "error": None}
+    finished = threading.Event()
+    total = warmup + n_round_trips
+
+    def on_command(key: str, payload: bytes) -> None:  # direct mode: the next ping from the callback
+        try:
+            m = codec.decode(payload, MessageKind.COMMAND)
+            k = m.step + 1
+            if k == warmup:
+                state["t0"] = time.perf_counter()
+            if k == total:
+                state["t1"] = time.perf_counter()
+                state["sizes"] = (HEADER_SIZE + payload_size(MessageKind.SAMPLE, n_joints), len(payload))
+                finished.set()
+                return
+            put(codec.sample(k, k * 0.002, z, z, z))
+        except Exception as exc:  # noqa: BLE001 - reported by the waiting thread
+            state["error"] = exc
+            finished.set()
+
     try:
-        tr.subscribe(keys.command)
+        tr.subscribe(keys.command, on_command if direct else None)
         tr.watch_presence(keys.alive(Role.CONTROLLER))
         put = tr.publisher(keys.sample)
         stop = tr.publisher(keys.control)
-        proc = subprocess.Popen([sys.executable, "-c",
-                                 f"from orchestrator.bench import _pong_main; _pong_main({ep!r}, {n_joints})"])
+        proc = subprocess.Popen([sys.executable, "-c", "from orchestrator.bench import _pong_main; "
+                                 f"_pong_main({ep!r}, {n_joints}, {bool(direct)})"])
         deadline = time.monotonic() + 30.0
         while True:  # wait for the echo's token
             ev = tr.recv(max(0.0, deadline - time.monotonic()))
@@ -78,10 +117,16 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300) ->
             if getattr(ev, "alive", False):
                 break
         time.sleep(0.3)  # let its subscriber declaration settle
-        z = np.zeros(n_joints)
         sizes = (0, 0)
         t0 = 0.0
-        for k in range(warmup + n_round_trips):
+        if direct:
+            put(codec.sample(0, 0.0, z, z, z))
+            if not finished.wait(60.0) or state["error"] is not None:
+                raise RuntimeError(f"ping-pong (direct) did not complete: {state['error'] or 'timeout'}")
+            n_done = 0  # skip the inbox loop below
+        else:
+            n_done = total
+        for k in range(n_done):
             if k == warmup:
                 t0 = time.perf_counter()
             msg = codec.sample(k, k * 0.002, z, z, z)
@@ -95,6 +140,8 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300) ->
             codec.decode(ev.payload, MessageKind.COMMAND, k)
             sizes = (len(msg), len(ev.payload))
         elapsed = time.perf_counter() - t0
+        if direct:
+            elapsed, sizes = state["t1"] - state["t0"], state["sizes"]
         stop(codec.end(0, 0.0, EndCode.OK))
     finally:
         if proc is not None:
@@ -106,7 +153,7 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300) ->
         tr.close()
     rt = elapsed / n_round_trips
     return {"pingpong_steps_per_s": 1.0 / rt, "pingpong_round_trip_us": rt * 1e6,
-            "sample_bytes": sizes[0], "command_bytes": sizes[1]}
+            "sample_bytes": sizes[0], "command_bytes": sizes[1], "pingpong_mode": "direct" if direct else "inbox"}
 
 
 def _best_us(fn, n: int, repeats: int = 3) -> float:
@@ -159,7 +206,10 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     scn = load_scenario(scenario, [f"time.duration={duration_s!r}"])
     out: dict = {"scenario": scenario, "robot": scn.robot, "plant": scn.plant_kind, "n_joints": scn.n_joints,
                  "steps_per_run": scn.n_steps, "cpu_count": os.cpu_count()}
-    out.update(pingpong(round_trips, scn.n_joints))
+    out.update(pingpong(round_trips, scn.n_joints, direct=True))
+    inbox = pingpong(round_trips, scn.n_joints, direct=False)
+    out["pingpong_inbox_steps_per_s"] = inbox["pingpong_steps_per_s"]
+    out["pingpong_inbox_round_trip_us"] = inbox["pingpong_round_trip_us"]
     comp = component_steps(scn)
     out.update(comp)
     try:  # the controller-core engineer's bench (modular and fused kernels)
@@ -178,12 +228,16 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     with tempfile.TemporaryDirectory() as tmp:
         dist_rec = _run_summary(base + ["--record", os.path.join(tmp, "bench.rrd")])
     ideal = 1.0 / ((out["pingpong_round_trip_us"] + comp["plant_step_us"] + comp["controller_step_us"]) * 1e-6)
+    ideal_inbox = 1.0 / ((out["pingpong_inbox_round_trip_us"] + comp["plant_step_us"]
+                          + comp["controller_step_us"]) * 1e-6)
     out.update({
         "inprocess_steps_per_s": inproc["steps_per_s"],
         "distributed_steps_per_s": dist["steps_per_s"],
         "distributed_recording_steps_per_s": dist_rec["steps_per_s"],
         "ideal_steps_per_s": ideal,
         "ratio_distributed_to_ideal": dist["steps_per_s"] / ideal,
+        "ideal_inbox_steps_per_s": ideal_inbox,
+        "ratio_distributed_to_ideal_inbox": dist["steps_per_s"] / ideal_inbox,
         "ratio_recording_on_to_off": dist_rec["steps_per_s"] / dist["steps_per_s"],
         "realtime_factor_distributed": dist["steps_per_s"] * scn.dt,
         "trajectory_sha256_equal": inproc["trajectory_sha256"] == dist["trajectory_sha256"]

@@ -1,29 +1,30 @@
-"""The lock-step orchestrator: owns the clock, checks every message, records every step.
+"""The lock-step orchestrator: owns the clock, checks every step, records every step.
 
-Step ``k`` exists only once the orchestrator has published ``GRANT k``. The
-plant publishes ``SAMPLE k`` when it holds ``GRANT k`` and (for ``k > 0``)
-``COMMAND k-1``; the controller answers ``SAMPLE k`` with ``COMMAND k``.
+Step ``k`` exists only once the orchestrator has granted it (``GRANT g``
+allows every step up to ``g``). The plant publishes ``SAMPLE k`` when it holds
+a grant for ``k`` and (for ``k > 0``) ``COMMAND k-1``; the controller answers
+``SAMPLE k`` with ``COMMAND k``.
 
-Off the critical path, yet authoritative: the orchestrator grants ``k+1`` as
-soon as it has seen ``SAMPLE k``. The grant then travels while the controller
-computes ``tau_k``, so it normally waits at the plant before ``COMMAND k``
-arrives; the plant still cannot run ahead, because it needs ``tau_k`` from the
-controller to produce sample ``k+1``, and the controller needs sample ``k+1``
-to produce ``tau_{k+1}``. Each step's critical path is therefore one
-plant-controller round trip plus one plant step plus one controller step.
-The orchestrator observes SAMPLE and COMMAND (both are published to it as well)
-and joins them into a :class:`~orchestrator.records.StepRecord` for the
-recorder once both halves of a step are in.
+Off the critical path, yet authoritative: the orchestrator subscribes to
+neither SAMPLE nor COMMAND. The plant, which produces every SAMPLE and
+receives every COMMAND, reports both halves of each completed step in one
+OBSERVATION batch of at most ``report_every`` steps (see
+:class:`~orchestrator.participants.PlantParticipant`). The orchestrator checks
+every step of every batch (next step, no gap or duplicate, within the grant,
+``t_k = k dt``, finite, by the codec: run tag, length, ``saturated``), records
+it, and only then grants further: after checking step ``e`` it grants up to
+``e + grant_window``, so the plant is never more than ``grant_window`` steps
+ahead of the checks. Each step's critical path is one plant-controller round
+trip plus one plant step plus one controller step.
 
-Checks: every SAMPLE and COMMAND must be the next one of its stream (run tag,
-kind, step index, length, finiteness are checked by the codec); a COMMAND for
-a step not yet granted is rejected. Rejected messages are counted
-(:attr:`RunResult.rejected`) and never end the run. A participant whose
-liveliness token vanishes, who reports an error (ABORT), or who lets
-``step_deadline_s`` pass without the next expected message ends the run with
-a :class:`~controller.errors.ParticipantError` naming it and the step; the
-orchestrator then publishes ABORT so the other participant shuts down, and
-closes the recorder with the steps completed so far.
+Rejected messages are counted (:attr:`RunResult.rejected`) and never end the
+run. A participant whose liveliness token vanishes, who reports an error
+(ABORT), or who lets ``step_deadline_s`` pass without a batch that advances
+the run ends it with a :class:`~controller.errors.ParticipantError` naming it
+and the step (the batch's ``produced`` tells whether the plant or the
+controller is late); the orchestrator then publishes ABORT so the other
+participant shuts down, takes the partial batch the plant flushes, and closes
+the recorder with the steps completed so far.
 """
 
 from __future__ import annotations
@@ -144,6 +145,13 @@ class OrchestratorConfig:
         plant may be at most ``W`` steps ahead of what the orchestrator has
         checked (fewer grant messages; the plant-controller exchange stays in
         lock-step by its data dependency). Realtime runs always use 1.
+        The first grant is ``min(n_steps, W) - 1``; after checking step ``e`` it
+        grants up to ``e + W``.
+    report_every : int
+        ``B``: the plant reports the completed steps in OBSERVATION batches of at
+        most ``B`` steps (sooner when it waits for a grant, goes idle, or the run
+        ends). ``1 <= B <= grant_window``, so the plant never runs more than
+        ``grant_window`` steps ahead of the orchestrator's checks.
     """
 
     run_id: str
@@ -155,10 +163,14 @@ class OrchestratorConfig:
     startup_timeout_s: float = 60.0
     realtime: bool = False
     grant_window: int = 1
+    report_every: int = 1
 
     def __post_init__(self) -> None:
         if self.grant_window < 1:
             raise ParticipantError(f"grant_window must be >= 1, got {self.grant_window}")
+        if not 1 <= self.report_every <= self.grant_window:
+            raise ParticipantError(f"report_every must be in 1..grant_window ({self.grant_window}), "
+                                   f"got {self.report_every}")
 
     @property
     def n_joints(self) -> int:
@@ -328,8 +340,7 @@ class Orchestrator:
             if len(pending) == 1:
                 wake()
 
-        for key in (keys.sample, keys.command):
-            tr.subscribe(key, observe)
+        tr.subscribe(keys.observation, observe)
         for key in (keys.hello, keys.abort):
             tr.subscribe(key)
         tr.watch_presence(keys.alive_all)
@@ -415,6 +426,10 @@ class Orchestrator:
             ev = self.transport.recv(remaining)
             if type(ev) is Presence and not ev.alive:
                 alive.discard(ev.key)
+            elif type(ev) is Delivery and ev.key == keys.observation:
+                self._pending.append((ev.key, ev.payload))
+            while self._pending and self._done < self.config.n_steps and hasattr(self, "_decode"):
+                self._take(self._pending.popleft()[1], time.perf_counter())  # a partial batch flushed on ABORT
 
     def _on_abort(self, payload: bytes, step: int) -> ParticipantError | None:
         try:
@@ -432,14 +447,13 @@ class Orchestrator:
         QREF = np.zeros((N, n))
         LAM = np.zeros((N, n))
         grant_wall = np.zeros(N)
-        sample_wall = np.zeros(N)
         done_wall = np.zeros(N)
         wall0 = time.perf_counter()
         done = 0
         try:
             error = self._startup()
             if error is None:
-                error, done = self._steps(Q, QREF, LAM, grant_wall, sample_wall, done_wall)
+                error, done = self._steps(Q, QREF, LAM, grant_wall, done_wall)
         except BaseException as exc:  # KeyboardInterrupt, SystemExit (SIGTERM): stop the others, keep the steps
             self._fail(EndCode.INTERRUPTED, Role.NONE, self._done, f"orchestrator interrupted ({type(exc).__name__})")
             if self.sink is not None:
@@ -452,6 +466,7 @@ class Orchestrator:
         if error is None:
             self._control(self.codec.end(N, N * dt, EndCode.OK, Role.NONE, "completed"))
         self._linger()
+        done = max(done, self._done)  # steps of a partial batch flushed on ABORT, taken while lingering
         result = RunResult(cfg, done, wall, Q[:done], QREF[:done], LAM[:done],
                            grant_wall[:done], done_wall[:done], dict(self.rejected), error,
                            getattr(error, "code", EndCode.OK), getattr(error, "role", Role.NONE))
@@ -459,107 +474,141 @@ class Orchestrator:
             self.sink.close(result.status)
         return result
 
-    def _steps(self, Q, QREF, LAM, grant_wall, sample_wall, done_wall):
+    def _take(self, payload: bytes, now: float) -> bool:
+        """Check one OBSERVATION batch and record its steps; False (and counted) if rejected.
+
+        Checks beyond the codec's (magic, version, kind, run tag, length, finiteness,
+        ``saturated``): it starts at the next unchecked step (no gap, duplicate or
+        reordering), carries at most ``report_every`` steps, none beyond the grant, each
+        at ``t_k = k dt`` exactly, and ``produced`` never goes back.
+        """
+        cfg = self.config
+        k0 = self._done
+        try:
+            m = self._decode(payload, MessageKind.OBSERVATION, k0)
+            cnt = m.count
+            last = k0 + cnt - 1
+            if cnt > cfg.report_every:
+                raise ProtocolError(f"OBSERVATION of {cnt} steps, more than report_every = {cfg.report_every}")
+            if m.produced > self._granted:
+                raise ProtocolError(f"OBSERVATION: sample {m.produced} was not granted (grant {self._granted})")
+            if m.produced < self._produced:
+                raise ProtocolError(f"OBSERVATION: produced {m.produced} < {self._produced} reported before")
+            if last >= cfg.n_steps:
+                raise ProtocolError(f"OBSERVATION: step {last} is past the run's {cfg.n_steps} steps")
+            rec = m.records
+            if cnt and not np.array_equal(rec[:, 0], np.arange(k0, k0 + cnt) * cfg.dt):
+                raise ProtocolError(f"OBSERVATION steps {k0}..{last}: a time is not t_k = k dt")
+        except ProtocolError as exc:
+            self._reject(exc)
+            return False
+        self._produced = m.produced
+        if cnt == 0:
+            return True
+        n = cfg.n_joints
+        a = 2
+        q = rec[:, a:a + n]
+        self._Q[k0:k0 + cnt] = q
+        self._QREF[k0:k0 + cnt] = rec[:, self._c_qref:self._c_qref + n]
+        self._LAM[k0:k0 + cnt] = rec[:, self._c_lam:self._c_lam + n]
+        self._done_wall[k0:k0 + cnt] = now
+        sink = self.sink
+        if sink is not None:
+            gw = self._grant_wall
+            c = [a + i * n for i in range(18)]  # column offsets: q qd tau_applied, then COMMAND_FIELDS
+            for i in range(cnt):
+                r = rec[i]
+                k = k0 + i
+                # COMMAND_FIELDS: 0 tau, 1 tau_cmd, 2 saturated, 3 lambda_d, 4 lambda_hat, 5 cost,
+                # 6 cost_hp, 7 xhat1, 8 xhat2, 9 xhat3, 10 psi_hat, 11 s_hat, 12 q_ref, 13 qd_ref, 14 qdd_ref
+                v = [r[o:o + n] for o in c]
+                sink.log_step(StepRecord(
+                    k, float(r[0]), v[0], v[1], v[15], v[16], v[17], v[4], v[3], v[2],
+                    v[5] != 0.0, v[10], v[11], v[12], v[13], v[14], v[6], v[7], v[8], v[9],
+                    float(r[1]), float(now - gw[k])))
+        self._done = k0 + cnt
+        return True
+
+    def _drain(self, seconds: float) -> None:
+        """Take the OBSERVATION batches arriving within ``seconds`` (before blaming a participant)."""
+        end = time.perf_counter() + seconds
+        obs_key, pending = self.keys.observation, self._pending
+        while True:
+            while pending:
+                self._take(pending.popleft()[1], time.perf_counter())
+            remaining = end - time.perf_counter()
+            if remaining <= 0:
+                return
+            ev = self.transport.recv(remaining)
+            if type(ev) is Delivery and ev.key == obs_key:
+                pending.append((ev.key, ev.payload))
+
+    def _steps(self, Q, QREF, LAM, grant_wall, done_wall):
         cfg, keys, tr = self.config, self.keys, self.transport
         N, dt = cfg.n_steps, cfg.dt
-        decode = self.codec.decode
+        self._Q, self._QREF, self._LAM = Q, QREF, LAM
+        self._grant_wall, self._done_wall = grant_wall, done_wall
+        self._decode = self.codec.decode
+        n = cfg.n_joints
+        self._c_qref = 2 + (3 + _F["q_ref"]) * n
+        self._c_lam = 2 + (3 + _F["lambda_d"]) * n
+        self._produced = -1
         grant_msg = self.codec.grant
         put_grant = self._grant
         recv = tr.recv
-        sink = self.sink
         progress = self.progress
         pending = self._pending
         pop = pending.popleft
-        sample_key, command_key, abort_key = keys.sample, keys.command, keys.abort
+        take = self._take
+        obs_key, abort_key = keys.observation, keys.abort
         role_of = {keys.alive(Role.PLANT): Role.PLANT, keys.alive(Role.CONTROLLER): Role.CONTROLLER}
-        SAMPLE, COMMAND = MessageKind.SAMPLE, MessageKind.COMMAND
-        i_lam, i_qref = _F["lambda_d"], _F["q_ref"]
         deadline_s = cfg.step_deadline_s
         realtime = cfg.realtime
         window = 1 if realtime else cfg.grant_window
-        refill = max(1, window // 2)
         now = time.perf_counter
 
-        samples: dict[int, object] = {}
-        commands: dict[int, object] = {}
-        s_next = 0    # next SAMPLE expected
-        c_next = 0    # next COMMAND expected
-        done = 0      # steps completed (both halves seen)
-        granted = 0   # highest step granted
         pending_grant = -1  # realtime: step whose grant waits for its slot
         t_start = now()
-        grant_wall[0] = t_start
-        put_grant(grant_msg(0, 0.0))
+        self._granted = granted = min(N - 1, window - 1)
+        grant_wall[:granted + 1] = t_start
+        put_grant(grant_msg(granted, granted * dt))
         last_progress = t_start
+        next_progress = 500
         if progress is not None:
             progress(0, N)
 
-        while done < N:
-            # 1. everything observed so far (SAMPLE/COMMAND land in ``pending``)
-            while pending:
-                key, payload = pop()
-                if key == sample_key:
-                    try:
-                        m = decode(payload, SAMPLE, s_next)
-                    except ProtocolError as exc:
-                        self._reject(exc)
-                        continue
-                    k = s_next
+        while self._done < N:
+            # 1. every batch received so far (they land in ``pending``)
+            if pending:
+                before = (self._done, self._produced)
+                while pending:
                     t = now()
-                    sample_wall[k] = t
-                    samples[k] = m
-                    s_next = k + 1
+                    take(pop()[1], t)
+                done = self._done
+                if (done, self._produced) != before:
                     last_progress = t
-                    if s_next < N:
-                        grant_wall[s_next] = t
+                    if done < N:
                         if realtime:
-                            pending_grant = s_next
+                            if done > granted:
+                                pending_grant = done
                         else:
-                            horizon = min(N - 1, k + window)
-                            if horizon >= granted + refill or (horizon == N - 1 and granted < horizon):
+                            horizon = min(N - 1, done - 1 + window)
+                            if horizon > granted:
+                                grant_wall[granted + 1:horizon + 1] = t
                                 put_grant(grant_msg(horizon, horizon * dt))
-                                granted = horizon
-                else:
-                    try:
-                        m = decode(payload, COMMAND, c_next)
-                    except ProtocolError as exc:
-                        self._reject(exc)
-                        continue
-                    if c_next > granted:
-                        self._reject(ProtocolError(f"COMMAND for step {c_next} that was not granted"))
-                        continue
-                    commands[c_next] = m
-                    c_next += 1
-                    last_progress = now()
-                while done < s_next and done < c_next:
-                    k = done
-                    sm = samples.pop(k)
-                    v = commands.pop(k).values
-                    Q[k] = sm.q
-                    QREF[k] = v[i_qref]
-                    LAM[k] = v[i_lam]
-                    done_wall[k] = t_done = now()
-                    if sink is not None:
-                        # COMMAND_FIELDS rows: 0 tau, 1 tau_cmd, 2 saturated, 3 lambda_d, 4 lambda_hat,
-                        # 5 cost, 6 cost_hp, 7 xhat1, 8 xhat2, 9 xhat3, 10 psi_hat, 11 s_hat,
-                        # 12 q_ref, 13 qd_ref, 14 qdd_ref
-                        sink.log_step(StepRecord(
-                            k, sm.t, sm.q, sm.qd, v[12], v[13], v[14], v[1], v[0], sm.tau_applied,
-                            v[2] != 0.0, v[7], v[8], v[9], v[10], v[11], v[3], v[4], v[5], v[6],
-                            float(t_done - sample_wall[k]), float(t_done - grant_wall[k])))
-                    done = k + 1
-                    self._done = done
-                    if progress is not None and (done % 500 == 0 or done == N):
+                                self._granted = granted = horizon
+                    if progress is not None and (done >= next_progress or done == N):
                         progress(done, N)
-            if done >= N:
-                break
+                        next_progress = (done // 500 + 1) * 500
+                if done >= N:
+                    break
             # 2. realtime: release the next grant at its wall-clock slot
             if pending_grant >= 0:
                 wait = t_start + pending_grant * dt - now()
                 if wait <= 0:
                     grant_wall[pending_grant] = now()
                     put_grant(grant_msg(pending_grant, pending_grant * dt))
-                    granted = pending_grant
+                    self._granted = granted = pending_grant
                     pending_grant = -1
                     last_progress = grant_wall[granted]
                     continue
@@ -571,28 +620,32 @@ class Orchestrator:
             if ev is None:
                 if pending or now() < last_progress + deadline_s:
                     continue
-                if c_next >= s_next:  # waiting for SAMPLE s_next
-                    return self._fail(EndCode.DEADLINE, Role.PLANT, s_next,
-                                      f"plant missed the {deadline_s} s deadline at step {s_next} "
-                                      f"(no sample {s_next})"), done
-                return self._fail(EndCode.DEADLINE, Role.CONTROLLER, c_next,
-                                  f"controller missed the {deadline_s} s deadline at step {c_next} "
-                                  f"(no command {c_next})"), done
+                done = self._done
+                if self._produced >= done:  # the plant published sample `done`; its command is missing
+                    return self._fail(EndCode.DEADLINE, Role.CONTROLLER, done,
+                                      f"controller missed the {deadline_s} s deadline at step {done} "
+                                      f"(no command {done} reached the plant)"), done
+                return self._fail(EndCode.DEADLINE, Role.PLANT, done,
+                                  f"plant missed the {deadline_s} s deadline at step {done} "
+                                  f"(no sample {done})"), done
             kind = type(ev)
             if kind is Delivery:
                 key = ev.key
-                if key == sample_key or key == command_key:  # in-process: observed through the inbox
+                if key == obs_key:  # in-process: batches come through the inbox
                     pending.append((key, ev.payload))
                 elif key == abort_key:
-                    err = self._on_abort(ev.payload, done)
+                    self._drain(0.0)
+                    err = self._on_abort(ev.payload, self._done)
                     if err is not None:
-                        return err, done
+                        return err, self._done
                 # else: a late HELLO repetition
             elif kind is Presence:
                 r = role_of.get(ev.key)
                 if r is not None and not ev.alive:
                     self._present.discard(ev.key)
-                    step = min(s_next, c_next)
+                    # the plant reports what it holds within report_idle_s of going idle: take it first
+                    self._drain(min(0.25, deadline_s))
+                    step = self._done
                     return self._fail(EndCode.DIED, r, step,
-                                      f"{r.label} died at step {step} (its liveliness token vanished)"), done
-        return None, done
+                                      f"{r.label} died at step {step} (its liveliness token vanished)"), step
+        return None, self._done

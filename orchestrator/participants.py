@@ -6,7 +6,8 @@ Each participant is one loop over its transport's inbox
 =============  ==========================  ================================
 participant    takes in                    puts out
 =============  ==========================  ================================
-plant          GRANT k, COMMAND k-1        SAMPLE k (q, qd, tau_applied)
+plant          GRANT k, COMMAND k-1        SAMPLE k (q, qd, tau_applied);
+                                           OBSERVATION (steps done, batched)
 controller     SAMPLE k                    COMMAND k (tau + telemetry + ref)
 =============  ==========================  ================================
 
@@ -33,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.errors import ProtocolError, SmcspoError
-from orchestrator.protocol import Codec, EndCode, Keys, MessageKind, Role
+from orchestrator.protocol import Codec, EndCode, Keys, MessageKind, Role, observation_record_size
 from orchestrator.transport import Delivery, Presence, Transport
 
 EXIT_OK = 0
@@ -62,6 +63,13 @@ class ParticipantConfig:
         Give up when nothing arrives for this long once running.
     hello_interval_s : float
         Period of the HELLO repetition before the run starts.
+    report_every : int
+        Plant: steps per OBSERVATION batch (``runtime.report_every``).
+    report_idle_s : float
+        Plant: report what it holds (the partial batch, how far it got) once it
+        has been idle this long, s, so the orchestrator can tell at a deadline
+        whether the plant or the controller is late. Keep it well below the
+        orchestrator's ``step_deadline_s``.
     """
 
     run_id: str
@@ -71,6 +79,8 @@ class ParticipantConfig:
     startup_timeout_s: float = 60.0
     silence_timeout_s: float = 30.0
     hello_interval_s: float = 0.1
+    report_every: int = 1
+    report_idle_s: float = 0.05
 
     @property
     def n_joints(self) -> int:
@@ -103,6 +113,15 @@ class Participant:
     def on_start(self) -> None:
         """Called once before the first input is handled."""
 
+    #: the loop calls :meth:`on_idle` when nothing arrived for this long (None: never)
+    idle_s: float | None = None
+
+    def on_idle(self) -> None:
+        """Called by the loop thread when its inbox stayed empty for ``idle_s`` (not under the lock)."""
+
+    def on_finish(self) -> None:
+        """Called once on END/ABORT/own failure before the participant exits (flush)."""
+
     # ----------------------------------------------------------------- helpers
     def reject(self, exc: ProtocolError) -> None:
         reason = str(exc)
@@ -112,6 +131,7 @@ class Participant:
 
     def _abort(self, step: int, reason: str) -> int:
         self.exit_reason = reason
+        self._finish()
         self._log(f"{self.role.label}: error at step {step}: {reason}")
         try:
             self.transport.publish(self.keys.abort, self.codec.end(
@@ -148,6 +168,12 @@ class Participant:
                 self._finished = True
             token.undeclare()
 
+    def _finish(self) -> None:
+        try:
+            self.on_finish()
+        except SmcspoError as exc:
+            self._log(f"{self.role.label}: could not flush at the end: {exc}")
+
     def _handle_input(self, key: str, payload: bytes) -> None:
         with self._lock:
             if self._finished or self._failure is not None:
@@ -175,11 +201,13 @@ class Participant:
         recv = tr.recv
         handle = self._handle_input
         silence = cfg.silence_timeout_s
+        idle_s = self.idle_s
+        wait_running = silence if idle_s is None else min(silence, idle_s)
         while True:
             if self._failure is not None:
                 return self._abort(*self._failure)
             if self._started:
-                ev = recv(silence)
+                ev = recv(wait_running)
             else:
                 now = time.monotonic()
                 if now > startup_deadline:
@@ -193,6 +221,8 @@ class Participant:
                     next_hello = now + cfg.hello_interval_s
                 ev = recv(min(cfg.hello_interval_s, max(startup_deadline - now, 0.0)))
             if ev is None:
+                if self._started and idle_s is not None:
+                    self.on_idle()
                 if self._started and time.monotonic() - self._last_input > silence:
                     self.exit_reason = f"nothing received for {silence} s"
                     self._log(f"{self.role.label}: {self.exit_reason}; exiting")
@@ -210,9 +240,11 @@ class Participant:
                         self.reject(exc)
                     continue
                 if msg.kind == MessageKind.END:
+                    self._finish()
                     self.exit_reason = "completed"
                     return EXIT_OK
                 if msg.kind == MessageKind.ABORT:
+                    self._finish()
                     self.exit_reason = f"aborted by the orchestrator: {msg.reason}"
                     self._log(f"{self.role.label}: {self.exit_reason}")
                     return EXIT_ABORTED
@@ -234,12 +266,17 @@ class Participant:
 
 
 class PlantParticipant(Participant):
-    """Steps a :class:`plant.base.Plant` when granted and commanded.
+    """Steps a :class:`plant.base.Plant` when granted and commanded, and reports each step.
 
     Ports: in ``GRANT k`` (orchestrator), ``COMMAND k-1`` (controller, its
     ``tau``, N m); out ``SAMPLE k`` (``q`` rad, ``qd`` rad/s, ``tau_applied``
-    N m, at ``t_k = k dt``). State: the plant itself, the next step ``k`` to
-    produce, the highest grant and the torques received.
+    N m, at ``t_k = k dt``) to the controller, and OBSERVATION batches to the
+    orchestrator: step ``k`` (sample k and command k, as the plant sent and
+    received them) is complete when COMMAND k arrives; the batch is published
+    when it holds ``report_every`` steps, when the plant has to wait for a
+    grant, when it has been idle ``report_idle_s``, and on END/ABORT/own
+    failure (the partial batch). State: the plant itself, the next step ``k``
+    to produce, the highest grant, the torques received, the open batch.
 
     With ``actuation_delay_steps = 1`` the plant applies ``tau_{k-1}`` over
     ``[t_k, t_{k+1}]`` (``tau_{-1} = 0``) but still waits for ``tau_k``, so
@@ -256,6 +293,8 @@ class PlantParticipant(Participant):
             raise ProtocolError(f"plant has {plant.n_joints} joints, the run expects {config.n_joints}")
         if actuation_delay_steps not in (0, 1):
             raise ProtocolError("actuation_delay_steps must be 0 or 1")
+        if not 1 <= config.report_every <= 1024:
+            raise ProtocolError(f"report_every must be in 1..1024, got {config.report_every}")
         self.plant = plant
         self.q0 = np.asarray(q0, dtype=float)
         self.qd0 = np.asarray(qd0, dtype=float)
@@ -266,6 +305,19 @@ class PlantParticipant(Participant):
         self.cmd_k = -1          # step of the latest command
         self._tau_prev = np.zeros(config.n_joints)
         self._sample0 = None
+        self.idle_s = config.report_idle_s
+        n = config.n_joints
+        # the open OBSERVATION batch: rows[:m] are steps k0 .. k0+m-1 (guarded by _blk, not the
+        # participant lock, so the loop thread can report while the plant is stuck in a step)
+        self._blk = threading.Lock()
+        self._rows = np.zeros((config.report_every, observation_record_size(n)))
+        self._m = 0
+        self._k0 = 0
+        self._reported = -1      # `produced` of the last batch sent
+        self._activity = time.monotonic()
+        self._srow = np.zeros(3 * n)  # q, qd, tau_applied of the latest sample
+        self._s_wall = 0.0            # perf_counter() when it was published
+        self.batches = 0
 
     def input_keys(self) -> tuple[str, ...]:
         return (self.keys.grant, self.keys.command)
@@ -277,9 +329,11 @@ class PlantParticipant(Participant):
     def on_start(self) -> None:
         self._sample0 = self.plant.reset(self.q0, self.qd0)
         self._put = self.transport.publisher(self.keys.sample)
+        self._obs_put = self.transport.publisher(self.keys.observation)
         self._grant_key = self.keys.grant
         self._decode = self.codec.decode
         self._encode = self.codec.sample
+        self._obs_encode = self.codec.observation
         self._dt = self.config.dt
 
     def on_input(self, key: str, payload: bytes) -> None:
@@ -288,13 +342,29 @@ class PlantParticipant(Participant):
             if g.step <= self.granted:
                 raise ProtocolError(f"unexpected GRANT for step {g.step}, expected a step > {self.granted}")
             self.granted = g.step
-        else:
-            c = self._decode(payload, MessageKind.COMMAND, self.cmd_k + 1)
-            if c.step >= self.next_k:
-                raise ProtocolError(f"unexpected COMMAND for step {c.step}: sample {c.step} was not published")
-            self.cmd_k = c.step
-            self.tau_k = c.tau.copy()
-        self._advance()
+            self._advance()
+            return
+        c = self._decode(payload, MessageKind.COMMAND, self.cmd_k + 1)
+        k = c.step
+        if k >= self.next_k:
+            raise ProtocolError(f"unexpected COMMAND for step {k}: sample {k} was not published")
+        t_in = time.perf_counter()
+        self.cmd_k = k
+        self.tau_k = c.tau.copy()
+        n3 = self._srow.size
+        if self._m >= self._rows.shape[0]:  # full and not sent (a failed step in between): send it first
+            self._flush()
+        with self._blk:  # step k is complete: sample k (sent) + command k (received)
+            row = self._rows[self._m]
+            row[0] = k * self._dt
+            row[1] = t_in - self._s_wall
+            row[2:2 + n3] = self._srow
+            row[2 + n3:] = c.values.reshape(-1)
+            self._m += 1
+            self._activity = time.monotonic()
+        self._advance()  # sample k+1 first: it is on the critical path, the report is not
+        if self._m >= self._rows.shape[0] or self.granted < self.next_k:
+            self._flush()
 
     def _advance(self) -> None:
         k = self.next_k
@@ -311,7 +381,33 @@ class PlantParticipant(Participant):
                 tau = self.tau_k
             s = self.plant.step(tau)
         self._put(self._encode(k, k * self._dt, s.q, s.qd, s.tau_applied))
+        self._s_wall = time.perf_counter()
+        n = self._srow.size // 3
+        srow = self._srow
+        srow[:n] = s.q
+        srow[n:2 * n] = s.qd
+        srow[2 * n:] = s.tau_applied
         self.next_k = k + 1
+        self._activity = time.monotonic()
+
+    def _flush(self) -> None:
+        """Publish the open batch (and how far the plant got) if there is anything new."""
+        with self._blk:
+            m, produced = self._m, self.next_k - 1
+            if m == 0 and produced == self._reported:
+                return
+            self._obs_put(self._obs_encode(self._k0, self._k0 * self._dt, produced, self._rows[:m]))
+            self._k0 += m
+            self._m = 0
+            self._reported = produced
+            self.batches += 1
+
+    def on_idle(self) -> None:
+        if time.monotonic() - self._activity >= self.idle_s:
+            self._flush()
+
+    def on_finish(self) -> None:
+        self._flush()
 
 
 class ControllerParticipant(Participant):
@@ -390,7 +486,9 @@ def run_in_process(orch_config, plant, q0, qd0, controller, trajectory, *, sink=
     pcfg = participant_config or ParticipantConfig(
         orch_config.run_id, orch_config.scenario_sha256, tuple(orch_config.joint_names), orch_config.dt,
         startup_timeout_s=orch_config.startup_timeout_s,
-        silence_timeout_s=max(5.0, 4 * orch_config.step_deadline_s))
+        silence_timeout_s=max(5.0, 4 * orch_config.step_deadline_s),
+        report_every=orch_config.report_every,
+        report_idle_s=min(0.05, orch_config.step_deadline_s / 4))
     quiet = log if log is not None else (lambda msg: None)
     parts = [PlantParticipant(bus.endpoint(), pcfg, plant, q0, qd0, actuation_delay_steps, log=quiet),
              ControllerParticipant(bus.endpoint(), pcfg, controller, trajectory, log=quiet)]

@@ -1,4 +1,4 @@
-"""The lock-step wire protocol, version 1 (the one module every participant imports).
+"""The lock-step wire protocol, version 2 (the one module every participant imports).
 
 Every message is one fixed binary layout: a 48-byte little-endian header
 followed by a payload whose length is fixed by the message kind and the number
@@ -10,7 +10,7 @@ Header (``HEADER_STRUCT = "<4sHH16sqdHHI"``, 48 bytes)::
 
     offset size  field
     0      4     magic        b"SMCS"
-    4      2     version      PROTOCOL_VERSION (1)
+    4      2     version      PROTOCOL_VERSION (2)
     6      2     kind         MessageKind
     8      16    run_tag      blake2b(run_id, digest_size=16)
     24     8     step         int64, step index k (see each kind)
@@ -27,9 +27,15 @@ plant, SI units; see docs/conventions.md):
   then ``n`` joint names of 32 bytes each. The participant is ready (plant
   built, controller configured) when it says hello.
 - ``GRANT``   orchestrator -> plant: step ``k`` may be produced. Empty payload.
-- ``SAMPLE``  plant -> controller, orchestrator: ``q, qd, tau_applied`` at t_k.
-- ``COMMAND`` controller -> plant, orchestrator: the 15 arrays of
+- ``SAMPLE``  plant -> controller: ``q, qd, tau_applied`` at t_k.
+- ``COMMAND`` controller -> plant: the 15 arrays of
   :data:`COMMAND_FIELDS` (``tau`` first), computed from sample ``k``.
+- ``OBSERVATION`` plant -> orchestrator: the completed steps ``step ..
+  step+count-1`` (each: sample and command, :data:`OBSERVATION_COLUMNS`),
+  batched every ``report_every`` steps. Payload ``<IIq`` count, reserved 0,
+  ``produced`` (highest SAMPLE index the plant has published, -1 none), then
+  ``count`` records of ``2 + 18 n`` float64 (variable length: the only kind
+  whose payload size depends on ``count``).
 - ``END``     orchestrator -> all: the run completed ``step`` steps.
 - ``ABORT``   anyone -> all: the run ends in error at ``step``.
   ``END``/``ABORT`` payload: ``<HH252s`` code, blamed role, reason (UTF-8).
@@ -46,13 +52,14 @@ import hashlib
 import math
 import re
 import struct
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from controller.errors import ProtocolError
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAGIC = b"SMCS"
 HEADER_STRUCT = struct.Struct("<4sHH16sqdHHI")
 HEADER_SIZE = HEADER_STRUCT.size  # 48
@@ -60,6 +67,9 @@ HELLO_STRUCT = struct.Struct("<I32s32s")
 NAME_SIZE = 32
 END_STRUCT = struct.Struct("<HH252s")
 MAX_JOINTS = 64
+OBS_STRUCT = struct.Struct("<IIq")
+#: Most steps one OBSERVATION may carry (``runtime.report_every`` <= ``grant_window`` <= this).
+MAX_BATCH = 1024
 
 #: Names of the arrays in a SAMPLE payload, in wire order.
 SAMPLE_FIELDS: tuple[str, ...] = ("q", "qd", "tau_applied")
@@ -71,6 +81,17 @@ COMMAND_FIELDS: tuple[str, ...] = (
     "xhat1", "xhat2", "xhat3", "psi_hat", "s_hat", "q_ref", "qd_ref", "qdd_ref",
 )
 
+#: Columns of one OBSERVATION record, in wire order: ``t`` (s), ``exchange_latency_s`` (the
+#: plant's wall time from publishing SAMPLE k to receiving COMMAND k), then the SAMPLE arrays
+#: and the COMMAND arrays of the step, each of ``n`` values.
+OBSERVATION_COLUMNS: tuple[str, ...] = ("t", "exchange_latency_s") + SAMPLE_FIELDS + COMMAND_FIELDS
+
+
+def observation_record_size(n_joints: int) -> int:
+    """float64 values in one OBSERVATION record: ``2 + 18 n``."""
+    return 2 + (len(SAMPLE_FIELDS) + len(COMMAND_FIELDS)) * n_joints
+
+
 _RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
@@ -81,6 +102,7 @@ class MessageKind(enum.IntEnum):
     COMMAND = 4
     END = 5
     ABORT = 6
+    OBSERVATION = 7
 
 
 class Role(enum.IntEnum):
@@ -148,6 +170,11 @@ class Keys:
     @property
     def command(self) -> str:
         return f"{self.prefix}/command"
+
+    @property
+    def observation(self) -> str:
+        """OBSERVATION batches from the plant to the orchestrator."""
+        return f"{self.prefix}/observation"
 
     @property
     def control(self) -> str:
@@ -228,7 +255,34 @@ class End:
     reason: str
 
 
-Message = Hello | Grant | Sample | Command | End
+@dataclass(slots=True)
+class Observation:
+    """Steps ``step .. step+count-1`` as the plant saw them, and how far it has got.
+
+    ``records`` has shape ``(count, 2 + 18 n)`` (a read-only view of the wire
+    bytes), columns :data:`OBSERVATION_COLUMNS`: per step ``t`` (s),
+    ``exchange_latency_s``, then ``q, qd, tau_applied`` of SAMPLE k and the 15
+    arrays of COMMAND k. ``produced`` is the highest SAMPLE index the plant had
+    published when it sent the batch (``>= step + count - 1``; -1 none).
+    """
+
+    step: int
+    t: float
+    count: int
+    produced: int
+    records: np.ndarray
+
+    def column(self, name: str, n_joints: int) -> np.ndarray:
+        """``(count, n)`` array of a per-joint column (or ``(count,)`` for t / exchange_latency_s)."""
+        if name == "t":
+            return self.records[:, 0]
+        if name == "exchange_latency_s":
+            return self.records[:, 1]
+        i = (SAMPLE_FIELDS + COMMAND_FIELDS).index(name)
+        return self.records[:, 2 + i * n_joints: 2 + (i + 1) * n_joints]
+
+
+Message = Hello | Grant | Sample | Command | End | Observation
 
 
 def payload_size(kind: MessageKind, n_joints: int) -> int:
@@ -241,7 +295,14 @@ def payload_size(kind: MessageKind, n_joints: int) -> int:
         return 8 * len(SAMPLE_FIELDS) * n_joints
     if kind == MessageKind.COMMAND:
         return 8 * len(COMMAND_FIELDS) * n_joints
+    if kind == MessageKind.OBSERVATION:
+        return OBS_STRUCT.size  # plus count records (see observation_payload_size)
     return END_STRUCT.size  # END, ABORT
+
+
+def observation_payload_size(n_joints: int, count: int) -> int:
+    """Payload bytes of an OBSERVATION of ``count`` steps: ``16 + 8 count (2 + 18 n)``."""
+    return OBS_STRUCT.size + 8 * count * observation_record_size(n_joints)
 
 
 def _fixed_str(text: str, size: int) -> bytes:
@@ -274,6 +335,9 @@ class Codec:
         self.n = int(n_joints)
         self.role = Role(role)
         self._sizes = {k: payload_size(k, self.n) for k in MessageKind}
+        self._rec = observation_record_size(self.n)
+        self._zeros = {MessageKind.SAMPLE: np.zeros(len(SAMPLE_FIELDS) * self.n),
+                       MessageKind.COMMAND: np.zeros(len(COMMAND_FIELDS) * self.n)}
 
     # ------------------------------------------------------------------ encode
     def _header(self, kind: MessageKind, step: int, t: float) -> bytes:
@@ -309,6 +373,21 @@ class Codec:
             )
         return self._header(MessageKind.COMMAND, step, t) + arr.tobytes()
 
+    def observation(self, step: int, t: float, produced: int, records: np.ndarray) -> bytes:
+        """Encode OBSERVATION of steps ``step .. step+len(records)-1``.
+
+        ``records``: float64 array ``(count, 2 + 18 n)`` in :data:`OBSERVATION_COLUMNS`
+        order (C-contiguous rows; a slice of a preallocated buffer is fine: one copy, into the message).
+        """
+        count = len(records)
+        if records.ndim != 2 or records.shape[1] != self._rec or count > MAX_BATCH:
+            raise ProtocolError(f"observation records must have shape (<= {MAX_BATCH}, {self._rec}), "
+                                f"got {records.shape}")
+        head = HEADER_STRUCT.pack(MAGIC, PROTOCOL_VERSION, int(MessageKind.OBSERVATION), self.tag, int(step),
+                                  float(t), self.n, int(self.role),
+                                  OBS_STRUCT.size + 8 * count * self._rec)
+        return b"".join((head, OBS_STRUCT.pack(count, 0, int(produced)), records.tobytes()))
+
     def end(self, step: int, t: float, code: EndCode = EndCode.OK, role: Role = Role.NONE,
             reason: str = "", abort: bool | None = None) -> bytes:
         """Encode END (``code == OK``) or ABORT (otherwise, or ``abort=True``)."""
@@ -343,6 +422,16 @@ class Codec:
         if n != self.n:
             raise ProtocolError(f"{kind.name} for {n} joints, expected {self.n}")
         want = self._sizes[kind]
+        count = 0
+        if kind is MessageKind.OBSERVATION:
+            if len(buf) < HEADER_SIZE + want:
+                raise ProtocolError(f"OBSERVATION payload is {len(buf) - HEADER_SIZE} bytes, "
+                                    f"shorter than its {want}-byte count/produced prefix")
+            count, reserved, produced = OBS_STRUCT.unpack_from(buf, HEADER_SIZE)
+            if count > MAX_BATCH or reserved != 0:
+                raise ProtocolError(f"OBSERVATION: count {count} (max {MAX_BATCH}) or reserved {reserved} "
+                                    "(must be 0) is invalid")
+            want += 8 * count * self._rec
         if plen != want or len(buf) != HEADER_SIZE + want:
             raise ProtocolError(
                 f"{kind.name} payload is {len(buf) - HEADER_SIZE} bytes (declared {plen}), expected {want}"
@@ -356,7 +445,9 @@ class Codec:
             raise ProtocolError(f"{kind.name}: unknown sender role {role}")
         if kind is MessageKind.SAMPLE or kind is MessageKind.COMMAND:
             values = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE)
-            if not np.isfinite(values).all():
+            # all finite <=> values . 0 == 0 (NaN*0 and inf*0 are NaN; no overflow is possible);
+            # one BLAS call, 3x faster than isfinite().all() on these sizes
+            if not _isfinite(values.dot(self._zeros[kind])):
                 raise ProtocolError(f"{kind.name} step {step} carries a NaN or inf value")
             nj = self.n
             if kind is MessageKind.SAMPLE:
@@ -366,6 +457,20 @@ class Codec:
             if not (sat * sat == sat).all():  # x^2 == x  <=>  x in {0, 1}
                 raise ProtocolError(f"COMMAND step {step}: 'saturated' must be 0 or 1, got {sat.tolist()}")
             return Command(step, t, values)
+        if kind is MessageKind.OBSERVATION:
+            rec = self._rec
+            values = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE + OBS_STRUCT.size)
+            if not np.isfinite(values).all():
+                raise ProtocolError(f"OBSERVATION of steps {step}..{step + count - 1} carries a NaN or inf value")
+            records = values.reshape(count, rec)
+            nj = self.n
+            sat = records[:, 2 + (len(SAMPLE_FIELDS) + 2) * nj: 2 + (len(SAMPLE_FIELDS) + 3) * nj]
+            if not (sat * sat == sat).all():
+                raise ProtocolError(f"OBSERVATION steps {step}..{step + count - 1}: 'saturated' must be 0 or 1")
+            if produced < step + count - 1 or step < 0:
+                raise ProtocolError(f"OBSERVATION: produced = {produced} is before its last step "
+                                    f"{step + count - 1} (or step {step} < 0)")
+            return Observation(step, t, count, produced, records)
         if kind is MessageKind.GRANT:
             return Grant(step, t)
         if kind is MessageKind.HELLO:
@@ -385,6 +490,8 @@ class Codec:
         return End(kind, step, code, blamed, _unfixed_str(reason))
 
 
+# inf * 0 in the finiteness dot product above warns; the message is rejected anyway
+warnings.filterwarnings("ignore", "invalid value encountered in dot", RuntimeWarning, __name__)
 _unpack_header = HEADER_STRUCT.unpack_from
 _KINDS = {int(k): k for k in MessageKind}
 _ROLES = {int(r): r for r in Role}
@@ -427,6 +534,11 @@ def worked_examples() -> dict[str, bytes]:
         "SAMPLE": plant.sample(1, 0.002, np.array([0.1, -0.2]), np.array([1.0, 2.0]),
                                np.array([0.0, 3.5])),
         "COMMAND": ctrl.command(1, 0.002, cmd),
+        # steps 1 and 2 of the SAMPLE/COMMAND above (step 2: the non-saturated COMMAND arrays + 100)
+        "OBSERVATION": plant.observation(1, 0.002, 2, np.array([
+            [k * 0.002, 1.5e-4 * k, 0.1 * k, -0.2 * k, 1.0, 2.0, 0.0, 3.5]
+            + [x for i, a in enumerate(cmd) for x in (a if i == 2 else a + 100.0 * (k - 1)).tolist()]
+            for k in (1, 2)])),
         "END": orch.end(2, 0.004, EndCode.OK, Role.NONE, "completed"),
         "ABORT": orch.end(1, 0.002, EndCode.DEADLINE, Role.CONTROLLER,
                           "controller missed the 0.5 s deadline at step 1"),
@@ -446,6 +558,15 @@ def examples_markdown() -> str:
 
 
 def _describe(msg) -> str:
+    if isinstance(msg, Observation):
+        n = (msg.records.shape[1] - 2) // (len(SAMPLE_FIELDS) + len(COMMAND_FIELDS))
+        steps = []
+        for i in range(msg.count):
+            fields = ", ".join(f"{f}={msg.column(f, n)[i].tolist()}" for f in SAMPLE_FIELDS + COMMAND_FIELDS)
+            steps.append(f"step {msg.step + i}: t={msg.records[i, 0]}, "
+                         f"exchange_latency_s={msg.records[i, 1]}, {fields}")
+        return (f"Observation(step={msg.step}, t={msg.t}, count={msg.count}, produced={msg.produced}; "
+                + "; ".join(steps) + ")")
     if isinstance(msg, Command):
         return (f"Command(step={msg.step}, t={msg.t}, "
                 + ", ".join(f"{f}={msg.values[i].tolist()}" for i, f in enumerate(COMMAND_FIELDS)) + ")")

@@ -14,13 +14,17 @@ A scenario file has these tables (every key optional unless said; see
     [initial]    q0 (rad) or q0_deg; qd0 (rad/s). Default: the robot's q_initial, at rest
     [trajectory] kind = "cubic" | "hold"; t_hold, t_move (s);
                  goal: q_goal (rad) | q_goal_deg | goal_offset_deg (added to q0)
-    [controller] identified = "path/to/identified.toml" (J, B from `smcspo identify`),
+    [controller] implementation = "python" (AdaptiveController, default) | "fmu" (the C
+                 controller FMU through orchestrator.fmu_controller.FmuController),
+                 identified = "path/to/identified.toml" (J, B from `smcspo identify`),
                  identified_table = "controller" (the fit) | "recommended" (J, B, eps_o,
                  eps_c, lambda_d_ini found stable in closed loop)
                  and any field of controller.adaptive.ControllerConfig
                  (J, B, eps_o, eps_c, tau_max, lambda_d_ini, es_enabled, ...)
     [runtime]    step_deadline_s, startup_timeout_s, actuation_delay_steps (0|1), realtime,
-                 grant_window (1 = grant k+1 on sample k; W: up to W steps ahead)
+                 grant_window (1 = grant k+1 once step k is checked; W: up to W steps ahead),
+                 report_every (B: the plant reports steps to the orchestrator in batches of
+                 <= B steps; 1 <= B <= grant_window; default min(8, grant_window))
     [launcher]   template (e.g. "ssh {host} {command}"), [launcher.hosts] plant, controller
     [recording]  enabled, path
 
@@ -75,8 +79,9 @@ SCHEMA: dict[str, Any] = {
     "time": ("dt", "duration"),
     "initial": ("q0", "q0_deg", "qd0"),
     "trajectory": ("kind", "t_hold", "t_move", "q_goal", "q_goal_deg", "goal_offset_deg"),
-    "controller": ("identified", "identified_table") + _CONTROLLER_KEYS,
-    "runtime": ("step_deadline_s", "startup_timeout_s", "actuation_delay_steps", "realtime", "grant_window"),
+    "controller": ("implementation", "identified", "identified_table") + _CONTROLLER_KEYS,
+    "runtime": ("step_deadline_s", "startup_timeout_s", "actuation_delay_steps", "realtime", "grant_window",
+                "report_every"),
     "launcher": {"template": None, "hosts": ("plant", "controller")},
     "recording": ("enabled", "path"),
 }
@@ -112,6 +117,8 @@ class Scenario:
     actuation_delay_steps: int
     realtime: bool
     grant_window: int
+    report_every: int
+    controller_implementation: str
     launcher_template: str
     launcher_hosts: dict
     recording_enabled: bool
@@ -178,10 +185,15 @@ class Scenario:
         return ControllerConfig.from_mapping(self.controller, dt=self.dt, n_joints=self.n_joints)
 
     def build_controller(self):
-        """The controller (``plant.kind = "fake"``: the PD stand-in of lockstep_fakes)."""
+        """The controller: ``controller.implementation`` "python" (AdaptiveController) or "fmu"
+        (FmuController: builds/caches the controller FMU; call its ``close()`` at the end, see
+        :func:`close_controller`). ``plant.kind = "fake"``: the PD stand-in of lockstep_fakes."""
         if self.plant_kind == "fake":
             from orchestrator.lockstep_fakes import FakeController
             return FakeController(self.n_joints)
+        if self.controller_implementation == "fmu":
+            from orchestrator.fmu_controller import FmuController
+            return FmuController(self.controller_config())
         from controller.adaptive import AdaptiveController
         return AdaptiveController(self.controller_config())
 
@@ -430,7 +442,10 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         q_goal = tuple(a + b for a, b in zip(q0, off))
 
     ct = _Reader(where, raw, "controller")
-    controller = {k: v for k, v in ct.d.items() if k not in ("identified", "identified_table")}
+    controller = {k: v for k, v in ct.d.items() if k not in ("implementation", "identified", "identified_table")}
+    implementation = ct.choice("implementation", "python", ("python", "fmu"))
+    if implementation == "fmu" and plant_kind == "fake":
+        raise ct.err("implementation", '"fmu" needs a real plant (plant.kind "pybullet" or "fmu"), not "fake"')
     identified_path = None
     table = ct.choice("identified_table", "controller", ("controller", "recommended"))
     if "identified_table" in ct.d and "identified" not in ct.d:
@@ -480,6 +495,9 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     window = rt.get("grant_window", 1)
     if isinstance(window, bool) or not isinstance(window, int) or not 1 <= window <= 1024:
         raise rt.err("grant_window", f"must be an integer in 1..1024, got {window!r}")
+    report_every = rt.get("report_every", min(8, window))
+    if isinstance(report_every, bool) or not isinstance(report_every, int) or not 1 <= report_every <= window:
+        raise rt.err("report_every", f"must be an integer in 1..grant_window ({window}), got {report_every!r}")
 
     la = _Reader(where, raw, "launcher")
     template = la.get("template", "{command}")
@@ -509,9 +527,17 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         trajectory_kind=traj_kind, t_hold=t_hold, t_move=t_move, q_goal=q_goal,
         controller=controller, identified_path=identified_path, step_deadline_s=deadline,
         startup_timeout_s=startup, actuation_delay_steps=int(delay), realtime=realtime, grant_window=window,
+        report_every=report_every, controller_implementation=implementation,
         launcher_template=template, launcher_hosts=hosts, recording_enabled=rec_enabled,
         recording_path=rec_path, joint_names=joint_names, source=where, text=text,
         overrides=tuple(overrides))
+
+
+def close_controller(controller) -> None:
+    """Release a controller built by :meth:`Scenario.build_controller` (the FMU's instance)."""
+    close = getattr(controller, "close", None)
+    if close is not None:
+        close()
 
 
 def scenario_overrides_from_args(args) -> list[str]:
@@ -532,6 +558,8 @@ def scenario_overrides_from_args(args) -> list[str]:
         out.append(f"runtime.actuation_delay_steps={args.delay}")
     if getattr(args, "deadline", None) is not None:
         out.append(f"runtime.step_deadline_s={args.deadline!r}")
+    if getattr(args, "controller", None) in ("python", "fmu"):
+        out.append(f'controller.implementation="{args.controller}"')
     out.extend(getattr(args, "set", None) or [])
     return out
 
@@ -549,6 +577,8 @@ def add_scenario_arguments(parser, positional: bool = True) -> None:
     parser.add_argument("--dt", type=float, help="override time.dt, s")
     parser.add_argument("--delay", type=int, choices=(0, 1), help="override runtime.actuation_delay_steps")
     parser.add_argument("--deadline", type=float, help="override runtime.step_deadline_s, s")
+    parser.add_argument("--controller", choices=("python", "fmu"),
+                        help="override controller.implementation (python: AdaptiveController, fmu: the C FMU)")
     parser.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
                         help="override any scenario key (TOML value), repeatable")
 

@@ -182,6 +182,9 @@ class ZenohTransport(Transport):
 
     def publisher(self, key: str) -> Callable[[bytes], None]:
         z = self._z
+        # Publisher options measured (2026-12-13, bench ping-pong, 3 x 3000 round trips each, 7 joints):
+        # express + BLOCK (kept) 340/336/339 us; + priority REAL_TIME 338/338/342 us; express=False
+        # 337/339/339 us; congestion control DROP 343/340/342 us: no option changes the latency.
         pub = self._call(f"declare a publisher on {key}", self._session.declare_publisher, key,
                          express=True, congestion_control=z.CongestionControl.BLOCK,
                          reliability=z.Reliability.RELIABLE)

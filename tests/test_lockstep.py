@@ -16,7 +16,7 @@ from controller.errors import ParticipantError
 from orchestrator.lockstep_fakes import FakeController, FakePlant, FakeTrajectory
 from orchestrator.orchestrator import ListSink, Orchestrator, OrchestratorConfig
 from orchestrator.participants import EXIT_ABORTED, EXIT_ERROR, EXIT_OK, ParticipantConfig, run_in_process
-from orchestrator.protocol import Codec, EndCode, Keys, PROTOCOL_VERSION, Role
+from orchestrator.protocol import Codec, EndCode, Keys, PROTOCOL_VERSION, Role, observation_record_size
 from orchestrator.transport import InProcessBus
 
 NJ = 3
@@ -89,10 +89,23 @@ def test_foreign_malformed_duplicate_messages_are_counted_and_ignored():
     intruder = bus.endpoint()
     own = Codec("lockstep", NJ, Role.CONTROLLER)
     foreign = Codec("another-run", NJ, Role.PLANT)
+    fake_plant = Codec("lockstep", NJ, Role.PLANT)
     sent = {}
+
+    def batch(step, produced, t=None, value=0.0):
+        rec = np.full((1, observation_record_size(NJ)), value)
+        rec[0, 0] = step * 0.002 if t is None else t
+        return rec, produced
 
     def inject(k):
         if k == 5:
+            # the orchestrator expects OBSERVATION 5 now: sample 5 is out (granted after step 4 was
+            # checked), command 5 is being computed. Five bad batches, one per check:
+            intruder.publish(keys.observation, foreign.observation(5, 0.01, 5, batch(5, 5)[0]))  # another run
+            intruder.publish(keys.observation, fake_plant.observation(5, 0.01, 5, batch(5, 5, value=np.nan)[0]))
+            intruder.publish(keys.observation, fake_plant.observation(2, 0.004, 5, batch(2, 5)[0]))  # duplicate
+            intruder.publish(keys.observation, fake_plant.observation(9, 0.018, 9, batch(9, 9)[0]))  # gap
+            intruder.publish(keys.observation, fake_plant.observation(5, 0.01, 5, batch(5, 5, t=0.0105)[0]))
             z = np.zeros(NJ)
             intruder.publish(keys.sample, foreign.sample(6, 0.012, z, z, z))            # another run
             intruder.publish(keys.sample, own.sample(6, 0.012, np.full(NJ, np.nan), z, z))  # NaN
@@ -122,18 +135,35 @@ def test_foreign_malformed_duplicate_messages_are_counted_and_ignored():
     assert res.ok, res.error
     assert res.trajectory_sha256() == clean.trajectory_sha256()
     assert len(sink.records) == 40
-    # orchestrator: foreign sample, NaN sample, duplicate command; plant: duplicate command, bad grant;
-    # controller: foreign sample, NaN sample
-    assert sum(res.rejected.values()) == 3, res.rejected
+    # orchestrator: the five bad batches (it no longer sees SAMPLE/COMMAND); plant: duplicate command,
+    # bad grant; controller: foreign sample, NaN sample
+    assert sum(res.rejected.values()) == 5, res.rejected
     assert sum(res.participants["plant"].rejected.values()) == 2, res.participants["plant"].rejected
     assert sum(res.participants["controller"].rejected.values()) == 2
 
 
+def release_on_abort(bus, release, run_id="lockstep"):
+    """Set ``release`` (un-hang a fake controller) once the orchestrator publishes ABORT: the hung
+    participant then exits at once instead of after the orchestrator's linger and the join timeout."""
+    spy = bus.endpoint()
+    spy.subscribe(Keys(run_id).control)
+
+    def watch():
+        while not release.is_set():
+            if spy.recv(0.1) is not None:
+                release.set()
+        spy.close()
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def test_silent_controller_misses_the_deadline_named_with_its_step():
     release = threading.Event()
+    bus = InProcessBus()
+    release_on_abort(bus, release)
     try:
         res, sink, _, _ = run(50, controller=FakeController(NJ, hang_at_step=10, release=release),
-                              step_deadline_s=0.3)
+                              step_deadline_s=0.3, bus=bus)
     finally:
         release.set()
     assert not res.ok
@@ -201,3 +231,104 @@ def test_two_runs_on_one_bus_do_not_interfere():
     assert out["run-one"].steps == 60 and out["run-two"].steps == 80
     assert out["run-one"].trajectory_sha256() == alone.trajectory_sha256()
     assert sum(out["run-one"].rejected.values()) == 0 == sum(out["run-two"].rejected.values())
+
+
+@pytest.mark.parametrize("window, every, n_steps", [(16, 8, 203), (16, 16, 50), (4, 3, 31), (1, 1, 17)])
+def test_batched_reports_record_every_step_once_and_do_not_change_the_trajectory(window, every, n_steps):
+    ref = run(n_steps)[0]
+    res, sink, _, _ = run(n_steps, grant_window=window, report_every=every)
+    assert res.ok, res.error
+    assert [r.k for r in sink.records] == list(range(n_steps))  # every step once, in order
+    assert res.trajectory_sha256() == ref.trajectory_sha256()
+    assert sum(res.rejected.values()) == 0
+    plant = res.participants["plant"]
+    # at least ceil(n / B) batches (more when the plant waits for a grant or goes idle); the last,
+    # partial one (n_steps not a multiple of B) was flushed too, or the run would not have ended
+    assert plant.batches >= -(-n_steps // every)
+    for rec in sink.records[::5]:  # the plant's own measurement of the exchange, wall s
+        assert 0.0 <= rec.exchange_latency_s < 5.0
+
+
+def test_report_every_must_fit_the_grant_window():
+    with pytest.raises(ParticipantError, match="report_every"):
+        config(10, grant_window=4, report_every=5)
+
+
+def test_batched_silent_controller_is_named_with_its_step():
+    release = threading.Event()
+    bus = InProcessBus()
+    release_on_abort(bus, release)
+    try:
+        res, sink, _, _ = run(50, controller=FakeController(NJ, hang_at_step=10, release=release),
+                              step_deadline_s=0.4, grant_window=16, report_every=8, bus=bus)
+    finally:
+        release.set()
+    assert res.end_code == EndCode.DEADLINE and res.blamed == Role.CONTROLLER, res.error
+    assert "controller missed" in str(res.error) and "step 10" in str(res.error)
+    # steps 8 and 9 were in the open batch: the plant's idle report delivered them
+    assert res.steps == 10 and [r.k for r in sink.records] == list(range(10))
+
+
+def test_batched_plant_error_keeps_the_partial_batch():
+    res, sink, _, _ = run(50, plant=FakePlant(NJ, fail_at_step=13), grant_window=16, report_every=8)
+    assert res.end_code == EndCode.PARTICIPANT_ERROR and res.blamed == Role.PLANT
+    assert "plant" in str(res.error) and "step 13" in str(res.error)
+    # steps 8..12 were in the open batch when the plant failed: flushed before its ABORT
+    assert res.steps == 13 and [r.k for r in sink.records] == list(range(13))
+
+
+def test_batched_dead_controller_step_is_exact():
+    res, sink, _, _ = run(50, controller=FakeController(NJ, crash_at_step=21), grant_window=16, report_every=8)
+    assert res.end_code == EndCode.DIED and res.blamed == Role.CONTROLLER
+    assert "controller died at step 21" in str(res.error)
+    assert res.steps == 21 and len(sink.records) == 21
+
+
+def test_orchestrator_rejects_a_batch_beyond_its_grant():
+    # the orchestrator alone: its plant is this test; the batch claims a sample that was never granted
+    from orchestrator.transport import Delivery
+    bus = InProcessBus()
+    keys = Keys("lockstep")
+    orch_ep, fake = bus.endpoint(), bus.endpoint()
+    fake.subscribe(keys.grant)
+    fake.watch_presence(keys.alive_all)
+    codec = Codec("lockstep", NJ, Role.PLANT)
+    sink = ListSink()
+    cfg = config(40, grant_window=4, report_every=2, step_deadline_s=0.5)
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("res", Orchestrator(orch_ep, cfg, sink=sink).run()))
+    th.start()
+    tokens = [fake.declare_presence(keys.alive(r)) for r in (Role.PLANT, Role.CONTROLLER)]
+    for name, role in (("plant", Role.PLANT), ("controller", Role.CONTROLLER)):
+        fake.publish(keys.hello, Codec("lockstep", NJ, role).hello(1, SHA, name, NAMES))
+    while True:  # the first grant: min(n, W) - 1 = 3
+        ev = fake.recv(5.0)
+        assert ev is not None
+        if type(ev) is Delivery and ev.key == keys.grant:
+            assert codec.decode(ev.payload).step == 3
+            break
+
+    def rec(k0, count):
+        r = np.zeros((count, observation_record_size(NJ)))
+        r[:, 0] = np.arange(k0, k0 + count) * 0.002
+        return r
+
+    fake.publish(keys.observation, codec.observation(0, 0.0, 4, rec(0, 2)))   # sample 4 not granted
+    fake.publish(keys.observation, codec.observation(0, 0.0, 3, rec(0, 3)))   # 3 steps > report_every
+    fake.publish(keys.observation, codec.observation(0, 0.0, 2, rec(0, 2)))   # good: steps 0, 1
+    fake.publish(keys.observation, codec.observation(2, 0.004, 1, rec(2, 0)))  # produced went back
+    fake.subscribe(keys.control)
+    while True:  # leave when the orchestrator gives up (deadline ABORT), so it need not linger
+        ev = fake.recv(10.0)
+        assert ev is not None
+        if type(ev) is Delivery and ev.key == keys.control:
+            break
+    for t in tokens:
+        t.undeclare()
+    th.join(10.0)
+    fake.close()
+    orch_ep.close()
+    res = out["res"]
+    assert res.steps == 2 and [r.k for r in sink.records] == [0, 1]
+    assert sum(res.rejected.values()) == 3, res.rejected
+    assert res.end_code == EndCode.DEADLINE and res.blamed == Role.CONTROLLER  # produced 2 == next step

@@ -88,6 +88,7 @@ def _patch(buf: bytes, **fields) -> bytes:
     ("time", "time is not finite"),
     ("wrong_kind", "unexpected GRANT"),
 ])
+@pytest.mark.filterwarnings("ignore:invalid value encountered in dot")  # inf * 0 in the finiteness check
 def test_every_rejection_raises_protocol_error(codec, case, expect):
     good = codec.sample(1, 0.002, np.zeros(N), np.zeros(N), np.zeros(N))
     bad = {
@@ -148,5 +149,69 @@ def test_doc_examples_decode_and_are_current():
     codec = Codec("example", 2)
     for name, buf in doc.items():
         assert buf == code[name], f"docs/protocol.md example {name} is stale: regenerate with python -m orchestrator.protocol"
-        assert codec.decode(buf).__class__.__name__ in ("Hello", "Grant", "Sample", "Command", "End")
+        assert codec.decode(buf).__class__.__name__ in ("Hello", "Grant", "Sample", "Command", "End",
+                                                        "Observation")
     assert examples_markdown().strip() in (ROOT / "docs" / "protocol.md").read_text()
+
+
+def _records(count, k0=4, dt=0.002):
+    from orchestrator.protocol import observation_record_size
+    rec = RNG.normal(size=(count, observation_record_size(N)))
+    rec[:, 0] = np.arange(k0, k0 + count) * dt
+    sat = 2 + (3 + 2) * N  # column of 'saturated'
+    rec[:, sat:sat + N] = RNG.random((count, N)) > 0.5
+    return rec
+
+
+def test_observation_round_trip_keeps_every_step_and_field(codec):
+    from orchestrator.protocol import OBSERVATION_COLUMNS, SAMPLE_FIELDS, observation_payload_size
+    rec = _records(5)
+    buf = codec.observation(4, 0.008, 9, rec)
+    assert len(buf) == HEADER_SIZE + observation_payload_size(N, 5) == 48 + 16 + 5 * 8 * (2 + 18 * N)
+    m = codec.decode(buf, MessageKind.OBSERVATION, 4)
+    assert (m.step, m.t, m.count, m.produced) == (4, 0.008, 5, 9)
+    assert_array_equal(m.records, rec)  # raw float64: equality
+    for i, name in enumerate(SAMPLE_FIELDS + COMMAND_FIELDS):
+        assert_array_equal(m.column(name, N), rec[:, 2 + i * N: 2 + (i + 1) * N], err_msg=name)
+    assert len(OBSERVATION_COLUMNS) == 2 + 18
+    empty = codec.decode(codec.observation(9, 0.018, 9, rec[:0]), MessageKind.OBSERVATION, 9)
+    assert (empty.count, empty.produced, empty.records.shape) == (0, 9, (0, 2 + 18 * N))
+
+
+@pytest.mark.parametrize("case, expect", [
+    ("nan", "NaN or inf"),
+    ("saturated", "saturated"),
+    ("produced", "before its last step"),
+    ("count", "payload is"),
+    ("truncated", "payload is"),
+    ("prefix", "shorter than"),
+    ("reserved", "reserved"),
+    ("step", "unexpected OBSERVATION for step"),
+    ("run", "another run"),
+])
+def test_observation_rejections(codec, case, expect):
+    rec = _records(3)
+    good = codec.observation(4, 0.008, 6, rec)
+    if case == "nan":
+        rec[1, 5] = np.nan
+        bad = codec.observation(4, 0.008, 6, rec)
+    elif case == "saturated":
+        rec[2, 2 + 5 * N] = 0.5
+        bad = codec.observation(4, 0.008, 6, rec)
+    elif case == "produced":
+        bad = codec.observation(4, 0.008, 5, rec)  # the batch holds step 6, the plant says it produced 5
+    elif case == "count":  # claims 4 steps, carries 3
+        bad = good[:HEADER_SIZE] + struct.pack("<IIq", 4, 0, 6) + good[HEADER_SIZE + 16:]
+    elif case == "truncated":
+        bad = good[:-8]
+    elif case == "prefix":
+        bad = _patch(good[:HEADER_SIZE + 8], plen=8)
+    elif case == "reserved":
+        bad = good[:HEADER_SIZE] + struct.pack("<IIq", 3, 1, 6) + good[HEADER_SIZE + 16:]
+    elif case == "step":
+        bad = codec.observation(3, 0.006, 6, rec)
+    else:
+        bad = Codec("run-b", N).observation(4, 0.008, 6, rec)
+    assert codec.decode(good, MessageKind.OBSERVATION, 4).count == 3
+    with pytest.raises(ProtocolError, match=expect):
+        codec.decode(bad, MessageKind.OBSERVATION, 4)

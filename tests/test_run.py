@@ -92,6 +92,29 @@ def test_in_process_runs_are_deterministic_and_hash_the_measured_q():
     assert res[0].trajectory_sha256() == hashlib.sha256(q.astype("<f8").tobytes()).hexdigest()
 
 
+def _wait_for_grant(ep, run_id, step, procs_alive, timeout=60.0):
+    """Listen to the run (a passive Zenoh peer on the orchestrator's endpoint) until GRANT ``step``:
+    on a loaded machine the participants may take many seconds to start, so a fixed sleep is no
+    proof that the run is under way."""
+    from orchestrator.protocol import Codec, Keys, MessageKind, Role
+    from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport
+
+    keys, codec = Keys(run_id), Codec(run_id, load_scenario("fake").n_joints, Role.NONE)
+    tr = ZenohTransport(ZenohSettings(connect=(ep,)))
+    try:
+        tr.subscribe(keys.grant)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            assert all(p.poll() is None for p in procs_alive), "a process of the run exited early"
+            ev = tr.recv(0.5)
+            if ev is not None and getattr(ev, "key", None) == keys.grant:
+                if codec.decode(ev.payload, MessageKind.GRANT).step >= step:
+                    return
+        raise AssertionError(f"run {run_id} did not reach step {step} within {timeout} s")
+    finally:
+        tr.close()
+
+
 def _start_trio(procs, run_id, extra_orch=(), duration="600"):
     from orchestrator.zenoh_transport import free_tcp_port
 
@@ -101,15 +124,14 @@ def _start_trio(procs, run_id, extra_orch=(), duration="600"):
                         *extra_orch])
     plant = procs.start(["plant", *common, "--connect", ep, "--set", "runtime.realtime=true"])
     ctrl = procs.start(["controller", *common, "--connect", ep, "--set", "runtime.realtime=true"])
-    return orch, plant, ctrl
+    return orch, plant, ctrl, ep
 
 
 def test_killed_controller_ends_the_run_naming_it_and_keeps_the_recording(procs, tmp_path):
     rec = tmp_path / "killed.rrd"
-    orch, plant, ctrl = _start_trio(procs, "kill-test", ("--record", str(rec)))
-    # realtime fake run: 500 steps/s; let it run a little, then kill the controller
-    time.sleep(4.0)
-    assert orch.poll() is None and ctrl.poll() is None, orch.stderr.read() if orch.poll() is not None else ""
+    orch, plant, ctrl, ep = _start_trio(procs, "kill-test", ("--record", str(rec)))
+    # realtime fake run: 500 steps/s; once it is under way (step 300 granted), kill the controller
+    _wait_for_grant(ep, "kill-test", 300, (orch, plant, ctrl))
     ctrl.send_signal(signal.SIGKILL)
     out, err = orch.communicate(timeout=60)
     assert orch.returncode == 1, err
@@ -204,6 +226,10 @@ def test_unknown_key_is_rejected_with_file_key_and_suggestion(tmp_path):
     (["runtime.actuation_delay_steps=2"], r"runtime\.actuation_delay_steps: must be 0 or 1"),
     (["nodot=1"], r"must look like table\.key=value"),
     (['launcher.template="ssh {host}"'], r"launcher\.template: must be a string containing \{command\}"),
+    (['controller.implementation="cpp"'], r"default\.toml: controller\.implementation: must be one of "
+                                          r"\['python', 'fmu'\]"),
+    (["runtime.report_every=17"], r"runtime\.report_every: must be an integer in 1\.\.grant_window \(16\)"),
+    (["runtime.report_every=0"], r"runtime\.report_every: must be an integer"),
 ])
 def test_bad_overrides_are_rejected_before_anything_starts(overrides, match):
     with pytest.raises(ScenarioError, match=match):
@@ -228,3 +254,47 @@ def test_participant_that_cannot_start_fails_the_run_at_once(procs):
     assert p.returncode == 1
     s = json.loads(out)
     assert s["steps"] == 0 and "process exited with code 1" in s["error"]
+
+
+# The C controller FMU runs the same discrete-time update (docs/conventions.md) as the Python
+# controller; the two agree to ~1e-12 relative per step (tests/test_controller_fmu*.py). Through the
+# closed loop such a difference could grow, so the bound asserted on q is 1e-9 rad over 0.2 s (100
+# steps) -- far below any physical effect, far above rounding. Observed on this machine: the
+# trajectories are bit-identical (same trajectory_sha256, also over the full 6 s default scenario).
+FMU_Q_ATOL = 1e-9  # rad
+
+
+def test_fmu_controller_in_process_gives_the_python_trajectory(procs):
+    from orchestrator.commands.run import run_in_process_scenario
+    from orchestrator.orchestrator import ListSink
+
+    fmu = run_json(procs, ["--in-process", "--controller", "fmu", "--duration", "0.2", "--no-record"])
+    assert fmu["status"] == "completed" and fmu["steps"] == 100 and fmu["rejected_messages"] == 0
+    res = {}
+    for impl in ("python", "fmu"):
+        scn = load_scenario("default", ["time.duration=0.2", f'controller.implementation="{impl}"'])
+        sink = ListSink()
+        res[impl] = (run_in_process_scenario(scn, f"fmu-vs-py-{impl}", sink), sink)
+        assert res[impl][0].ok, res[impl][0].error
+    (py, py_sink), (fm, fm_sink) = res["python"], res["fmu"]
+    np.testing.assert_allclose(fm.q, py.q, rtol=0, atol=FMU_Q_ATOL)
+    np.testing.assert_allclose([r.tau for r in fm_sink.records], [r.tau for r in py_sink.records],
+                               rtol=1e-7, atol=1e-7)  # N m: tau = dq-scaled gains x 1e-9 rad, generously
+    np.testing.assert_allclose(fm.lambda_d, py.lambda_d, rtol=1e-9)
+    assert fm.trajectory_sha256() == fmu["trajectory_sha256"]  # the CLI run is the same run
+    for a, b in zip(fmu["joints"], py.joint_metrics()):
+        assert a["name"] == b["name"]
+        np.testing.assert_allclose(a["lambda_d_final"], b["lambda_d_final"], rtol=1e-9)
+
+
+def test_fmu_controller_distributed_run(procs):
+    dist = run_json(procs, ["--controller", "fmu", "--duration", "0.2", "--no-record"])
+    assert dist["status"] == "completed" and dist["mode"] == "distributed" and dist["steps"] == 100
+    assert dist["participant_exit"] == {"plant": 0, "controller": 0} and dist["rejected_messages"] == 0
+    from orchestrator.commands.run import run_in_process_scenario
+    scn = load_scenario("default", ["time.duration=0.2"])
+    py = run_in_process_scenario(scn, "fmu-dist-ref")
+    for a, b in zip(dist["joints"], py.joint_metrics()):
+        # rmse of e = q - q_ref: |e| ~ 1e-4..1e-2 rad, q agrees to FMU_Q_ATOL -> relative 1e-5 at worst
+        np.testing.assert_allclose(a["rmse_deg"], b["rmse_deg"], rtol=1e-5, err_msg=a["name"])
+        np.testing.assert_allclose(a["lambda_d_final"], b["lambda_d_final"], rtol=1e-9)

@@ -20,18 +20,22 @@ def handle(args) -> int:
     from orchestrator.commands.plant import participant_config
     from orchestrator.commands.run import zenoh_settings
     from orchestrator.participants import ControllerParticipant
-    from orchestrator.scenario import load_scenario, scenario_overrides_from_args
+    from orchestrator.scenario import close_controller, load_scenario, scenario_overrides_from_args
     from orchestrator.zenoh_transport import ZenohTransport
 
     scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
     cfg = participant_config(scn, args.run_id)
+    settings = zenoh_settings(args)
     controller, trajectory = scn.build_controller(), scn.build_trajectory()
-    transport = ZenohTransport(zenoh_settings(args))
     try:
-        part = ControllerParticipant(transport, cfg, controller, trajectory)
-        code = part.run()
+        transport = ZenohTransport(settings)
+        try:
+            part = ControllerParticipant(transport, cfg, controller, trajectory)
+            code = part.run()
+        finally:
+            transport.close()
     finally:
-        transport.close()
+        close_controller(controller)
     if part.rejected:
         print(f"controller: rejected {sum(part.rejected.values())} messages: {dict(part.rejected)}",
               file=sys.stderr)

@@ -17,12 +17,14 @@ def register(subparsers) -> None:
 
 
 def participant_config(scn, run_id: str):
+    from orchestrator.commands.run import report_idle_s
     from orchestrator.participants import ParticipantConfig
     from orchestrator.protocol import validate_run_id
 
     return ParticipantConfig(validate_run_id(run_id), scn.sha256(), scn.joint_names, scn.dt,
                              startup_timeout_s=scn.startup_timeout_s,
-                             silence_timeout_s=max(10.0, 4 * scn.step_deadline_s))
+                             silence_timeout_s=max(10.0, 4 * scn.step_deadline_s),
+                             report_every=scn.report_every, report_idle_s=report_idle_s(scn))
 
 
 def handle(args) -> int:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import collections
 import os
+import struct
 import sys
 import threading
 import time
@@ -34,12 +35,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.errors import ProtocolError, SmcspoError
-from orchestrator.protocol import Codec, EndCode, Keys, MessageKind, Role, observation_record_size
+from orchestrator.protocol import HEADER_SIZE, Codec, EndCode, Keys, MessageKind, Role, observation_record_size
 from orchestrator.transport import Delivery, Presence, Transport
 
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_ABORTED = 3
+
+_T_LAT = struct.Struct("<dd")  # t, exchange_latency_s of an OBSERVATION record
 
 
 @dataclass(frozen=True)
@@ -310,12 +313,17 @@ class PlantParticipant(Participant):
         # the open OBSERVATION batch: rows[:m] are steps k0 .. k0+m-1 (guarded by _blk, not the
         # participant lock, so the loop thread can report while the plant is stuck in a step)
         self._blk = threading.Lock()
-        self._rows = np.zeros((config.report_every, observation_record_size(n)))
+        rec = observation_record_size(n)
+        # rows live in a bytearray so that a step's record is written as bytes (the wire bytes of
+        # sample k and command k, which are its float64 values); _rows is the float64 view of it
+        self._rowbuf = bytearray(8 * config.report_every * rec)
+        self._rows = np.frombuffer(self._rowbuf, dtype=np.float64).reshape(config.report_every, rec)
+        self._rec_bytes = 8 * rec
+        self._smsg = b""              # wire bytes of the latest SAMPLE
         self._m = 0
         self._k0 = 0
         self._reported = -1      # `produced` of the last batch sent
         self._activity = time.monotonic()
-        self._srow = np.zeros(3 * n)  # q, qd, tau_applied of the latest sample
         self._s_wall = 0.0            # perf_counter() when it was published
         self.batches = 0
 
@@ -331,35 +339,38 @@ class PlantParticipant(Participant):
         self._put = self.transport.publisher(self.keys.sample)
         self._obs_put = self.transport.publisher(self.keys.observation)
         self._grant_key = self.keys.grant
-        self._decode = self.codec.decode
+        self._decode_grant = self.codec.decode_grant
+        self._decode_command = self.codec.decode_command
         self._encode = self.codec.sample
         self._obs_encode = self.codec.observation
         self._dt = self.config.dt
+        self._n = self.config.n_joints
 
     def on_input(self, key: str, payload: bytes) -> None:
         if key == self._grant_key:
-            g = self._decode(payload, MessageKind.GRANT)
-            if g.step <= self.granted:
-                raise ProtocolError(f"unexpected GRANT for step {g.step}, expected a step > {self.granted}")
-            self.granted = g.step
+            g = self._decode_grant(payload)
+            if g <= self.granted:
+                raise ProtocolError(f"unexpected GRANT for step {g}, expected a step > {self.granted}")
+            self.granted = g
             self._advance()
             return
-        c = self._decode(payload, MessageKind.COMMAND, self.cmd_k + 1)
-        k = c.step
+        k, _, values = self._decode_command(payload, self.cmd_k + 1)
         if k >= self.next_k:
             raise ProtocolError(f"unexpected COMMAND for step {k}: sample {k} was not published")
         t_in = time.perf_counter()
         self.cmd_k = k
-        self.tau_k = c.tau.copy()
-        n3 = self._srow.size
+        self.tau_k = values[:self._n].copy()
         if self._m >= self._rows.shape[0]:  # full and not sent (a failed step in between): send it first
             self._flush()
         with self._blk:  # step k is complete: sample k (sent) + command k (received)
-            row = self._rows[self._m]
-            row[0] = k * self._dt
-            row[1] = t_in - self._s_wall
-            row[2:2 + n3] = self._srow
-            row[2 + n3:] = c.values.reshape(-1)
+            # the record t, exchange_latency_s, sample k's payload, command k's payload (float64 bytes)
+            off = self._m * self._rec_bytes
+            buf = self._rowbuf
+            _T_LAT.pack_into(buf, off, k * self._dt, t_in - self._s_wall)
+            off += 16
+            end = off + len(self._smsg) - HEADER_SIZE
+            buf[off:end] = memoryview(self._smsg)[HEADER_SIZE:]
+            buf[end:off + self._rec_bytes - 16] = memoryview(payload)[HEADER_SIZE:]
             self._m += 1
             self._activity = time.monotonic()
         self._advance()  # sample k+1 first: it is on the critical path, the report is not
@@ -380,13 +391,10 @@ class PlantParticipant(Participant):
             else:
                 tau = self.tau_k
             s = self.plant.step(tau)
-        self._put(self._encode(k, k * self._dt, s.q, s.qd, s.tau_applied))
+        msg = self._encode(k, k * self._dt, s.q, s.qd, s.tau_applied)
+        self._put(msg)
         self._s_wall = time.perf_counter()
-        n = self._srow.size // 3
-        srow = self._srow
-        srow[:n] = s.q
-        srow[n:2 * n] = s.qd
-        srow[2 * n:] = s.tau_applied
+        self._smsg = msg
         self.next_k = k + 1
         self._activity = time.monotonic()
 
@@ -446,15 +454,21 @@ class ControllerParticipant(Participant):
 
     def on_start(self) -> None:
         self._put = self.transport.publisher(self.keys.command)
-        self._decode = self.codec.decode
+        self._decode_sample = self.codec.decode_sample
         self._encode = self.codec.command
+        self._ref = self.trajectory.sample
+        self._step = self.controller.step
+        n = self.config.n_joints
+        self._q, self._qd = slice(0, n), slice(n, 2 * n)
 
     def on_input(self, key: str, payload: bytes) -> None:
-        s = self._decode(payload, MessageKind.SAMPLE, self.next_k)
-        k, t = s.step, s.t
-        q_ref, qd_ref, qdd_ref = self.trajectory.sample(t)
-        out = self.controller.step(k, t, s.q, s.qd, q_ref, qd_ref, qdd_ref)
-        self._put(self._encode(k, t, command_arrays(out, q_ref, qd_ref, qdd_ref)))
+        k, t, values = self._decode_sample(payload, self.next_k)
+        q_ref, qd_ref, qdd_ref = self._ref(t)
+        out = self._step(k, t, values[self._q], values[self._qd], q_ref, qd_ref, qdd_ref)
+        self._put(self._encode(k, t, (
+            out.tau, out.tau_cmd, np.asarray(out.saturated, dtype=float), out.lambda_d, out.lambda_hat,
+            out.cost, out.cost_hp, out.xhat1, out.xhat2, out.xhat3, out.psi_hat, out.s_hat,
+            q_ref, qd_ref, qdd_ref)))  # command_arrays(), inlined
         self.next_k = k + 1
 
 

@@ -338,6 +338,13 @@ class Codec:
         self._rec = observation_record_size(self.n)
         self._zeros = {MessageKind.SAMPLE: np.zeros(len(SAMPLE_FIELDS) * self.n),
                        MessageKind.COMMAND: np.zeros(len(COMMAND_FIELDS) * self.n)}
+        # fast paths (the per-step messages): the constant header bytes of each kind as this codec
+        # encodes them (magic, version, kind, run tag | n_joints, role, payload_len) and as it
+        # accepts them (the first 24 bytes; the rest is unpacked and compared)
+        self._head_pre = {k: _HEAD_PRE.pack(MAGIC, PROTOCOL_VERSION, int(k), self.tag) for k in MessageKind}
+        self._head_post = {k: _HEAD_POST.pack(self.n, int(self.role), self._sizes[k]) for k in MessageKind}
+        self._sat = slice(HEADER_SIZE + 16 * self.n, HEADER_SIZE + 24 * self.n)
+        self._sat_struct = struct.Struct(f"<{self.n}d")
 
     # ------------------------------------------------------------------ encode
     def _header(self, kind: MessageKind, step: int, t: float) -> bytes:
@@ -358,6 +365,15 @@ class Codec:
         return self._header(MessageKind.GRANT, step, t)
 
     def sample(self, step: int, t: float, q, qd, tau_applied) -> bytes:
+        try:  # fast path: float64 arrays are their own wire bytes (the same bytes as below)
+            if {q.dtype, qd.dtype, tau_applied.dtype} == _F8_ONLY:
+                k = MessageKind.SAMPLE
+                body = b"".join((q.tobytes(), qd.tobytes(), tau_applied.tobytes()))
+                if len(body) == self._sizes[k]:
+                    return b"".join((self._head_pre[k], _STEP_T.pack(int(step), float(t)),
+                                     self._head_post[k], body))
+        except AttributeError:  # not arrays: the general path below
+            pass
         arr = np.concatenate((q, qd, tau_applied)).astype("<f8", copy=False)
         if arr.shape != (3 * self.n,):
             raise ProtocolError(f"sample arrays must each have shape ({self.n},)")
@@ -365,6 +381,15 @@ class Codec:
 
     def command(self, step: int, t: float, arrays) -> bytes:
         """Encode COMMAND ``step`` from the 15 arrays of :data:`COMMAND_FIELDS`, in order."""
+        try:  # fast path: float64 arrays are their own wire bytes (the same bytes as below)
+            if len(arrays) == len(COMMAND_FIELDS) and {a.dtype for a in arrays} == _F8_ONLY:
+                k = MessageKind.COMMAND
+                body = b"".join(map(_TOBYTES, arrays))
+                if len(body) == self._sizes[k]:
+                    return b"".join((self._head_pre[k], _STEP_T.pack(int(step), float(t)),
+                                     self._head_post[k], body))
+        except (AttributeError, TypeError):  # not arrays: the general path below
+            pass
         arr = np.concatenate(arrays).astype("<f8", copy=False)
         if arr.shape != (len(COMMAND_FIELDS) * self.n,):
             raise ProtocolError(
@@ -397,6 +422,55 @@ class Codec:
         return self._header(kind, step, t) + body
 
     # ------------------------------------------------------------------ decode
+    def decode_sample(self, buf: bytes, expect_step: int) -> tuple[int, float, np.ndarray]:
+        """SAMPLE ``expect_step`` as ``(step, t, values)``, ``values`` the ``3 n`` float64 of the payload.
+
+        ``values[:n]`` is ``q`` (rad), ``values[n:2n]`` ``qd`` (rad/s), ``values[2n:]``
+        ``tau_applied`` (N m): a read-only view of ``buf``. The same checks as
+        :meth:`decode` (a message that fails one is decoded by :meth:`decode`,
+        which raises its :class:`ProtocolError`); no message object is built.
+        """
+        kind = MessageKind.SAMPLE
+        if len(buf) == HEADER_SIZE + self._sizes[kind] and buf[:24] == self._head_pre[kind]:
+            step, t, n, role, plen = _HEAD_TAIL.unpack_from(buf, 24)
+            if (step == expect_step and n == self.n and plen == self._sizes[kind] and role in _ROLES
+                    and _isfinite(t)):
+                values = _frombuffer(buf, _F8, plen >> 3, HEADER_SIZE)
+                if _isfinite(values.dot(self._zeros[kind])):
+                    return step, t, values
+        m = self.decode(buf, kind, expect_step)  # raises the reason
+        return m.step, m.t, np.concatenate((m.q, m.qd, m.tau_applied))  # pragma: no cover
+
+    def decode_command(self, buf: bytes, expect_step: int) -> tuple[int, float, np.ndarray]:
+        """COMMAND ``expect_step`` as ``(step, t, values)``, ``values`` the ``15 n`` float64 of the payload.
+
+        ``values[i n:(i + 1) n]`` is the array :data:`COMMAND_FIELDS` ``[i]`` (``tau``
+        first): a read-only view of ``buf``. The same checks as :meth:`decode`
+        (a message that fails one is decoded by :meth:`decode`, which raises its
+        :class:`ProtocolError`); no message object is built.
+        """
+        kind = MessageKind.COMMAND
+        if len(buf) == HEADER_SIZE + self._sizes[kind] and buf[:24] == self._head_pre[kind]:
+            step, t, n, role, plen = _HEAD_TAIL.unpack_from(buf, 24)
+            if (step == expect_step and n == self.n and plen == self._sizes[kind] and role in _ROLES
+                    and _isfinite(t)):
+                values = _frombuffer(buf, _F8, plen >> 3, HEADER_SIZE)
+                # finite values: x * x == x <=> x in {0, 1} <=> x == 0.0 or x == 1.0 (-0.0 == 0.0)
+                if (_isfinite(values.dot(self._zeros[kind]))
+                        and _SAT_VALUES.issuperset(self._sat_struct.unpack_from(buf, self._sat.start))):
+                    return step, t, values
+        m = self.decode(buf, kind, expect_step)  # raises the reason
+        return m.step, m.t, m.values.reshape(-1)  # pragma: no cover
+
+    def decode_grant(self, buf: bytes) -> int:
+        """The step of a GRANT (the same checks as :meth:`decode`, which raises for a bad one)."""
+        kind = MessageKind.GRANT
+        if len(buf) == HEADER_SIZE and buf[:24] == self._head_pre[kind]:
+            step, t, n, role, plen = _HEAD_TAIL.unpack_from(buf, 24)
+            if n == self.n and plen == 0 and role in _ROLES and _isfinite(t):
+                return step
+        return self.decode(buf, kind).step
+
     def decode(self, buf: bytes, expect_kind: MessageKind | None = None,
                expect_step: int | None = None) -> Message:
         """Decode and validate one message; raise :class:`ProtocolError` if it is not acceptable.
@@ -496,6 +570,15 @@ _unpack_header = HEADER_STRUCT.unpack_from
 _KINDS = {int(k): k for k in MessageKind}
 _ROLES = {int(r): r for r in Role}
 _isfinite = math.isfinite
+_HEAD_PRE = struct.Struct("<4sHH16s")   # header bytes 0..23
+_STEP_T = struct.Struct("<qd")          # header bytes 24..39
+_HEAD_POST = struct.Struct("<HHI")      # header bytes 40..47
+_HEAD_TAIL = struct.Struct("<qdHHI")    # header bytes 24..47
+_F8 = np.dtype("<f8")
+_F8_ONLY = {_F8}
+_TOBYTES = np.ndarray.tobytes
+_frombuffer = np.frombuffer
+_SAT_VALUES = frozenset((0.0, 1.0))
 
 
 def hexdump(buf: bytes, width: int = 16) -> str:

@@ -390,12 +390,14 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         joint_names = tuple(f"fake_joint_{i + 1}" for i in range(int(robot[4:])))
         q_initial = np.zeros(len(joint_names))
         effort = np.full(len(joint_names), 50.0)
+        robot_goal = None
     else:
         from plant.robots import get_robot  # pure: no PyBullet
         robot = rb.choice("name", "kuka_iiwa", ("kuka_iiwa", "indy7"))
         info = get_robot(robot)
         joint_names = tuple(info.joint_names)
         q_initial = np.asarray(info.q_initial, dtype=float)
+        robot_goal = tuple(float(x) for x in info.q_goal)
         effort = np.asarray(info.effort_limit, dtype=float)
         if plant_kind == "fmu" and fmu.get("joint_names"):
             joint_names = tuple(fmu["joint_names"])
@@ -433,6 +435,12 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         raise tr.err(goals[1], f"give only one of q_goal, q_goal_deg, goal_offset_deg (got {goals})")
     if not goals:
         q_goal = q0
+    elif goals[0] == "q_goal" and tr.d["q_goal"] == "robot":
+        # the robot's default move (plant.robots.RobotInfo.q_goal), so one
+        # scenario serves every robot: `--robot indy7` is a flag, not a file
+        if robot_goal is None:
+            raise tr.err("q_goal", '"robot" needs a registry robot (kuka_iiwa, indy7), not a fake plant')
+        q_goal = robot_goal
     elif goals[0] == "q_goal":
         q_goal = tr.vector("q_goal", n)
     elif goals[0] == "q_goal_deg":
@@ -451,7 +459,13 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     if "identified_table" in ct.d and "identified" not in ct.d:
         raise ct.err("identified_table", "needs identified = FILE")
     if "identified" in ct.d:
-        ip = _resolve_path(str(ct.d["identified"]), base)
+        if ct.d["identified"] == "auto":
+            # the committed identification of this robot on PyBullet (our arm FMU is
+            # the same rigid-body model: plant/robots/identified/)
+            from plant.identify import identified_path as _committed
+            ip = _committed(robot, "pybullet")
+        else:
+            ip = _resolve_path(str(ct.d["identified"]), base)
         identified_path = str(ip)
         try:
             ident = tomllib.loads(ip.read_text())

@@ -87,6 +87,7 @@ def _patch(buf: bytes, **fields) -> bytes:
     ("inf", "NaN or inf"),
     ("time", "time is not finite"),
     ("wrong_kind", "unexpected GRANT"),
+    ("role", "unknown sender role"),
 ])
 @pytest.mark.filterwarnings("ignore:invalid value encountered in dot")  # inf * 0 in the finiteness check
 def test_every_rejection_raises_protocol_error(codec, case, expect):
@@ -105,9 +106,81 @@ def test_every_rejection_raises_protocol_error(codec, case, expect):
         "inf": lambda: codec.sample(1, 0.002, np.zeros(N), np.zeros(N), np.full(N, np.inf)),
         "time": lambda: codec.sample(1, float("nan"), *np.zeros((3, N))),
         "wrong_kind": lambda: codec.grant(1, 0.002),
+        "role": lambda: _patch(good, role=7),
     }[case]()
     with pytest.raises(ProtocolError, match=expect):
         codec.decode(bad, MessageKind.SAMPLE, 1)
+    with pytest.raises(ProtocolError, match=expect):  # the participants' fast path: the same reason
+        codec.decode_sample(bad, 1)
+
+
+@pytest.mark.parametrize("case, expect", [
+    ("saturated", "'saturated' must be 0 or 1"),
+    ("denormal", "'saturated' must be 0 or 1"),
+    ("nan", "NaN or inf"),
+    ("step", "unexpected COMMAND for step"),
+    ("truncated", "payload is"),
+    ("run", "another run"),
+    ("role", "unknown sender role"),
+    ("wrong_kind", "unexpected SAMPLE"),
+])
+@pytest.mark.filterwarnings("ignore:invalid value encountered in dot")
+def test_command_fast_decoder_rejects_what_decode_rejects(codec, case, expect):
+    arrays = _cmd_arrays()
+    good = codec.command(3, 0.006, arrays)
+
+    def with_field(i, value):
+        a = list(arrays)
+        a[i] = np.full(N, value)
+        return codec.command(3, 0.006, a)
+
+    bad = {
+        "saturated": lambda: with_field(2, 0.5),
+        "denormal": lambda: with_field(2, 5e-324),  # x * x == 0 underflows: still not 0 or 1
+        "nan": lambda: with_field(7, np.nan),
+        "step": lambda: codec.command(4, 0.008, arrays),
+        "truncated": lambda: good[:-8],
+        "run": lambda: Codec("run-b", N).command(3, 0.006, arrays),
+        "role": lambda: _patch(good, role=7),
+        "wrong_kind": lambda: codec.sample(3, 0.006, *np.zeros((3, N))),
+    }[case]()
+    with pytest.raises(ProtocolError, match=expect):
+        codec.decode(bad, MessageKind.COMMAND, 3)
+    with pytest.raises(ProtocolError, match=expect):
+        codec.decode_command(bad, 3)
+
+
+def test_fast_decoders_return_the_decoded_values(codec):
+    arrays = _cmd_arrays()
+    arrays[2] = np.array([0.0, -0.0, 1.0, 0.0, 1.0, 1.0, 0.0])  # -0.0 * -0.0 == -0.0: accepted by both
+    buf = codec.command(3, 0.006, arrays)
+    step, t, values = codec.decode_command(buf, 3)
+    assert (step, t) == (3, 0.006)
+    assert_array_equal(values.reshape(len(COMMAND_FIELDS), N), codec.decode(buf, MessageKind.COMMAND, 3).values)
+    q, qd, tau = RNG.normal(size=(3, N))
+    step, t, values = codec.decode_sample(codec.sample(8, 0.016, q, qd, tau), 8)
+    assert (step, t) == (8, 0.016)
+    assert_array_equal(values, np.concatenate((q, qd, tau)))
+    assert codec.decode_grant(Codec("run-a", N, Role.ORCHESTRATOR).grant(5, 0.01)) == 5
+    for bad, expect in ((codec.grant(5, float("inf")), "time is not finite"),
+                        (codec.sample(5, 0.01, *np.zeros((3, N))), "unexpected SAMPLE"),
+                        (Codec("run-b", N).grant(5, 0.01), "another run")):
+        with pytest.raises(ProtocolError, match=expect):
+            codec.decode_grant(bad)
+
+
+def test_encoder_fast_path_writes_the_general_path_bytes(codec):
+    """float64 arrays are written as their bytes; anything else goes through np.concatenate: same bytes."""
+    arrays = _cmd_arrays()
+    fast = codec.command(3, 0.006, arrays)
+    as_lists = codec.command(3, 0.006, [a.tolist() for a in arrays])  # no dtype: the general path
+    as_float32 = codec.command(3, 0.006, [a.astype(np.float32) for a in arrays])
+    assert fast == as_lists
+    assert as_float32 == codec.command(3, 0.006, [a.astype(np.float32).astype(float) for a in arrays])
+    assert fast[HEADER_SIZE:] == np.concatenate(arrays).astype("<f8").tobytes()
+    q, qd, tau = RNG.normal(size=(3, N))
+    assert codec.sample(2, 0.004, q, qd, tau) == codec.sample(2, 0.004, q.tolist(), qd.tolist(), tau.tolist())
+    assert codec.sample(2, 0.004, q, qd, tau)[HEADER_SIZE:] == np.concatenate((q, qd, tau)).tobytes()
 
 
 def test_saturated_must_be_boolean(codec):
@@ -122,6 +195,8 @@ def test_encoders_check_shapes(codec):
         codec.sample(0, 0.0, np.zeros(N - 1), np.zeros(N), np.zeros(N))
     with pytest.raises(ProtocolError):
         codec.command(0, 0.0, _cmd_arrays()[:-1])
+    with pytest.raises(ProtocolError):  # 15 arrays, one too short
+        codec.command(0, 0.0, _cmd_arrays()[:-1] + [np.zeros(N - 1)])
     with pytest.raises(ProtocolError, match="run id"):
         Codec("bad/run", N)
 

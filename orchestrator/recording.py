@@ -106,6 +106,10 @@ ROBOT_JOINTS_PATH = "/robot/joint_transforms"
 #: Entity holding the URDF's static transforms.
 ROBOT_TF_STATIC_PATH = "/robot/tf_static"
 
+#: Line colours (RGB) of ``q`` and ``q_ref`` in every joint's panel.
+Q_COLOR = (31, 119, 180)
+Q_REF_COLOR = (255, 127, 14)
+
 #: Names of the recording properties (``/__properties/<name>``).
 PROP_RUN = "smcspo"
 PROP_SCENARIO = "scenario"
@@ -488,7 +492,8 @@ class Recorder:
         try:
             self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
             self._rec.save(self.path, default_blueprint=build_blueprint(
-                names, robot_name=self._tree.name if self._tree is not None else None))
+                names, robot_name=self._tree.name if self._tree is not None else None,
+                robot_eye=robot_view_eye(self._tree) if self._tree is not None else None))
             self._rec.send_recording_name(f"{scenario_name} {self.started_utc}")
             self._send_properties(scenario_name, scenario_text, metadata)
             self._send_static()
@@ -590,8 +595,10 @@ class Recorder:
             rec.log(path, rr.SeriesLines(names=[f"{j} {name}" for j in self.joint_names]), static=True)
         rec.log(ERROR_PATH, rr.SeriesLines(names=[f"{j} error" for j in self.joint_names]), static=True)
         for joint in self.joint_names:
-            rec.log(joint_path(joint, "q"), rr.SeriesLines(names="q", widths=1.5), static=True)
-            rec.log(joint_path(joint, "q_ref"), rr.SeriesLines(names="q_ref", widths=1.0), static=True)
+            # Fixed colours: q and q_ref must be told apart in every joint's panel.
+            rec.log(joint_path(joint, "q"), rr.SeriesLines(names="q", colors=Q_COLOR, widths=2.0), static=True)
+            rec.log(joint_path(joint, "q_ref"), rr.SeriesLines(names="q_ref", colors=Q_REF_COLOR, widths=1.0),
+                    static=True)
         for name, path in STEP_FIELDS:
             rec.log(path, rr.SeriesLines(names=name), static=True)
         if self._tree is not None:
@@ -809,20 +816,67 @@ class Recorder:
 # --------------------------------------------------------------------------- #
 # Blueprint
 # --------------------------------------------------------------------------- #
-def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None):
+def robot_view_eye(tree) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Default camera of the 3D robot view: ``(eye position, look target)``, m, in the URDF root frame.
+
+    The robot's link frames at zero joint angles (forward kinematics of the
+    URDF joint origins, fixed joints included) span a box; the camera looks at
+    its centre from the front-right, above, from 1.7 x the robot's size (the
+    distance from the base to the farthest link frame, at least 0.5 m): with
+    the viewer's ~55 degree field of view the arm stays in the picture in any
+    pose within its joint limits (tests/test_recording.py checks this). ``tree`` is a ``rerun.urdf.UrdfTree``.
+    """
+    children: dict[str, list] = {}
+    for j in tree.joints():
+        children.setdefault(j.parent_link, []).append(j)
+    points = [np.zeros(3)]
+    stack = [(tree.root_link().name, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))]
+    seen: set[str] = set()
+    while stack:
+        link, pos, quat = stack.pop()
+        if link in seen:  # a malformed URDF with a loop: do not spin
+            continue
+        seen.add(link)
+        for j in children.get(link, ()):
+            child_pos = pos + _quat_to_matrix(quat) @ np.asarray(j.origin_xyz, dtype=float)
+            child_quat = _quat_mul(quat, _quat_from_rpy(j.origin_rpy))
+            points.append(child_pos)
+            stack.append((j.child_link, child_pos, child_quat))
+    pts = np.array(points)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    target = 0.5 * (lo + hi)
+    size = max(float(np.max(np.linalg.norm(pts, axis=1))), 0.5)
+    direction = np.array([1.0, -1.2, 0.5])
+    eye = target + 1.7 * size * direction / np.linalg.norm(direction)
+    return tuple(float(v) for v in eye), tuple(float(v) for v in target)
+
+
+def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None,
+                    robot_eye: tuple[Sequence[float], Sequence[float]] | None = None):
     """The default viewer layout of a recording.
 
-    Left: the 3D robot (when a URDF was given), ``lambda_d``, the ES cost.
+    Left: the 3D robot (when a URDF was given, in half the column: its visual geometry, not the
+    collision geometry, URDF primitives solid; camera at ``robot_eye = (position, look target)``, m,
+    see :func:`robot_view_eye`, if given), ``lambda_d``, the ES cost.
     Middle: ``q`` vs ``q_ref`` per joint (tabs of up to 4 per page).
     Right: tracking errors and torques. The time panel starts on ``sim_time``.
     """
+    rr = _rerun()
     import rerun.blueprint as rrb
 
     left = []
     if robot_name is not None:
+        eye = None
+        if robot_eye is not None:
+            eye = rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=robot_eye[0], look_target=robot_eye[1],
+                                    eye_up=(0.0, 0.0, 1.0))
         left.append(rrb.Spatial3DView(
-            name=f"robot ({robot_name})", origin="/", contents=[f"{ROBOT_PATH}/**"],
-            overrides={f"{ROBOT_PATH}/{robot_name}/collision_geometries": rrb.EntityBehavior(visible=False)}))
+            name=f"robot ({robot_name})", origin="/",
+            contents=[f"+ {ROBOT_PATH}/**", f"- {ROBOT_PATH}/{robot_name}/collision_geometries/**"],
+            # URDF primitives (Indy-7's cylinders) are drawn as wireframes unless told otherwise.
+            defaults=[rr.Cylinders3D.from_fields(fill_mode="solid"), rr.Boxes3D.from_fields(fill_mode="solid"),
+                      rr.Ellipsoids3D.from_fields(fill_mode="solid")],
+            eye_controls=eye))
     left += [rrb.TimeSeriesView(name="lambda_d (1/s)", origin="/es/lambda_d"),
              rrb.TimeSeriesView(name="ES cost J and high-passed eta", contents=["/es/cost", "/es/cost_hp"])]
     joints = [rrb.TimeSeriesView(name=f"{j}: q vs q_ref (rad)",
@@ -833,7 +887,8 @@ def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None
              rrb.TimeSeriesView(name="torque tau sent (N m)", origin="/torque/tau"),
              rrb.TimeSeriesView(name="torque tau_cmd unclipped (N m)", origin="/torque/tau_cmd")]
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Vertical(*left), rrb.Tabs(*pages), rrb.Vertical(*right), column_shares=[1, 1, 1]),
+        rrb.Horizontal(rrb.Vertical(*left, row_shares=[2, 1, 1] if robot_name is not None else None),
+                       rrb.Tabs(*pages), rrb.Vertical(*right), column_shares=[1, 1, 1]),
         rrb.TimePanel(timeline="sim_time"),
         collapse_panels=True,
     )

@@ -243,12 +243,66 @@ def test_urdf_robot_transforms_match_rerun_urdf_helper(tmp_path):
             queries += [tuple(q) for q in rb.column("ViewContents:query").to_pylist()]
         view_names += [n[0] for col in rb.schema.names if col.endswith("name")
                        for n in rb.column(col).to_pylist() if n]
-    assert ("/robot/**",) in queries and "robot (lbr_iiwa)" in view_names
+    # The 3D view shows the visual geometry only (the collision meshes coincide with it and would hide it).
+    assert ("+ /robot/**", "- /robot/lbr_iiwa/collision_geometries/**") in queries
+    assert "robot (lbr_iiwa)" in view_names
     for j in names:
         assert (joint_path(j, "q"), joint_path(j, "q_ref")) in queries
+    # q and q_ref have the same fixed, distinct colours in every joint's panel.
+    colors = {}
+    for chunk in rr.chunk.RrdReader(tmp_path / "robot.rrd").stream():
+        rb = chunk.to_record_batch()
+        if chunk.entity_path.startswith("/joints/") and "SeriesLines:colors" in rb.schema.names:
+            colors[chunk.entity_path] = rb.column("SeriesLines:colors").to_pylist()[0][0]
+    rgba = lambda c: (c[0] << 24) | (c[1] << 16) | (c[2] << 8) | 255  # noqa: E731
+    assert recording.Q_COLOR != recording.Q_REF_COLOR
+    for j in names:
+        assert colors[joint_path(j, "q")] == rgba(recording.Q_COLOR)
+        assert colors[joint_path(j, "q_ref")] == rgba(recording.Q_REF_COLOR)
     with pytest.raises(RecordingError, match="not in URDF"):
         Recorder(tmp_path / "bad.rrd", scenario_name="x", scenario_text="", joint_names=JOINTS, dt=0.002,
                  metadata={}, urdf_path=urdf, handle_signals=False)
+
+
+@pytest.mark.parametrize("robot", ["kuka_iiwa", "indy7"])
+def test_robot_view_camera_frames_the_arm(robot):
+    """The default 3D camera looks at the arm: every link frame is in front of it, within its field of view.
+
+    Link frames come from pybullet's forward kinematics (independent of the
+    recorder's own URDF arithmetic) at zero and at 20 seeded random poses
+    within the joint limits. Rerun's 3D camera has a vertical field of view of
+    about 55 degrees (measured on a screenshot against a pybullet render from
+    the same eye, see docs/recording.md); the panel is wider than high, so a
+    cone of half-angle 27.5 degrees around the view axis is inside the picture.
+    """
+    import pybullet as p
+
+    from plant.robots import get_robot
+
+    info = get_robot(robot)
+    eye, target = (np.asarray(v) for v in recording.robot_view_eye(rr.urdf.UrdfTree.from_file_path(info.urdf_path)))
+    axis = (target - eye) / np.linalg.norm(target - eye)
+    cid = p.connect(p.DIRECT)
+    try:
+        body = p.loadURDF(str(info.urdf_path), useFixedBase=True, physicsClientId=cid)
+        idx = {p.getJointInfo(body, i, physicsClientId=cid)[1].decode(): i
+               for i in range(p.getNumJoints(body, physicsClientId=cid))}
+        lower = np.array([p.getJointInfo(body, idx[n], physicsClientId=cid)[8] for n in info.joint_names])
+        upper = np.array([p.getJointInfo(body, idx[n], physicsClientId=cid)[9] for n in info.joint_names])
+        rng = np.random.default_rng(11)
+        poses = [np.zeros(len(info.joint_names))] + [rng.uniform(lower, upper) for _ in range(20)]
+        worst = 0.0
+        for q in poses:
+            for name, v in zip(info.joint_names, q):
+                p.resetJointState(body, idx[name], float(v), physicsClientId=cid)
+            for i in range(p.getNumJoints(body, physicsClientId=cid)):
+                pos = np.asarray(p.getLinkState(body, i, computeForwardKinematics=True, physicsClientId=cid)[4])
+                ray = pos - eye
+                assert np.dot(ray, axis) > 0.2, f"link {i} at {pos} is behind or at the camera {eye}"
+                worst = max(worst, np.degrees(np.arccos(np.dot(ray, axis) / np.linalg.norm(ray))))
+    finally:
+        p.disconnect(cid)
+    assert worst < 27.5, f"a link frame is {worst:.1f} deg off the view axis"
 
 
 # --------------------------------------------------------------------------- #

@@ -5,6 +5,7 @@ Zenoh talks over loopback TCP only (the default configuration).
 """
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -298,3 +299,27 @@ def test_fmu_controller_distributed_run(procs):
         # rmse of e = q - q_ref: |e| ~ 1e-4..1e-2 rad, q agrees to FMU_Q_ATOL -> relative 1e-5 at worst
         np.testing.assert_allclose(a["rmse_deg"], b["rmse_deg"], rtol=1e-5, err_msg=a["name"])
         np.testing.assert_allclose(a["lambda_d_final"], b["lambda_d_final"], rtol=1e-9)
+
+
+def test_orchestrator_yields_the_cpu_to_its_participants():
+    """Every thread of the orchestrator process (also ones started later) runs at a lower priority;
+    a participant started before keeps its own."""
+    code = r"""
+import os, subprocess, sys, threading, time
+child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"])
+ev = threading.Event()
+t = threading.Thread(target=ev.wait, daemon=True); t.start()
+from orchestrator.commands.run import _yield_cpu_to_participants
+_yield_cpu_to_participants()
+later = threading.Thread(target=ev.wait, daemon=True); later.start()
+time.sleep(0.1)
+prios = [os.getpriority(os.PRIO_PROCESS, int(tid)) for tid in os.listdir("/proc/self/task")]
+print(min(prios), len(prios), os.getpriority(os.PRIO_PROCESS, child.pid))
+ev.set(); child.kill(); child.wait()
+"""
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    lowest, n_threads, child_prio = map(int, out.stdout.split())
+    assert n_threads >= 3
+    assert lowest == min(19, base + 10)
+    assert child_prio == base

@@ -273,6 +273,8 @@ def run_distributed(scn, args, run_id, rec_path, progress, realtime) -> int:
             for role, cmd in cmds.items():
                 full = launch_command(scn.launcher_template, scn.launcher_hosts.get(role), cmd)
                 procs.append((role, subprocess.Popen(full, stdin=subprocess.DEVNULL)))
+            if not realtime:
+                _yield_cpu_to_participants()
         log = (lambda m: print(m, file=sys.stderr)) if not args.json else None
         def startup_check():
             for role, proc in procs:
@@ -291,6 +293,27 @@ def run_distributed(scn, args, run_id, rec_path, progress, realtime) -> int:
         transport.close()
     return finish(result, scn, rec_path, args, "join" if args.join else "distributed", realtime,
                   {"participant_exit": codes} if codes else None)
+
+
+def _yield_cpu_to_participants(niceness: int = 10) -> None:
+    """Lower this process's CPU priority below the plant's and the controller's.
+
+    The plant-controller exchange is the critical path; the orchestrator is
+    off it (it checks OBSERVATION batches and grants ``grant_window`` steps
+    ahead), and so is the recorder it feeds. On a machine with fewer cores
+    than runnable threads, this lets the participants run first. Linux nice
+    values are per thread, so every thread of this process is lowered (threads
+    started later inherit it). Not in realtime mode (pacing wants the clock).
+    """
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # not Linux: the whole process
+        tids = [0]
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + niceness))
+        except OSError:
+            pass
 
 
 def _is_loopback(endpoint: str) -> bool:

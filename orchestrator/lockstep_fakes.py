@@ -9,10 +9,9 @@ the real ones (:class:`plant.base.Plant`, ``AdaptiveController.step``,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from controller.adaptive import ControlOutput
 from plant.base import JointSpec, Plant, PlantSample
 
 
@@ -57,24 +56,6 @@ class FakePlant(Plant):
         return PlantSample(self.k * self.dt, self.q.copy(), self.qd.copy(), tau)
 
 
-@dataclass(frozen=True)
-class FakeOutput:
-    """Same fields as ``controller.adaptive.ControlOutput``."""
-
-    tau: np.ndarray
-    tau_cmd: np.ndarray
-    saturated: np.ndarray
-    lambda_d: np.ndarray
-    lambda_hat: np.ndarray
-    cost: np.ndarray
-    cost_hp: np.ndarray
-    xhat1: np.ndarray
-    xhat2: np.ndarray
-    xhat3: np.ndarray
-    psi_hat: np.ndarray
-    s_hat: np.ndarray
-
-
 class FakeController:
     """PD law ``tau = -kp (q - q_ref) - kd (qd - qd_ref)``, clipped to ``tau_max``.
 
@@ -94,7 +75,7 @@ class FakeController:
         self.on_step = on_step                # on_step(k) before computing (fault injection)
         self.seen: list[tuple[int, float, np.ndarray, np.ndarray]] = []
 
-    def step(self, k, t, q, qd, q_ref, qd_ref, qdd_ref) -> FakeOutput:
+    def step(self, k, t, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
         if self.on_step is not None:
             self.on_step(k)
         if self.hang_at_step is not None and k == self.hang_at_step and self.release is not None:
@@ -106,7 +87,7 @@ class FakeController:
         tau_cmd = -self.kp * e - self.kd * (qd - qd_ref)
         tau = np.clip(tau_cmd, -self.tau_max, self.tau_max)
         lam = np.full(self.n, float(k))
-        return FakeOutput(tau, tau_cmd, tau != tau_cmd, lam, lam + 0.5, e ** 2, e, q, qd,
+        return ControlOutput(tau, tau_cmd, tau != tau_cmd, lam, lam + 0.5, e ** 2, e, q, qd,
                           np.zeros(self.n), -e, qd + e)
 
 

@@ -38,7 +38,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from controller.errors import ScenarioError
-from orchestrator.tuning import (IterationResult, TuningProtocol, TuningResult, format_table,
+from orchestrator.tuning import (IterationResult, TuningProtocol, TuningResult, format_table, tuning_result,
                                  iteration_metrics, tune)
 
 #: Table II of the paper: e_mean (deg), lambda_d* (1/s), iterations.
@@ -297,17 +297,7 @@ def tune_secant(run_once: Callable[[float], IterationResult], lambda_d_ini: floa
         step = math.log(target / e) / p  # log(lambda_next / lambda)
         lam = float(min(lam * math.exp(min(max(step, -math.log(max_factor)), math.log(max_factor))),
                         lambda_max))
-    crit = np.array([protocol.criterion_deg(it) for it in its])
-    converged = reason == "converged"
-    if converged:
-        best = len(its) - 1
-    else:
-        ok = [i for i, it in enumerate(its) if not it.diverged and np.isfinite(crit[i])]
-        best = min(ok, key=lambda i: crit[i]) if ok else len(its) - 1
-    return TuningResult(iterations=tuple(its), converged=converged,
-                        iterations_to_converge=len(its) if converged else None,
-                        lambda_star=float(its[best].lambda_d_max), e_mean_deg=float(crit[best]),
-                        stop_reason=reason, protocol=protocol)
+    return tuning_result(its, reason, protocol)
 
 
 # --------------------------------------------------------------------------- baselines

@@ -324,6 +324,15 @@ def tune(run_once: Callable[[float], IterationResult], lambda_d_ini: float,
             reason = "converged"
             break
         lam = it.lambda_d_max if protocol.carry == "max" else it.lambda_d_final
+    return tuning_result(its, reason, protocol)
+
+
+def tuning_result(its: Sequence[IterationResult], reason: str, protocol: TuningProtocol) -> TuningResult:
+    """The outcome of a finished iteration loop (any update rule).
+
+    ``lambda_star`` and ``e_mean_deg`` are those of the converging iteration,
+    or, when the loop stopped without converging, of the best non-diverged one.
+    """
     crit = np.array([protocol.criterion_deg(it) for it in its])
     converged = reason == "converged"
     if converged:

@@ -105,9 +105,17 @@ class Transport(abc.ABC):
         """Put a :class:`Wake` event in the inbox (thread-safe)."""
         self._inbox.put(Wake())
 
-    @abc.abstractmethod
     def recv(self, timeout: float | None) -> Event | None:
-        """Next inbox event, waiting at most ``timeout`` s (None: forever); None on timeout."""
+        """Next inbox event, waiting at most ``timeout`` s (None: forever); None on timeout.
+
+        Every transport keeps its events in ``self._inbox`` (a thread-safe queue).
+        """
+        try:
+            if timeout is not None and timeout <= 0:
+                return self._inbox.get_nowait()
+            return self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            return None
 
     @abc.abstractmethod
     def declare_presence(self, key: str) -> PresenceToken:
@@ -236,14 +244,6 @@ class InProcessTransport(Transport):
     def subscribe(self, key_expr: str, handler: Callable[[str, bytes], None] | None = None) -> None:
         self._check_open()
         self._bus._add_sub(key_expr, self)
-
-    def recv(self, timeout: float | None) -> Event | None:
-        try:
-            if timeout is not None and timeout <= 0:
-                return self._inbox.get_nowait()
-            return self._inbox.get(timeout=timeout)
-        except queue.Empty:
-            return None
 
     def declare_presence(self, key: str) -> PresenceToken:
         self._check_open()

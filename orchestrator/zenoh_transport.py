@@ -216,14 +216,6 @@ class ZenohTransport(Transport):
         sub = self._call(f"subscribe to {key_expr}", self._session.declare_subscriber, key_expr, on_sample)
         self._entities.append(sub)
 
-    def recv(self, timeout: float | None) -> Event | None:
-        try:
-            if timeout is not None and timeout <= 0:
-                return self._inbox.get_nowait()
-            return self._inbox.get(timeout=timeout)
-        except queue.Empty:
-            return None
-
     def declare_presence(self, key: str) -> PresenceToken:
         tok = self._call(f"declare the liveliness token {key}",
                          lambda: self._session.liveliness().declare_token(key))

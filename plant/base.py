@@ -107,6 +107,19 @@ class Plant(abc.ABC):
     def __exit__(self, *exc) -> None:
         self.close()
 
+    def check_vector(self, name: str, x, unit: str) -> np.ndarray:
+        """Validate a per-joint vector (shape ``(n,)``, finite); return it as float64.
+
+        Raises :class:`PlantError` naming ``name``, the joints and ``unit``.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.n_joints,):
+            raise PlantError(f"{name} has shape {x.shape}, expected ({self.n_joints},) "
+                             f"for joints {list(self.joint_names)} ({unit})")
+        if not np.all(np.isfinite(x)):
+            raise PlantError(f"{name} is not finite: {x.tolist()} ({unit})")
+        return x
+
     def check_torque(self, tau: np.ndarray) -> np.ndarray:
         """Validate a torque vector's shape and finiteness; return it as float64."""
         tau = np.asarray(tau, dtype=float)

@@ -351,15 +351,6 @@ class FmuPlant(Plant):
         return cls(path, mapping, dt)
 
     # ------------------------------------------------------------------ Plant interface
-    def _vector(self, name, x, unit) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.n_joints,):
-            raise PlantError(f"{name} has shape {x.shape}, expected ({self.n_joints},) "
-                             f"for joints {list(self.joint_names)} ({unit})")
-        if not np.all(np.isfinite(x)):
-            raise PlantError(f"{name} is not finite: {x.tolist()} ({unit})")
-        return x
-
     def reset(self, q0, qd0=None) -> PlantSample:
         """Start the FMU at ``q0`` (rad), ``qd0`` (rad/s, default 0), ``t = 0``; return that sample.
 
@@ -367,8 +358,8 @@ class FmuPlant(Plant):
         values are set, the torque inputs are set to 0 and initialization is
         completed; the same torque sequence then gives bit-identical samples.
         """
-        q0 = self._vector("q0", q0, "rad")
-        qd0 = np.zeros(self.n_joints) if qd0 is None else self._vector("qd0", qd0, "rad/s")
+        q0 = self.check_vector("q0", q0, "rad")
+        qd0 = np.zeros(self.n_joints) if qd0 is None else self.check_vector("qd0", qd0, "rad/s")
         lo = np.array([j.lower for j in self.joints])
         hi = np.array([j.upper for j in self.joints])
         out = (q0 < lo) | (q0 > hi)

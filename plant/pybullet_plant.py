@@ -300,23 +300,14 @@ class PyBulletPlant(Plant):
     # ------------------------------------------------------------------ #
     # the Plant interface
     # ------------------------------------------------------------------ #
-    def _check_vector(self, name: str, x, unit: str) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.n_joints,):
-            raise PlantError(f"{name} has shape {x.shape}, expected ({self.n_joints},) "
-                             f"for joints {list(self.joint_names)} ({unit})")
-        if not np.all(np.isfinite(x)):
-            raise PlantError(f"{name} is not finite: {x.tolist()} ({unit})")
-        return x
-
     def reset(self, q0, qd0=None) -> PlantSample:
         """Put the arm at ``q0`` (rad) with ``qd0`` (rad/s, default 0), ``t = 0``.
 
         Raises :class:`PlantError` for a wrong shape, a non-finite value or a
         position outside the joint limits.
         """
-        q0 = self._check_vector("q0", q0, "rad")
-        qd0 = np.zeros(self.n_joints) if qd0 is None else self._check_vector("qd0", qd0, "rad/s")
+        q0 = self.check_vector("q0", q0, "rad")
+        qd0 = np.zeros(self.n_joints) if qd0 is None else self.check_vector("qd0", qd0, "rad/s")
         out = (q0 < self._lower) | (q0 > self._upper)
         if np.any(out):
             names = [self.joint_names[i] for i in np.flatnonzero(out)]
@@ -402,7 +393,7 @@ class PyBulletPlant(Plant):
 
         From ``pybullet.calculateMassMatrix``; does not change the simulated state.
         """
-        q = self._check_vector("q", q, "rad")
+        q = self.check_vector("q", q, "rad")
         return np.array(self._call("calculateMassMatrix", self._body, q.tolist()), dtype=float)
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
@@ -411,9 +402,9 @@ class PyBulletPlant(Plant):
         From ``pybullet.calculateInverseDynamics`` with this plant's gravity;
         rigid body only: it excludes the joint and link damping PyBullet applies.
         """
-        q = self._check_vector("q", q, "rad")
-        qd = self._check_vector("qd", qd, "rad/s")
-        qdd = self._check_vector("qdd", qdd, "rad/s^2")
+        q = self.check_vector("q", q, "rad")
+        qd = self.check_vector("qd", qd, "rad/s")
+        qdd = self.check_vector("qdd", qdd, "rad/s^2")
         return np.array(self._call("calculateInverseDynamics", self._body, q.tolist(),
                                    qd.tolist(), qdd.tolist()), dtype=float)
 
@@ -427,6 +418,6 @@ class PyBulletPlant(Plant):
 
         Excludes PyBullet's joint and link damping (see :meth:`inverse_dynamics`).
         """
-        tau = self._check_vector("tau", tau, "N m")
+        tau = self.check_vector("tau", tau, "N m")
         bias = self.inverse_dynamics(q, qd, np.zeros(self.n_joints))
         return np.linalg.solve(self.mass_matrix(q), tau - bias)

@@ -35,7 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.errors import ProtocolError, SmcspoError
-from orchestrator.protocol import HEADER_SIZE, Codec, EndCode, Keys, MessageKind, Role, observation_record_size
+from orchestrator.protocol import (HEADER_SIZE, Codec, EndCode, Keys, MessageKind, Role, max_observation_records,
+                                   observation_record_size)
 from orchestrator.transport import Delivery, Presence, Transport
 
 EXIT_OK = 0
@@ -319,6 +320,7 @@ class PlantParticipant(Participant):
         self._rowbuf = bytearray(8 * config.report_every * rec)
         self._rows = np.frombuffer(self._rowbuf, dtype=np.float64).reshape(config.report_every, rec)
         self._rec_bytes = 8 * rec
+        self._chunk = max_observation_records(n)  # steps per OBSERVATION message
         self._smsg = b""              # wire bytes of the latest SAMPLE
         self._m = 0
         self._k0 = 0
@@ -399,16 +401,27 @@ class PlantParticipant(Participant):
         self._activity = time.monotonic()
 
     def _flush(self) -> None:
-        """Publish the open batch (and how far the plant got) if there is anything new."""
+        """Publish the open batch (and how far the plant got) if there is anything new.
+
+        A batch longer than :func:`~orchestrator.protocol.max_observation_records` goes out as
+        several consecutive messages (each within ``MAX_MESSAGE_BYTES``).
+        """
         with self._blk:
             m, produced = self._m, self.next_k - 1
             if m == 0 and produced == self._reported:
                 return
-            self._obs_put(self._obs_encode(self._k0, self._k0 * self._dt, produced, self._rows[:m]))
+            i, chunk = 0, self._chunk
+            while True:
+                j = min(m, i + chunk)
+                k0 = self._k0 + i
+                self._obs_put(self._obs_encode(k0, k0 * self._dt, produced, self._rows[i:j]))
+                self.batches += 1
+                i = j
+                if i >= m:
+                    break
             self._k0 += m
             self._m = 0
             self._reported = produced
-            self.batches += 1
 
     def on_idle(self) -> None:
         if time.monotonic() - self._activity >= self.idle_s:

@@ -70,6 +70,11 @@ MAX_JOINTS = 64
 OBS_STRUCT = struct.Struct("<IIq")
 #: Most steps one OBSERVATION may carry (``runtime.report_every`` <= ``grant_window`` <= this).
 MAX_BATCH = 1024
+#: Largest message a participant sends, bytes. Zenoh's low-latency transport (this project's
+#: default, ``orchestrator/zenoh_transport.py``) lost the first message above ~45 KB a session
+#: sent, so a plant splits an OBSERVATION batch into messages of at most
+#: :func:`max_observation_records` steps. Decoders accept any valid size.
+MAX_MESSAGE_BYTES = 32 * 1024
 
 #: Names of the arrays in a SAMPLE payload, in wire order.
 SAMPLE_FIELDS: tuple[str, ...] = ("q", "qd", "tau_applied")
@@ -90,6 +95,11 @@ OBSERVATION_COLUMNS: tuple[str, ...] = ("t", "exchange_latency_s") + SAMPLE_FIEL
 def observation_record_size(n_joints: int) -> int:
     """float64 values in one OBSERVATION record: ``2 + 18 n``."""
     return 2 + (len(SAMPLE_FIELDS) + len(COMMAND_FIELDS)) * n_joints
+
+
+def max_observation_records(n_joints: int) -> int:
+    """Most steps one OBSERVATION message of :data:`MAX_MESSAGE_BYTES` holds (31 for 7 joints)."""
+    return max(1, (MAX_MESSAGE_BYTES - HEADER_SIZE - OBS_STRUCT.size) // (8 * observation_record_size(n_joints)))
 
 
 _RUN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")

@@ -24,7 +24,10 @@ A scenario file has these tables (every key optional unless said; see
     [runtime]    step_deadline_s, startup_timeout_s, actuation_delay_steps (0|1), realtime,
                  grant_window (1 = grant k+1 once step k is checked; W: up to W steps ahead),
                  report_every (B: the plant reports steps to the orchestrator in batches of
-                 <= B steps; 1 <= B <= grant_window; default min(8, grant_window))
+                 <= B steps; 1 <= B <= grant_window; default min(8, grant_window)),
+                 pin_cpus = "auto" (default: participants that `smcspo run` starts on this
+                 machine get a CPU each, the plant the first of this process's CPUs,
+                 the controller the second, when it has >= 2) | "off" | [plant, controller]
     [launcher]   template (e.g. "ssh {host} {command}"), [launcher.hosts] plant, controller
     [recording]  enabled, path
 
@@ -81,7 +84,7 @@ SCHEMA: dict[str, Any] = {
     "trajectory": ("kind", "t_hold", "t_move", "q_goal", "q_goal_deg", "goal_offset_deg"),
     "controller": ("implementation", "identified", "identified_table") + _CONTROLLER_KEYS,
     "runtime": ("step_deadline_s", "startup_timeout_s", "actuation_delay_steps", "realtime", "grant_window",
-                "report_every"),
+                "report_every", "pin_cpus"),
     "launcher": {"template": None, "hosts": ("plant", "controller")},
     "recording": ("enabled", "path"),
 }
@@ -118,6 +121,7 @@ class Scenario:
     realtime: bool
     grant_window: int
     report_every: int
+    pin_cpus: str | tuple[int, int]   # "auto" | "off" | (plant CPU, controller CPU)
     controller_implementation: str
     launcher_template: str
     launcher_hosts: dict
@@ -512,6 +516,13 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     report_every = rt.get("report_every", min(8, window))
     if isinstance(report_every, bool) or not isinstance(report_every, int) or not 1 <= report_every <= window:
         raise rt.err("report_every", f"must be an integer in 1..grant_window ({window}), got {report_every!r}")
+    pin = rt.get("pin_cpus", "auto")
+    if isinstance(pin, list) and len(pin) == 2 and all(
+            isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in pin):
+        pin = (int(pin[0]), int(pin[1]))
+    elif pin not in ("auto", "off"):
+        raise rt.err("pin_cpus", f'must be "auto", "off" or [plant_cpu, controller_cpu] (CPU numbers >= 0), '
+                                 f"got {pin!r}")
 
     la = _Reader(where, raw, "launcher")
     template = la.get("template", "{command}")
@@ -541,7 +552,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         trajectory_kind=traj_kind, t_hold=t_hold, t_move=t_move, q_goal=q_goal,
         controller=controller, identified_path=identified_path, step_deadline_s=deadline,
         startup_timeout_s=startup, actuation_delay_steps=int(delay), realtime=realtime, grant_window=window,
-        report_every=report_every, controller_implementation=implementation,
+        report_every=report_every, pin_cpus=pin, controller_implementation=implementation,
         launcher_template=template, launcher_hosts=hosts, recording_enabled=rec_enabled,
         recording_path=rec_path, joint_names=joint_names, source=where, text=text,
         overrides=tuple(overrides))

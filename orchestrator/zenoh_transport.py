@@ -7,7 +7,22 @@ being done.
 Default session configuration (:func:`zenoh_config`): peer mode, multicast
 scouting off (no traffic leaves the given endpoints), gossip scouting on so
 peers that connect to a common peer also connect to each other directly, no
-router. The orchestrator listens on ``tcp/127.0.0.1:<port>``; the controller
+router. Of two peers that learn of each other by gossip only the one with
+the greater Zenoh id opens the link (``autoconnect_strategy``
+``greater-zid``): when both opened it at once, Zenoh's low-latency transport
+closed both links in 3 of 8 trials here and the run never started. The
+unicast transport is Zenoh's low-latency one (``transport/unicast/lowlatency``,
+which needs ``qos/enabled = false``: one priority, no batching): measured
+2026-12-13, default scenario distributed, plant and controller pinned to a
+core each, 3 runs each, 3,196-3,248 steps/s against 2,714-2,749 with Zenoh's
+default transport; a raw ping-pong 143 against 157 us unpinned, 93 us
+pinned. Every peer of a run must agree on it (a ``--zenoh-config`` file is
+taken as it is, so set it there too, or leave both out). With it Zenoh lost
+the first message above ~45 KB a session sent (a 50 KB message after a few
+small ones, in every trial), so no message of this project exceeds
+:data:`orchestrator.protocol.MAX_MESSAGE_BYTES` (32 KiB; OBSERVATION batches
+are split) and ``tests/test_zenoh_transport.py`` checks that one of that
+size arrives first time. The orchestrator listens on ``tcp/127.0.0.1:<port>``; the controller
 and the plant connect to it (``--connect``) and listen on
 ``tcp/127.0.0.1:0`` (a free port), so the plant-controller exchange - the
 critical path of a step - goes over its own direct TCP link.
@@ -45,6 +60,9 @@ from orchestrator.transport import Delivery, Event, Presence, PresenceToken, Tra
 #: more receive workers only compete for the cores the plant and controller need. Set
 #: ZENOH_RUNTIME yourself to override (Zenoh's own syntax).
 DEFAULT_ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
+
+#: Of two gossip-discovered peers only the greater Zenoh id connects (see the module docstring).
+AUTOCONNECT_STRATEGY = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
 
 def _zenoh():
@@ -117,6 +135,9 @@ def zenoh_config(settings: ZenohSettings, default_listen: tuple[str, ...] = ("tc
             conf.insert_json5("mode", '"peer"')
             conf.insert_json5("scouting/multicast/enabled", "false")
             conf.insert_json5("scouting/gossip/enabled", "true")
+            conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(AUTOCONNECT_STRATEGY))
+            conf.insert_json5("transport/unicast/lowlatency", "true")
+            conf.insert_json5("transport/unicast/qos/enabled", "false")
         listen = tuple(check_endpoint(e) for e in settings.listen) or (
             () if settings.config_file else default_listen)
         if listen or not settings.config_file:

@@ -332,3 +332,27 @@ def test_orchestrator_rejects_a_batch_beyond_its_grant():
     assert res.steps == 2 and [r.k for r in sink.records] == [0, 1]
     assert sum(res.rejected.values()) == 3, res.rejected
     assert res.end_code == EndCode.DEADLINE and res.blamed == Role.CONTROLLER  # produced 2 == next step
+
+
+def test_a_batch_longer_than_one_message_is_split_and_still_recorded_once():
+    """report_every beyond max_observation_records: consecutive messages, each <= MAX_MESSAGE_BYTES."""
+    from orchestrator.protocol import MAX_MESSAGE_BYTES, max_observation_records
+
+    chunk = max_observation_records(NJ)
+    every = chunk * 2 + 5
+    bus = InProcessBus()
+    tap = bus.endpoint()
+    tap.subscribe(Keys("lockstep").observation)  # into the tap's inbox, read after the run
+    n_steps = every * 2 + 7
+    ref = run(n_steps)[0]
+    res, sink, _, _ = run(n_steps, bus=bus, grant_window=every, report_every=every)
+    assert res.ok, res.error
+    assert [r.k for r in sink.records] == list(range(n_steps))
+    assert res.trajectory_sha256() == ref.trajectory_sha256()
+    assert sum(res.rejected.values()) == 0
+    sizes = []
+    while (ev := tap.recv(0.0)) is not None:
+        sizes.append(len(ev.payload))
+    assert max(sizes) <= MAX_MESSAGE_BYTES
+    assert max(sizes) == 48 + 16 + 8 * chunk * observation_record_size(NJ)  # full chunks were sent
+    assert res.participants["plant"].batches >= 3 * 2

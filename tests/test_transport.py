@@ -123,3 +123,77 @@ def test_zenoh_config_file_is_the_base_and_flags_apply_on_top(tmp_path):
     finally:
         b.close()
         a.close()
+
+
+def test_zenoh_default_is_low_latency_and_the_largest_message_arrives_first_time():
+    """Zenoh's low-latency transport lost the first message above ~45 KB a session sent (measured
+    with zenoh 1.10): every message of the project stays within MAX_MESSAGE_BYTES, and one of
+    exactly that size, sent first, must arrive (this catches a Zenoh upgrade that lowers the limit)."""
+    from orchestrator.protocol import MAX_MESSAGE_BYTES
+    from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port, zenoh_config
+
+    conf = zenoh_config(ZenohSettings())
+    assert conf.get_json("transport/unicast/lowlatency") == "true"
+    assert conf.get_json("transport/unicast/qos/enabled") == "false"
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    a = ZenohTransport(ZenohSettings(listen=(ep,)))
+    b = ZenohTransport(ZenohSettings(connect=(ep,)))
+    try:
+        b.subscribe("big/k")
+        b.watch_presence("big/alive")
+        token = a.declare_presence("big/alive")
+        assert _next(b, Presence).alive
+        time.sleep(0.2)
+        put = a.publisher("big/k")
+        big = bytes(range(256)) * (MAX_MESSAGE_BYTES // 256)
+        assert len(big) == MAX_MESSAGE_BYTES
+        put(big)
+        put(b"small")
+        got = [_next(b, Delivery, 5.0).payload for _ in range(2)]
+        assert got == [big, b"small"]
+        token.undeclare()
+    finally:
+        b.close()
+        a.close()
+
+
+_GOSSIP_PEER = """
+import sys, time
+from orchestrator.transport import Presence
+from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport
+me, other, ep = sys.argv[1:4]
+tr = ZenohTransport(ZenohSettings(connect=(ep,)))
+token = tr.declare_presence(me)
+tr.watch_presence(other)
+deadline, seen = time.monotonic() + 5.0, False
+while not seen and time.monotonic() < deadline:
+    ev = tr.recv(0.1)
+    seen = isinstance(ev, Presence) and ev.alive
+print("seen" if seen else "not seen", flush=True)
+time.sleep(0.5)  # stay until the other side saw us too
+token.undeclare()
+tr.close()
+"""
+
+
+def test_zenoh_gossip_peers_find_each_other_every_time():
+    """Two processes that connect to a third must link directly (the plant and the controller via
+    the orchestrator). Without the greater-zid autoconnect strategy both opened the link at once
+    and the low-latency transport closed both in 3 of 8 trials (this test, 4 trials, failed 1 run in 3);
+    here 8 trials must all link."""
+    import subprocess
+    import sys
+
+    from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+
+    for trial in range(8):
+        ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+        hub = ZenohTransport(ZenohSettings(listen=(ep,)))
+        try:
+            b, c = f"g{trial}/alive/b", f"g{trial}/alive/c"
+            procs = [subprocess.Popen([sys.executable, "-c", _GOSSIP_PEER, me, other, ep], stdout=subprocess.PIPE,
+                                      text=True) for me, other in ((b, c), (c, b))]
+            outs = [p.communicate(timeout=30)[0].strip() for p in procs]
+            assert outs == ["seen", "seen"], f"trial {trial}: {outs}"
+        finally:
+            hub.close()

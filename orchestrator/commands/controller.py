@@ -6,23 +6,25 @@ import sys
 
 
 def register(subparsers) -> None:
-    from orchestrator.commands.run import add_zenoh_arguments
+    from orchestrator.commands.run import add_cpu_argument, add_zenoh_arguments
     from orchestrator.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("controller", help="run the controller participant of a run (SMCSPO+ES)")
     add_scenario_arguments(p)
     p.add_argument("--run-id", required=True, help="the run to join (printed by `smcspo run --join`)")
     add_zenoh_arguments(p)
+    add_cpu_argument(p)
     p.set_defaults(handler=handle)
 
 
 def handle(args) -> int:
     from orchestrator.commands.plant import participant_config
-    from orchestrator.commands.run import zenoh_settings
+    from orchestrator.commands.run import apply_cpu_affinity, zenoh_settings
     from orchestrator.participants import ControllerParticipant
     from orchestrator.scenario import close_controller, load_scenario, scenario_overrides_from_args
     from orchestrator.zenoh_transport import ZenohTransport
 
+    apply_cpu_affinity(args.cpus, "controller")  # before Zenoh starts its threads
     scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
     cfg = participant_config(scn, args.run_id)
     settings = zenoh_settings(args)

@@ -6,13 +6,14 @@ import sys
 
 
 def register(subparsers) -> None:
-    from orchestrator.commands.run import add_zenoh_arguments
+    from orchestrator.commands.run import add_cpu_argument, add_zenoh_arguments
     from orchestrator.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("plant", help="run the plant participant of a run (PyBullet or FMU)")
     add_scenario_arguments(p)
     p.add_argument("--run-id", required=True, help="the run to join (printed by `smcspo run --join`)")
     add_zenoh_arguments(p)
+    add_cpu_argument(p)
     p.set_defaults(handler=handle)
 
 
@@ -28,11 +29,12 @@ def participant_config(scn, run_id: str):
 
 
 def handle(args) -> int:
-    from orchestrator.commands.run import zenoh_settings
+    from orchestrator.commands.run import apply_cpu_affinity, zenoh_settings
     from orchestrator.participants import PlantParticipant
     from orchestrator.scenario import load_scenario, scenario_overrides_from_args
     from orchestrator.zenoh_transport import ZenohTransport
 
+    apply_cpu_affinity(args.cpus, "plant")  # before Zenoh starts its threads
     scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
     cfg = participant_config(scn, args.run_id)
     settings = zenoh_settings(args)

@@ -42,6 +42,14 @@ class ConstantTrajectory:
         """Return ``(q_ref, qd_ref, qdd_ref)`` at time ``t`` (s); fresh arrays."""
         return self.q.copy(), self._zero.copy(), self._zero.copy()
 
+    def sample_many(self, t) -> np.ndarray:
+        """``sample`` at each time of ``t`` (s), as one array ``(len(t), 3, n)``: rows
+        ``q_ref``, ``qd_ref``, ``qdd_ref``; bit-identical to calling :meth:`sample` per time."""
+        t = np.asarray(t, dtype=float)
+        out = np.zeros((t.shape[0], 3, self.n))
+        out[:, 0] = self.q
+        return out
+
 
 class CubicTrajectory:
     """Hold, then a third-order polynomial move with zero end velocities, then hold.
@@ -90,3 +98,24 @@ class CubicTrajectory:
         vel = 6.0 * s * (1.0 - s) / T
         acc = (6.0 - 12.0 * s) / (T * T)
         return self.q_start + pos * d, vel * d, acc * d
+
+    def sample_many(self, t) -> np.ndarray:
+        """``sample`` at each time of ``t`` (s), as one array ``(len(t), 3, n)``: rows
+        ``q_ref``, ``qd_ref``, ``qdd_ref``. The same float64 operations element by element,
+        so bit-identical to calling :meth:`sample` per time (tested)."""
+        t = np.asarray(t, dtype=float)
+        out = np.zeros((t.shape[0], 3, self.n))
+        before, after = t <= self.t_hold, t >= self.t_end
+        moving = ~(before | after)
+        out[before, 0] = self.q_start
+        out[after, 0] = self.q_goal
+        T = self.t_move
+        s = ((t[moving] - self.t_hold) / T)[:, None]
+        d = self._delta
+        pos = s * s * (3.0 - 2.0 * s)
+        vel = 6.0 * s * (1.0 - s) / T
+        acc = (6.0 - 12.0 * s) / (T * T)
+        out[moving, 0] = self.q_start + pos * d
+        out[moving, 1] = vel * d
+        out[moving, 2] = acc * d
+        return out

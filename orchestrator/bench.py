@@ -3,12 +3,15 @@
 Everything is measured in one run, on the 7-DOF KUKA iiwa on PyBullet:
 
 - ``pingpong_steps_per_s``: raw round trips between two processes over the
-  project's Zenoh transport, with the wire sizes of a step (SAMPLE out,
-  COMMAND back), each side answering inside its receive callback, as the
-  plant and the controller participants do (``pingpong_mode = "direct"``);
-  ``pingpong_inbox_*`` is the same through the transport's inbox (a hand-off
-  to the main thread on both sides: the previous definition, kept for
-  comparison, with ``ratio_distributed_to_ideal_inbox``);
+  project's Zenoh transport and configuration, with the wire sizes of a step
+  (SAMPLE out, COMMAND back) as fixed bytes (nothing encoded or decoded),
+  each side answering inside its receive callback as the participants do,
+  and each side on the CPU ``smcspo run`` gives the plant and the controller
+  (``pingpong_cpus``); ``pingpong_codec_*`` is the same with a SAMPLE
+  encoded and decoded and a COMMAND encoded and decoded on the way (the
+  definition before 2026-12-13, which counted the protocol's Python as
+  transport), with ``ideal_codec_steps_per_s`` and
+  ``ratio_distributed_to_ideal_codec``;
 - ``plant_step_us``: one PyBullet step through the Plant interface (the
   pybullet-plant engineer's ``plant.bench`` when present, else measured here);
 - ``controller_step_us``: one ``AdaptiveController.step`` (the controller
@@ -32,83 +35,105 @@ import numpy as np
 PING_RUN_ID = "bench-pingpong"
 
 
-def _pong_main(endpoint: str, n_joints: int, direct: bool = False) -> None:
-    """Echo side of the ping-pong: answer every SAMPLE with a COMMAND of the same step.
+def _pong_main(endpoint: str, n_joints: int, payload: str = "raw", cpu: int | None = None) -> None:
+    """Echo side of the ping-pong: answer every ping with a pong of COMMAND's size, in the receive callback.
 
-    ``direct``: answer inside the receive callback (as the participants do), else from the inbox.
+    ``payload = "raw"``: the pong is fixed bytes of COMMAND's size, nothing decoded; ``"codec"``:
+    the ping is decoded as a SAMPLE and answered with an encoded COMMAND of the same step.
     """
-    from orchestrator.protocol import COMMAND_FIELDS, Codec, Keys, MessageKind, Role
+    import os
+    import threading
+
+    from orchestrator.protocol import COMMAND_FIELDS, HEADER_SIZE, Codec, Keys, MessageKind, Role, payload_size
     from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport
 
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})  # before Zenoh starts its threads, as `smcspo controller --cpus`
     keys = Keys(PING_RUN_ID)
     codec = Codec(PING_RUN_ID, n_joints, Role.CONTROLLER)
     tr = ZenohTransport(ZenohSettings(connect=(endpoint,)))
     put = tr.publisher(keys.command)
     arrays = [np.zeros(n_joints)] * len(COMMAND_FIELDS)
+    pong = bytes(HEADER_SIZE + payload_size(MessageKind.COMMAND, n_joints))
+    done = threading.Event()
 
-    def answer(key: str, payload: bytes) -> None:
-        m = codec.decode(payload, MessageKind.SAMPLE)
-        put(codec.command(m.step, m.t, arrays))
+    if payload == "raw":
+        def answer(key: str, msg: bytes) -> None:
+            put(pong)
+    else:
+        def answer(key: str, msg: bytes) -> None:
+            m = codec.decode(msg, MessageKind.SAMPLE)
+            put(codec.command(m.step, m.t, arrays))
 
-    tr.subscribe(keys.sample, answer if direct else None)
-    tr.subscribe(keys.control)
+    tr.subscribe(keys.sample, answer)
+    tr.subscribe(keys.control, lambda key, msg: done.set())
     token = tr.declare_presence(keys.alive(Role.CONTROLLER))
     try:
-        while True:
-            ev = tr.recv(30.0)
-            if ev is None or ev.key == keys.control:
-                return
-            m = codec.decode(ev.payload, MessageKind.SAMPLE)
-            put(codec.command(m.step, m.t, arrays))
+        done.wait(60.0)
     finally:
         token.undeclare()
         tr.close()
 
 
-def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, direct: bool = True) -> dict:
-    """Round trips SAMPLE -> COMMAND between this process and a subprocess over Zenoh (loopback TCP).
+def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, payload: str = "raw",
+             cpus: dict[str, int] | None = None) -> dict:
+    """Round trips ping -> pong between this process and a subprocess over Zenoh (loopback TCP).
 
-    ``direct``: both sides answer inside their receive callbacks (no hand-off; the participants'
-    receive path); otherwise through the transport's inbox on both sides.
+    Both sides answer inside their receive callbacks, as the plant and the controller do, with
+    the project's Zenoh configuration. ``payload = "raw"``: fixed bytes of SAMPLE's size out and
+    COMMAND's size back, nothing encoded or decoded (the ping-pong of the ideal); ``"codec"``: a
+    SAMPLE encoded, decoded and answered with an encoded COMMAND (the definition before
+    2026-12-13, which counts the protocol's own Python as transport). ``cpus``: the CPU of the
+    ``"plant"`` side (this process, for the duration) and of the ``"controller"`` side, as
+    ``smcspo run`` pins its participants (:func:`orchestrator.commands.run.participant_cpus`).
     """
     import threading
 
     from orchestrator.protocol import HEADER_SIZE, Codec, EndCode, Keys, MessageKind, Role, payload_size
     from orchestrator.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
+    cpus = cpus or {}
+    saved_affinity = os.sched_getaffinity(0) if "plant" in cpus else None
+    if saved_affinity is not None:
+        os.sched_setaffinity(0, {cpus["plant"]})
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     keys = Keys(PING_RUN_ID)
     codec = Codec(PING_RUN_ID, n_joints, Role.PLANT)
     tr = ZenohTransport(ZenohSettings(listen=(ep,)))
     proc = None
     z = np.zeros(n_joints)
-    state = {"t0": 0.0, "t1": 0.0, "sizes": (0, 0), "error": None}
+    ping = bytes(HEADER_SIZE + payload_size(MessageKind.SAMPLE, n_joints))
+    raw = payload == "raw"
+    state = {"t0": 0.0, "t1": 0.0, "sizes": (0, 0), "error": None, "k": 0}
     finished = threading.Event()
     total = warmup + n_round_trips
 
-    def on_command(key: str, payload: bytes) -> None:  # direct mode: the next ping from the callback
+    def on_pong(key: str, msg: bytes) -> None:  # the next ping from the callback
         try:
-            m = codec.decode(payload, MessageKind.COMMAND)
-            k = m.step + 1
+            if raw:
+                k = state["k"] + 1
+                state["k"] = k
+            else:
+                k = codec.decode(msg, MessageKind.COMMAND).step + 1
             if k == warmup:
                 state["t0"] = time.perf_counter()
             if k == total:
                 state["t1"] = time.perf_counter()
-                state["sizes"] = (HEADER_SIZE + payload_size(MessageKind.SAMPLE, n_joints), len(payload))
+                state["sizes"] = (len(ping), len(msg))
                 finished.set()
                 return
-            put(codec.sample(k, k * 0.002, z, z, z))
+            put(ping if raw else codec.sample(k, k * 0.002, z, z, z))
         except Exception as exc:  # noqa: BLE001 - reported by the waiting thread
             state["error"] = exc
             finished.set()
 
     try:
-        tr.subscribe(keys.command, on_command if direct else None)
+        tr.subscribe(keys.command, on_pong)
         tr.watch_presence(keys.alive(Role.CONTROLLER))
         put = tr.publisher(keys.sample)
         stop = tr.publisher(keys.control)
         proc = subprocess.Popen([sys.executable, "-c", "from orchestrator.bench import _pong_main; "
-                                 f"_pong_main({ep!r}, {n_joints}, {bool(direct)})"])
+                                 f"_pong_main({ep!r}, {n_joints}, {payload!r}, {cpus.get('controller')!r})"])
         deadline = time.monotonic() + 30.0
         while True:  # wait for the echo's token
             ev = tr.recv(max(0.0, deadline - time.monotonic()))
@@ -117,31 +142,9 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, di
             if getattr(ev, "alive", False):
                 break
         time.sleep(0.3)  # let its subscriber declaration settle
-        sizes = (0, 0)
-        t0 = 0.0
-        if direct:
-            put(codec.sample(0, 0.0, z, z, z))
-            if not finished.wait(60.0) or state["error"] is not None:
-                raise RuntimeError(f"ping-pong (direct) did not complete: {state['error'] or 'timeout'}")
-            n_done = 0  # skip the inbox loop below
-        else:
-            n_done = total
-        for k in range(n_done):
-            if k == warmup:
-                t0 = time.perf_counter()
-            msg = codec.sample(k, k * 0.002, z, z, z)
-            put(msg)
-            while True:
-                ev = tr.recv(10.0)
-                if ev is None:
-                    raise RuntimeError(f"ping-pong: no echo for round trip {k}")
-                if ev.key == keys.command:
-                    break
-            codec.decode(ev.payload, MessageKind.COMMAND, k)
-            sizes = (len(msg), len(ev.payload))
-        elapsed = time.perf_counter() - t0
-        if direct:
-            elapsed, sizes = state["t1"] - state["t0"], state["sizes"]
+        put(ping if raw else codec.sample(0, 0.0, z, z, z))
+        if not finished.wait(60.0) or state["error"] is not None:
+            raise RuntimeError(f"ping-pong ({payload}) did not complete: {state['error'] or 'timeout'}")
         stop(codec.end(0, 0.0, EndCode.OK))
     finally:
         if proc is not None:
@@ -151,9 +154,12 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, di
                 proc.kill()
                 proc.wait()
         tr.close()
-    rt = elapsed / n_round_trips
+        if saved_affinity is not None:
+            os.sched_setaffinity(0, saved_affinity)
+    rt = (state["t1"] - state["t0"]) / n_round_trips
     return {"pingpong_steps_per_s": 1.0 / rt, "pingpong_round_trip_us": rt * 1e6,
-            "sample_bytes": sizes[0], "command_bytes": sizes[1], "pingpong_mode": "direct" if direct else "inbox"}
+            "sample_bytes": state["sizes"][0], "command_bytes": state["sizes"][1], "pingpong_payload": payload,
+            "pingpong_cpus": dict(cpus)}
 
 
 def _best_us(fn, n: int, repeats: int = 3) -> float:
@@ -206,10 +212,13 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     scn = load_scenario(scenario, [f"time.duration={duration_s!r}"])
     out: dict = {"scenario": scenario, "robot": scn.robot, "plant": scn.plant_kind, "n_joints": scn.n_joints,
                  "steps_per_run": scn.n_steps, "cpu_count": os.cpu_count()}
-    out.update(pingpong(round_trips, scn.n_joints, direct=True))
-    inbox = pingpong(round_trips, scn.n_joints, direct=False)
-    out["pingpong_inbox_steps_per_s"] = inbox["pingpong_steps_per_s"]
-    out["pingpong_inbox_round_trip_us"] = inbox["pingpong_round_trip_us"]
+    from orchestrator.commands.run import participant_cpus
+
+    cpus = participant_cpus(scn)
+    out.update(pingpong(round_trips, scn.n_joints, payload="raw", cpus=cpus))
+    codec_pp = pingpong(round_trips, scn.n_joints, payload="codec", cpus=cpus)
+    out["pingpong_codec_steps_per_s"] = codec_pp["pingpong_steps_per_s"]
+    out["pingpong_codec_round_trip_us"] = codec_pp["pingpong_round_trip_us"]
     comp = component_steps(scn)
     out.update(comp)
     try:  # the controller-core engineer's bench (modular and fused kernels)
@@ -228,7 +237,7 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     with tempfile.TemporaryDirectory() as tmp:
         dist_rec = _run_summary(base + ["--record", os.path.join(tmp, "bench.rrd")])
     ideal = 1.0 / ((out["pingpong_round_trip_us"] + comp["plant_step_us"] + comp["controller_step_us"]) * 1e-6)
-    ideal_inbox = 1.0 / ((out["pingpong_inbox_round_trip_us"] + comp["plant_step_us"]
+    ideal_codec = 1.0 / ((out["pingpong_codec_round_trip_us"] + comp["plant_step_us"]
                           + comp["controller_step_us"]) * 1e-6)
     out.update({
         "inprocess_steps_per_s": inproc["steps_per_s"],
@@ -236,8 +245,8 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
         "distributed_recording_steps_per_s": dist_rec["steps_per_s"],
         "ideal_steps_per_s": ideal,
         "ratio_distributed_to_ideal": dist["steps_per_s"] / ideal,
-        "ideal_inbox_steps_per_s": ideal_inbox,
-        "ratio_distributed_to_ideal_inbox": dist["steps_per_s"] / ideal_inbox,
+        "ideal_codec_steps_per_s": ideal_codec,
+        "ratio_distributed_to_ideal_codec": dist["steps_per_s"] / ideal_codec,
         "ratio_recording_on_to_off": dist_rec["steps_per_s"] / dist["steps_per_s"],
         "realtime_factor_distributed": dist["steps_per_s"] * scn.dt,
         "trajectory_sha256_equal": inproc["trajectory_sha256"] == dist["trajectory_sha256"]

@@ -43,6 +43,9 @@ EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_ABORTED = 3
 
+#: Steps of reference the controller participant computes at once (``trajectory.sample_many``).
+REF_BLOCK = 256
+
 _T_LAT = struct.Struct("<dd")  # t, exchange_latency_s of an OBSERVATION record
 
 
@@ -470,13 +473,31 @@ class ControllerParticipant(Participant):
         self._decode_sample = self.codec.decode_sample
         self._encode = self.codec.command
         self._ref = self.trajectory.sample
+        self._ref_many = getattr(self.trajectory, "sample_many", None)
+        self._ref_block = np.zeros((0, 3, self.config.n_joints))
+        self._ref_t = np.zeros(0)
+        self._ref_k0 = 0
         self._step = self.controller.step
         n = self.config.n_joints
         self._q, self._qd = slice(0, n), slice(n, 2 * n)
 
+    def _reference(self, k: int, t: float):
+        """``trajectory.sample(t)`` at ``t = t_k``: from a block of :data:`REF_BLOCK` steps computed
+        at once when the trajectory has ``sample_many`` (bit-identical), else one call."""
+        i = k - self._ref_k0
+        if not 0 <= i < len(self._ref_t):
+            if self._ref_many is None:
+                return self._ref(t)
+            self._ref_k0, i = k, 0
+            self._ref_t = np.arange(k, k + REF_BLOCK) * self.config.dt
+            self._ref_block = self._ref_many(self._ref_t)
+        if self._ref_t[i] != t:  # not on the grid (never in a run: t_k = k dt is checked)
+            return self._ref(t)
+        return self._ref_block[i]
+
     def on_input(self, key: str, payload: bytes) -> None:
         k, t, values = self._decode_sample(payload, self.next_k)
-        q_ref, qd_ref, qdd_ref = self._ref(t)
+        q_ref, qd_ref, qdd_ref = self._reference(k, t)
         out = self._step(k, t, values[self._q], values[self._qd], q_ref, qd_ref, qdd_ref)
         self._put(self._encode(k, t, (
             out.tau, out.tau_cmd, np.asarray(out.saturated, dtype=float), out.lambda_d, out.lambda_hat,

@@ -338,11 +338,18 @@ class PyBulletPlant(Plant):
             self.check_torque(tau)
         applied = [hi if x > hi else (-hi if x < -hi else x) for x, hi in zip(values, self._tau_max_list)]
         sent = self._with_armature(applied) if self._armature_on else applied
-        self._call("setJointMotorControlArray", self._body, self._idx,
-                   self._pb.TORQUE_CONTROL, forces=sent)
-        self._call("stepSimulation")
+        pb, cid = self._pb, self._client
+        try:  # the hot path calls pybullet directly; a failure is named by _call below
+            pb.setJointMotorControlArray(self._body, self._idx, pb.TORQUE_CONTROL, forces=sent,
+                                         physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+            states = pb.getJointStates(self._body, self._idx, physicsClientId=cid)
+        except (pb.error, TypeError):
+            self._call("setJointMotorControlArray", self._body, self._idx, pb.TORQUE_CONTROL, forces=sent)
+            self._call("stepSimulation")
+            states = self._call("getJointStates", self._body, self._idx)
         self._k += 1
-        q, qd = self._read_state()
+        q, qd = np.array([s[0] for s in states]), np.array([s[1] for s in states])
         self._q, self._qd = q, qd
         return PlantSample(t=self._k * self.dt, q=q, qd=qd, tau_applied=np.array(applied))
 

@@ -64,3 +64,35 @@ def test_fresh_arrays_and_constant():
 def test_bad_trajectory_parameters(kwargs, name):
     with pytest.raises(ParameterError, match=name):
         CubicTrajectory(**kwargs)
+
+
+@pytest.mark.parametrize("traj", [
+    CubicTrajectory(np.array([0.1, -0.4, 1.2]), np.array([0.9, 0.3, -0.5]), 0.3, 1.7),
+    CubicTrajectory(np.array([0.0, 1.0]), np.array([1.0, 0.0]), 0.0, 0.01),
+    ConstantTrajectory(np.array([0.2, -0.7, 0.0, 3.0])),
+])
+def test_sample_many_is_bit_identical_to_sample_per_time(traj):
+    """The controller participant takes the reference from sample_many blocks: same bits as sample(t)."""
+    t = np.arange(0, 1400) * 0.002  # across hold, move and hold, on the dt grid as in a run
+    block = traj.sample_many(t)
+    assert block.shape == (len(t), 3, traj.n)
+    for i in range(len(t)):
+        assert_array_equal(block[i], np.stack(traj.sample(float(t[i]))), strict=True)
+
+
+def test_controller_participant_reference_blocks_match_the_trajectory():
+    from orchestrator.participants import REF_BLOCK, ControllerParticipant, ParticipantConfig
+    from orchestrator.transport import InProcessBus
+
+    traj = CubicTrajectory(np.array([0.1, -0.4]), np.array([0.9, 0.3]), 0.2, 1.0)
+    cfg = ParticipantConfig("ref-blocks", bytes(32), ("a", "b"), 0.002)
+    class NoController:
+        def step(self, *args):
+            raise AssertionError("not stepped here")
+
+    part = ControllerParticipant(InProcessBus().endpoint(), cfg, controller=NoController(), trajectory=traj)
+    part.on_start()
+    for k in list(range(0, 2 * REF_BLOCK + 3)) + [5, 4000]:  # block edges, a step back, far ahead
+        t = k * 0.002
+        assert_array_equal(np.stack(part._reference(k, t)), np.stack(traj.sample(t)))
+    assert_array_equal(np.stack(part._reference(7, 0.0141)), np.stack(traj.sample(0.0141)))  # off the grid

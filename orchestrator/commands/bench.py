@@ -17,10 +17,11 @@ def format_report(r: dict) -> str:
     lines = [
         f"lock-step bench: {r['robot']} on {r['plant']}, {r['n_joints']} joints, {r['steps_per_run']} steps/run, "
         f"{r['cpu_count']} CPUs",
-        f"  ping-pong (Zenoh, 2 processes, {r['sample_bytes']} B / {r['command_bytes']} B, answered in the "
-        f"receive callback): {r['pingpong_steps_per_s']:8.0f} round trips/s ({r['pingpong_round_trip_us']:.0f} us)",
-        f"  ping-pong through the inbox (previous definition): {r['pingpong_inbox_steps_per_s']:8.0f} round trips/s "
-        f"({r['pingpong_inbox_round_trip_us']:.0f} us)",
+        f"  ping-pong (Zenoh, 2 processes, {r['sample_bytes']} B / {r['command_bytes']} B raw, answered in the "
+        f"receive callback, CPUs {r['pingpong_cpus'] or 'not pinned'}): {r['pingpong_steps_per_s']:8.0f} round trips/s "
+        f"({r['pingpong_round_trip_us']:.0f} us)",
+        f"  ping-pong with SAMPLE/COMMAND encoded and decoded (previous definition): "
+        f"{r['pingpong_codec_steps_per_s']:8.0f} round trips/s ({r['pingpong_codec_round_trip_us']:.0f} us)",
         f"  plant step        {r['plant_step_us']:7.1f} us",
         f"  controller step   {r['controller_step_us']:7.1f} us",
         f"  ideal             {r['ideal_steps_per_s']:8.0f} steps/s  = 1/(round trip + plant + controller)",
@@ -28,8 +29,8 @@ def format_report(r: dict) -> str:
         f"  distributed       {r['distributed_steps_per_s']:8.0f} steps/s  (recording off)",
         f"  distributed+rec   {r['distributed_recording_steps_per_s']:8.0f} steps/s  (recording on, "
         f"ratio {r['ratio_recording_on_to_off']:.2f})",
-        f"  ratio distributed / ideal = {r['ratio_distributed_to_ideal']:.2f}  (target >= 0.8; with the inbox "
-        f"ping-pong {r['ratio_distributed_to_ideal_inbox']:.2f}); "
+        f"  ratio distributed / ideal = {r['ratio_distributed_to_ideal']:.2f}  (target >= 0.8; with the codec "
+        f"ping-pong {r['ratio_distributed_to_ideal_codec']:.2f}); "
         f"{r['realtime_factor_distributed']:.1f}x real time (target >= 10x, 5000 steps/s)",
         f"  same trajectory_sha256 in all three runs: {r['trajectory_sha256_equal']}",
     ]

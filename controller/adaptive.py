@@ -280,6 +280,7 @@ class ControllerState:
 
 _INPUT_NAMES = ("q", "qd", "q_ref", "qd_ref", "qdd_ref")
 _concatenate = np.concatenate
+_not_equal = np.not_equal
 
 
 def _native_kernel(config: ControllerConfig):
@@ -582,6 +583,49 @@ class AdaptiveController:
             self.es.adapt_rows(k, self._out[5], kn.lambda_hat, kn.lambda_d)
         tau, tc, lam, lh, J, eta, x1, x2, x3, psi, s = self._out.copy()
         return ControlOutput(tau, tc, tau != tc, lam, lh, J, eta, x1, x2, x3, psi, s)
+
+    def step_into(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref, out: np.ndarray) -> None:
+        """:meth:`step`, writing its :class:`ControlOutput` into ``out`` instead of new arrays.
+
+        ``out`` : float64 array ``(12, n)``, rows in ``ControlOutput`` field order
+        (``tau``, ``tau_cmd``, ``saturated`` as 0.0/1.0, ``lambda_d``, ... ``s_hat``),
+        e.g. the first 12 rows of a COMMAND body (``orchestrator.protocol.CommandFrame``).
+        The same values bit for bit as :meth:`step` (tested); with the native kernel no
+        Python object is made per step. Raises as :meth:`step` (``out`` untouched then).
+        """
+        if not self._native:
+            o = self.step(k, t, q, qd, q_ref, qd_ref, qdd_ref)
+            out[0], out[1], out[2] = o.tau, o.tau_cmd, o.saturated
+            out[3:] = (o.lambda_d, o.lambda_hat, o.cost, o.cost_hp, o.xhat1, o.xhat2, o.xhat3, o.psi_hat, o.s_hat)
+            return
+        n = self.n
+        try:
+            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
+        except TypeError:
+            bad = True
+        if bad:
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        try:
+            _concatenate((q, qd, q_ref, qd_ref, qdd_ref), out=self._u)
+        except (ValueError, TypeError):
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        try:
+            rc = self._call(self._buffers, k, t)               # items 1-10 in C, committed if rc == 0
+        except ctypes.ArgumentError:
+            rc = self._call_coerced(k, t)
+        if rc:
+            if rc == 1:
+                self._raise_nonfinite(False, t, q, qd, q_ref, qd_ref, qdd_ref)
+            raise SmcspoError("the controller state became non-finite (diverged); "
+                              "check J, B, eps_o, eps_c and lambda_d for this plant")
+        self.initialised = True
+        res = self._out
+        if self._py_es:                                        # a seeker subclass's (25)-(26)
+            kn = self.kernel
+            self.es.adapt_rows(k, res[5], kn.lambda_hat, kn.lambda_d)
+        out[0:2] = res[0:2]
+        _not_equal(res[0], res[1], out=out[2])                 # saturated: tau != tau_cmd
+        out[3:] = res[2:]
 
     def _call_coerced(self, k, t) -> int:
         """The C step with ``k``/``t`` converted (e.g. numpy scalars); named errors otherwise."""

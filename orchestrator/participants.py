@@ -367,18 +367,21 @@ class PlantParticipant(Participant):
         self.tau_k = values[:self._n].copy()
         if self._m >= self._rows.shape[0]:  # full and not sent (a failed step in between): send it first
             self._flush()
-        with self._blk:  # step k is complete: sample k (sent) + command k (received)
-            # the record t, exchange_latency_s, sample k's payload, command k's payload (float64 bytes)
-            off = self._m * self._rec_bytes
-            buf = self._rowbuf
-            _T_LAT.pack_into(buf, off, k * self._dt, t_in - self._s_wall)
-            off += 16
-            end = off + len(self._smsg) - HEADER_SIZE
-            buf[off:end] = memoryview(self._smsg)[HEADER_SIZE:]
-            buf[end:off + self._rec_bytes - 16] = memoryview(payload)[HEADER_SIZE:]
-            self._m += 1
-            self._activity = time.monotonic()
-        self._advance()  # sample k+1 first: it is on the critical path, the report is not
+        smsg, latency = self._smsg, t_in - self._s_wall  # sample k, before _advance replaces them
+        try:
+            self._advance()  # sample k+1 first: the critical path; step k's record overlaps the controller
+        finally:  # step k is complete (sample k sent + command k received), even if the plant step failed
+            with self._blk:
+                # the record t, exchange_latency_s, sample k's payload, command k's payload (float64 bytes)
+                off = self._m * self._rec_bytes
+                buf = self._rowbuf
+                _T_LAT.pack_into(buf, off, k * self._dt, latency)
+                off += 16
+                end = off + len(smsg) - HEADER_SIZE
+                buf[off:end] = memoryview(smsg)[HEADER_SIZE:]
+                buf[end:off + self._rec_bytes - 16] = memoryview(payload)[HEADER_SIZE:]
+                self._m += 1
+                self._activity = time.monotonic()
         if self._m >= self._rows.shape[0] or self.granted < self.next_k:
             self._flush()
 
@@ -478,6 +481,11 @@ class ControllerParticipant(Participant):
         self._ref_t = np.zeros(0)
         self._ref_k0 = 0
         self._step = self.controller.step
+        self._step_into = getattr(self.controller, "step_into", None)
+        self._frame = self.codec.command_frame()
+        self._fields = self._frame.fields
+        self._control_rows = self._fields[:12]  # ControlOutput rows; 12..14 are the reference
+        self._ref_rows = self._fields[12:]
         n = self.config.n_joints
         self._q, self._qd = slice(0, n), slice(n, 2 * n)
 
@@ -497,12 +505,15 @@ class ControllerParticipant(Participant):
 
     def on_input(self, key: str, payload: bytes) -> None:
         k, t, values = self._decode_sample(payload, self.next_k)
-        q_ref, qd_ref, qdd_ref = self._reference(k, t)
-        out = self._step(k, t, values[self._q], values[self._qd], q_ref, qd_ref, qdd_ref)
-        self._put(self._encode(k, t, (
-            out.tau, out.tau_cmd, np.asarray(out.saturated, dtype=float), out.lambda_d, out.lambda_hat,
-            out.cost, out.cost_hp, out.xhat1, out.xhat2, out.xhat3, out.psi_hat, out.s_hat,
-            q_ref, qd_ref, qdd_ref)))  # command_arrays(), inlined
+        ref = self._reference(k, t)
+        q_ref, qd_ref, qdd_ref = ref
+        if self._step_into is not None:  # the controller writes straight into the COMMAND frame
+            self._step_into(k, t, values[self._q], values[self._qd], q_ref, qd_ref, qdd_ref, self._control_rows)
+            self._ref_rows[...] = ref
+            self._put(self._frame.finish(k, t))
+        else:
+            out = self._step(k, t, values[self._q], values[self._qd], q_ref, qd_ref, qdd_ref)
+            self._put(self._encode(k, t, command_arrays(out, q_ref, qd_ref, qdd_ref)))
         self.next_k = k + 1
 
 

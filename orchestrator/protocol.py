@@ -408,6 +408,10 @@ class Codec:
             )
         return self._header(MessageKind.COMMAND, step, t) + arr.tobytes()
 
+    def command_frame(self) -> "CommandFrame":
+        """A reusable COMMAND buffer whose :attr:`CommandFrame.fields` the sender fills in place."""
+        return CommandFrame(self)
+
     def observation(self, step: int, t: float, produced: int, records: np.ndarray) -> bytes:
         """Encode OBSERVATION of steps ``step .. step+len(records)-1``.
 
@@ -589,6 +593,28 @@ _F8_ONLY = {_F8}
 _TOBYTES = np.ndarray.tobytes
 _frombuffer = np.frombuffer
 _SAT_VALUES = frozenset((0.0, 1.0))
+
+
+class CommandFrame:
+    """One COMMAND message built in place: the same bytes as :meth:`Codec.command`.
+
+    :attr:`fields` is a float64 view ``(15, n)`` of the payload, rows in
+    :data:`COMMAND_FIELDS` order; fill it, then :meth:`finish` writes step and
+    ``t`` into the header and returns the message (a copy: the frame is reused).
+    Nothing is checked here (the receiver's decoder checks everything); values
+    written are float64 as they are.
+    """
+
+    def __init__(self, codec: Codec):
+        kind = MessageKind.COMMAND
+        self._buf = bytearray(HEADER_SIZE + codec._sizes[kind])
+        self._buf[:24] = codec._head_pre[kind]
+        self._buf[40:48] = codec._head_post[kind]
+        self.fields = np.frombuffer(self._buf, dtype="<f8", offset=HEADER_SIZE).reshape(len(COMMAND_FIELDS), codec.n)
+
+    def finish(self, step: int, t: float) -> bytes:
+        _STEP_T.pack_into(self._buf, 24, step, t)
+        return bytes(self._buf)
 
 
 def hexdump(buf: bytes, width: int = 16) -> str:

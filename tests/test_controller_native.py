@@ -363,3 +363,52 @@ def test_fmu_and_native_kernel_give_the_same_bits():
             for f in FIELDS:
                 assert_array_equal(getattr(b, f), getattr(a, f), err_msg=f"{f} at k = {k}")
             plant.step(a.tau)
+
+
+def _run_into(ctl, config, steps):
+    """As _run, through ``step_into`` (the controller participant's path): rows into one (12, n) buffer."""
+    plant = _Plant(config)
+    n = config.n_joints
+    rows = np.full((12, n), np.nan)
+    hist = {f: [] for f in FIELDS}
+    for k in range(steps):
+        t = k * config.dt
+        ctl.step_into(k, t, plant.q, plant.qd, *_reference(t, n), rows)
+        for i, f in enumerate(FIELDS):
+            hist[f].append(rows[i].copy())
+        plant.step(rows[0].copy())
+    return {f: np.array(h) for f, h in hist.items()}
+
+
+@pytest.mark.parametrize("kernel", ["native", "modular", "fused"])
+@pytest.mark.parametrize("case", ["7dof-tise-saturating", "7dof-ie-shared-sum", "1dof-es"])
+def test_step_into_writes_the_bits_of_step(kernel, case):
+    kwargs, _ = CASES[case]
+    cfg = ControllerConfig(**kwargs)
+    ref = _run(AdaptiveController(ControllerConfig(**kwargs, kernel=kernel)), cfg, 600)
+    got = _run_into(AdaptiveController(ControllerConfig(**kwargs, kernel=kernel)), cfg, 600)
+    for f in FIELDS:
+        assert_array_equal(got[f], np.asarray(ref[f], dtype=float), err_msg=f"{kernel} {case}: {f}")
+    if case == "7dof-tise-saturating":
+        assert got["saturated"].any() and not got["saturated"].all()
+
+
+def test_step_into_phase_compensated_subclass_and_errors():
+    from orchestrator.paper_es import PhaseCompensatedController
+
+    kw = dict(J=J7, B=0.05, cost="ise", gamma=50.0)
+    cfg = ControllerConfig(**kw)
+    ref = _run(PhaseCompensatedController(ControllerConfig(**kw, kernel="native")), cfg, 400)
+    got = _run_into(PhaseCompensatedController(ControllerConfig(**kw, kernel="native")), cfg, 400)
+    for f in FIELDS:
+        assert_array_equal(got[f], np.asarray(ref[f], dtype=float), err_msg=f)
+    ctl = AdaptiveController(ControllerConfig(J=J7, B=0.05))
+    rows = np.zeros((12, 7))
+    z = np.zeros(7)
+    with pytest.raises(ParameterError, match="q_ref"):
+        ctl.step_into(0, 0.0, z, z, np.zeros(6), z, z, rows)
+    bad = z.copy()
+    bad[3] = np.nan
+    with pytest.raises(ParameterError):
+        ctl.step_into(0, 0.0, bad, z, z, z, z, rows)
+    assert not rows.any()  # a rejected step writes nothing

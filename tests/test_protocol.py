@@ -290,3 +290,22 @@ def test_observation_rejections(codec, case, expect):
     assert codec.decode(good, MessageKind.OBSERVATION, 4).count == 3
     with pytest.raises(ProtocolError, match=expect):
         codec.decode(bad, MessageKind.OBSERVATION, 4)
+
+
+def test_command_frame_gives_the_bytes_of_codec_command():
+    """The controller participant fills a reusable CommandFrame: byte for byte Codec.command."""
+    from orchestrator.protocol import COMMAND_FIELDS, Codec, MessageKind, Role
+
+    rng = np.random.default_rng(7)
+    codec = Codec("frame-run", 7, Role.CONTROLLER)
+    frame = codec.command_frame()
+    assert frame.fields.shape == (len(COMMAND_FIELDS), 7)
+    for step in (0, 1, 12345):
+        arrays = [rng.standard_normal(7) for _ in COMMAND_FIELDS]
+        arrays[2] = (rng.random(7) > 0.5).astype(float)  # saturated
+        frame.fields[...] = arrays
+        t = step * 0.002
+        msg = frame.finish(step, t)
+        assert msg == codec.command(step, t, arrays)
+        m = Codec("frame-run", 7, Role.PLANT).decode(msg, MessageKind.COMMAND, step)
+        assert m.step == step and m.t == t

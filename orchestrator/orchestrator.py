@@ -43,7 +43,7 @@ from controller.errors import ParticipantError, ProtocolError, SmcspoError
 from orchestrator.protocol import (
     COMMAND_FIELDS, Codec, EndCode, Hello, Keys, MessageKind, Role,
 )
-from orchestrator.records import StepRecord
+from orchestrator.records import StepBlock, StepRecord, log_block
 from orchestrator.transport import Delivery, Presence, Transport
 
 
@@ -65,6 +65,9 @@ class ListSink:
     def log_step(self, record: StepRecord) -> None:
         self.records.append(record)
 
+    def log_steps(self, block: StepBlock) -> None:
+        self.records.extend(block.records())
+
     def close(self, status: str) -> None:
         self.status = status
 
@@ -85,6 +88,7 @@ class BackgroundSink:
         self._thread = threading.Thread(target=self._work, name="record-sink", daemon=True)
         self._thread.start()
         self.log_step = self._q.put  # the hot path: one C call
+        self.log_steps = self._q.put  # a StepBlock: one hand-off per batch
 
     def _work(self) -> None:
         get = self._q.get
@@ -98,7 +102,10 @@ class BackgroundSink:
                 return
             if self._error is None:
                 try:
-                    self.sink.log_step(item)
+                    if type(item) is StepBlock:
+                        log_block(self.sink, item)
+                    else:
+                        self.sink.log_step(item)
                 except BaseException as exc:  # noqa: BLE001
                     self._error = exc
 
@@ -514,18 +521,14 @@ class Orchestrator:
         self._done_wall[k0:k0 + cnt] = now
         sink = self.sink
         if sink is not None:
-            gw = self._grant_wall
-            c = [a + i * n for i in range(18)]  # column offsets: q qd tau_applied, then COMMAND_FIELDS
-            for i in range(cnt):
-                r = rec[i]
-                k = k0 + i
-                # COMMAND_FIELDS: 0 tau, 1 tau_cmd, 2 saturated, 3 lambda_d, 4 lambda_hat, 5 cost,
-                # 6 cost_hp, 7 xhat1, 8 xhat2, 9 xhat3, 10 psi_hat, 11 s_hat, 12 q_ref, 13 qd_ref, 14 qdd_ref
-                v = [r[o:o + n] for o in c]
-                sink.log_step(StepRecord(
-                    k, float(r[0]), v[0], v[1], v[15], v[16], v[17], v[4], v[3], v[2],
-                    v[5] != 0.0, v[10], v[11], v[12], v[13], v[14], v[6], v[7], v[8], v[9],
-                    float(r[1]), float(now - gw[k])))
+            # columns (cnt, n) of the batch: 0 q, 1 qd, 2 tau_applied, then COMMAND_FIELDS from 3:
+            # 3 tau, 4 tau_cmd, 5 saturated, 6 lambda_d, 7 lambda_hat, 8 cost, 9 cost_hp, 10 xhat1,
+            # 11 xhat2, 12 xhat3, 13 psi_hat, 14 s_hat, 15 q_ref, 16 qd_ref, 17 qdd_ref
+            v = [rec[:, a + i * n:a + (i + 1) * n] for i in range(18)]
+            log_block(sink, StepBlock(
+                k0, rec[:, 0], v[0], v[1], v[15], v[16], v[17], v[4], v[3], v[2],
+                v[5] != 0.0, v[10], v[11], v[12], v[13], v[14], v[6], v[7], v[8], v[9],
+                rec[:, 1], now - self._grant_wall[k0:k0 + cnt]))
         self._done = k0 + cnt
         return True
 

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from controller.errors import RecordingError
-from orchestrator.records import StepRecord
+from orchestrator.records import StepBlock, StepRecord
 
 #: Version of the entity/property layout written by this module (docs/recording.md).
 #: Bump it whenever an entity path, a component or a property key changes meaning.
@@ -543,7 +543,10 @@ class Recorder:
         # One batch: the per-joint arrays of each step as raw bytes (a copy, so
         # the caller may reuse its arrays), and the per-step scalars. The full
         # lists go to the writer thread, which turns them into numpy columns.
-        self._batch: list[tuple[bytes, tuple]] = []  # (row bytes, (k, t, latency, wall)) per step
+        # entries: (row bytes, (k, t, latency, wall)) per step from log_step, or
+        # (rows bytes, float array (m, 4)) per chunk of a StepBlock from log_steps
+        self._batch: list[tuple[bytes, tuple | np.ndarray]] = []
+        self._batch_len = 0  # steps in self._batch
 
     def _build_schema(self):
         pa = self._pa
@@ -608,7 +611,7 @@ class Recorder:
     @property
     def steps_logged(self) -> int:
         """Steps given to :meth:`log_step` so far (written or still buffered)."""
-        return self._steps_written + len(self._batch)
+        return self._steps_written + self._batch_len
 
     @property
     def closed(self) -> bool:
@@ -640,11 +643,55 @@ class Recorder:
         if len(row) != self._row_bytes:
             raise RecordingError(f"recording {self.path}: step {k} has per-joint arrays of the wrong size or "
                                  f"dtype (expected float64 of shape ({self.n},), saturated bool)")
-        batch = self._batch
-        batch.append((row, self._get_scalars(record)))  # one append: a step is in the batch or not
+        self._batch.append((row, self._get_scalars(record)))  # one append: a step is in the batch or not
+        self._batch_len += 1
         self._last_k = k
-        if len(batch) == self.flush_every:
+        if self._batch_len == self.flush_every:
             self._hand_off()
+
+    def log_steps(self, block: StepBlock) -> None:
+        """Buffer the steps of ``block`` (``k0 .. k0+m-1``): :meth:`log_step` for many steps at once.
+
+        The same file as logging each of its records with :meth:`log_step`
+        (tested); one numpy copy per field instead of Python work per step.
+        Raises as :meth:`log_step` (also for a field of the wrong shape or dtype).
+        """
+        if self._closed:
+            raise RecordingError(f"recording {self.path} is closed; steps from {block.k0} not recorded")
+        m = len(block)
+        if m == 0:
+            return
+        k0 = block.k0
+        if self._last_k is not None and k0 != self._last_k + 1:
+            raise RecordingError(f"recording {self.path}: step {k0} follows step {self._last_k}; "
+                                 "steps must be logged once each, in order")
+        for name in _JOINT_FIELDS:
+            arr = getattr(block, name)
+            want = np.bool_ if name in _BOOL_FIELDS else np.float64
+            if not isinstance(arr, np.ndarray) or arr.shape != (m, self.n) or arr.dtype != want:
+                got = f"{type(arr).__name__} {getattr(arr, 'dtype', '')} of shape {np.shape(arr)}"
+                raise RecordingError(f"StepBlock.{name} is {got}, expected a {np.dtype(want).name} array of "
+                                     f"shape ({m}, {self.n}) for joints {self.joint_names}")
+        if self._last_k is None:
+            self._first_k = k0
+        rows = np.empty(m, dtype=self._row_dtype)
+        f = rows["f"]
+        for i, name in enumerate(_JOINT_FIELDS[:-1]):
+            f[:, i] = getattr(block, name)
+        rows["sat"] = block.saturated
+        sc = np.empty((m, 1 + len(STEP_FIELDS)))
+        sc[:, 0] = np.arange(k0, k0 + m)
+        for name, _path in STEP_FIELDS:
+            sc[:, _STEP_INDEX[name]] = getattr(block, name)
+        i = 0
+        while i < m:  # batches of exactly flush_every steps, as log_step makes them
+            take = min(m - i, self.flush_every - self._batch_len)
+            self._batch.append((rows[i:i + take].tobytes(), sc[i:i + take]))
+            self._batch_len += take
+            i += take
+            self._last_k = k0 + i - 1
+            if self._batch_len == self.flush_every:
+                self._hand_off()
 
     def _check_first(self, record: StepRecord) -> None:
         for name in _JOINT_FIELDS:
@@ -660,7 +707,7 @@ class Recorder:
         """Give the filled buffers to the writer thread and start fresh ones."""
         if self._writer_error is not None:
             raise RecordingError(f"writing {self.path} failed: {self._writer_error}") from self._writer_error
-        m = len(self._batch)
+        m = self._batch_len
         if m == 0:
             return
         was_busy, self._busy = self._busy, True  # a signal now would hand the batch off twice
@@ -702,13 +749,17 @@ class Recorder:
     def _send_batch(self, batch: list[tuple[bytes, tuple]]) -> None:
         """Build one Arrow record batch of the buffered steps and send it (writer thread)."""
         pa = self._pa
-        m = len(batch)
         rows, scalars = zip(*batch)
         data = np.frombuffer(b"".join(rows), dtype=self._row_dtype)
+        m = len(data)
         jb = data["f"]                                   # (m, fields, n)
         sat = data["sat"].astype(float)                  # (m, n), 0/1
-        sc = np.array(scalars, dtype=float)              # (m, 1 + len(STEP_FIELDS))
-        k = np.array([s[0] for s in scalars], dtype=np.int64)
+        if all(type(x) is tuple for x in scalars):       # log_step entries: one tuple per step
+            sc = np.array(scalars, dtype=float)          # (m, 1 + len(STEP_FIELDS))
+            k = np.array([x[0] for x in scalars], dtype=np.int64)
+        else:                                            # log_steps chunks (k exact in float64)
+            sc = np.concatenate([np.asarray(x, dtype=float).reshape(-1, 1 + len(STEP_FIELDS)) for x in scalars])
+            k = sc[:, 0].astype(np.int64)
         t = sc[:, _STEP_INDEX["t"]]
         q, q_ref = jb[:, _FLOAT_INDEX["q"]], jb[:, _FLOAT_INDEX["q_ref"]]
         error = q - q_ref  # e = q - q_ref (docs/conventions.md)

@@ -71,3 +71,67 @@ class StepRecord:
     cost_hp: np.ndarray
     exchange_latency_s: float = float("nan")
     step_wall_s: float = float("nan")
+
+
+#: The per-joint fields of :class:`StepRecord` (every one but ``k``, ``t`` and the two wall times).
+STEP_ARRAY_FIELDS: tuple[str, ...] = (
+    "q", "qd", "q_ref", "qd_ref", "qdd_ref", "tau_cmd", "tau", "tau_applied", "saturated",
+    "xhat1", "xhat2", "xhat3", "psi_hat", "s_hat", "lambda_d", "lambda_hat", "cost", "cost_hp",
+)
+
+
+@dataclass(frozen=True)
+class StepBlock:
+    """Consecutive steps ``k0 .. k0 + m - 1`` at once: :class:`StepRecord`'s fields with a leading step axis.
+
+    Per-joint fields are arrays ``(m, n)`` (``saturated`` bool, the others
+    float64); ``t``, ``exchange_latency_s`` and ``step_wall_s`` are ``(m,)``.
+    The orchestrator hands one block per OBSERVATION batch to a sink that has
+    ``log_steps`` (one call and one hand-off per batch instead of per step);
+    the arrays may be views of the message (read-only), so a sink copies what
+    it keeps.
+    """
+
+    k0: int
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    q_ref: np.ndarray
+    qd_ref: np.ndarray
+    qdd_ref: np.ndarray
+    tau_cmd: np.ndarray
+    tau: np.ndarray
+    tau_applied: np.ndarray
+    saturated: np.ndarray
+    xhat1: np.ndarray
+    xhat2: np.ndarray
+    xhat3: np.ndarray
+    psi_hat: np.ndarray
+    s_hat: np.ndarray
+    lambda_d: np.ndarray
+    lambda_hat: np.ndarray
+    cost: np.ndarray
+    cost_hp: np.ndarray
+    exchange_latency_s: np.ndarray
+    step_wall_s: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def records(self):
+        """The block as :class:`StepRecord` objects, in step order (row copies)."""
+        cols = [getattr(self, f) for f in STEP_ARRAY_FIELDS]
+        for i in range(len(self.t)):
+            yield StepRecord(self.k0 + i, float(self.t[i]), *(c[i].copy() for c in cols),
+                             exchange_latency_s=float(self.exchange_latency_s[i]),
+                             step_wall_s=float(self.step_wall_s[i]))
+
+
+def log_block(sink, block: StepBlock) -> None:
+    """Give ``block`` to ``sink``: its ``log_steps`` if it has one, else ``log_step`` per record."""
+    many = getattr(sink, "log_steps", None)
+    if many is not None:
+        many(block)
+    else:
+        for rec in block.records():
+            sink.log_step(rec)

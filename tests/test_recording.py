@@ -454,3 +454,47 @@ def test_aborted_real_run_leaves_a_readable_file(tmp_path, sig, code):
         assert not run.complete and not run.has_footer
         assert run.n_steps % recording.DEFAULT_FLUSH_EVERY == 0  # whole batches only
         assert _verify(path, "--check-footers", "false").returncode == 0
+
+
+def _block(records):
+    """The StepBlock of consecutive records (what the orchestrator hands over per OBSERVATION batch)."""
+    from orchestrator.records import STEP_ARRAY_FIELDS, StepBlock
+
+    return StepBlock(records[0].k, np.array([r.t for r in records]),
+                     *(np.array([getattr(r, f) for r in records]) for f in STEP_ARRAY_FIELDS),
+                     np.array([r.exchange_latency_s for r in records]), np.array([r.step_wall_s for r in records]))
+
+
+def test_log_steps_blocks_record_the_same_as_log_step(tmp_path):
+    """Blocks of 8 (as OBSERVATION batches) across flush boundaries that are not multiples of 8,
+    mixed with single steps: every step, every value, as log_step records them."""
+    records = synthetic_records(345, len(JOINTS), seed=11)
+    path = tmp_path / "blocks.rrd"
+    with Recorder(path, scenario_name="unit", scenario_text=SCENARIO, joint_names=JOINTS, dt=0.002,
+                  metadata={}, flush_every=50, handle_signals=False) as rec:
+        i = 0
+        while i < len(records):
+            if i % 5 == 0:
+                rec.log_step(records[i])
+                i += 1
+            else:
+                rec.log_steps(_block(records[i:i + 8]))
+                i += 8
+            assert rec.steps_logged == min(i, len(records))
+    _assert_same(read_recording(path), records)
+    assert _verify(path).returncode == 0
+
+
+def test_log_steps_rejects_a_gap_and_a_bad_field(tmp_path):
+    records = synthetic_records(20, len(JOINTS), seed=2)
+    with Recorder(tmp_path / "bad.rrd", scenario_name="unit", scenario_text=SCENARIO, joint_names=JOINTS,
+                  dt=0.002, metadata={}, handle_signals=False) as rec:
+        rec.log_steps(_block(records[0:8]))
+        with pytest.raises(RecordingError, match="step 9 follows step 7"):
+            rec.log_steps(_block(records[9:12]))
+        bad = _block(records[8:12])
+        object.__setattr__(bad, "psi_hat", bad.psi_hat[:, :2])
+        with pytest.raises(RecordingError, match="StepBlock.psi_hat"):
+            rec.log_steps(bad)
+        rec.log_steps(_block(records[8:20]))
+        assert rec.steps_logged == 20

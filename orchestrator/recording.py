@@ -127,6 +127,7 @@ _BOOL_FIELDS = frozenset({"saturated"})
 _JOINT_FIELDS: tuple[str, ...] = tuple(
     name for name, _ in MULTI_JOINT_FIELDS if name not in _BOOL_FIELDS) + PER_JOINT_FIELDS + ("saturated",)
 _FLOAT_INDEX = {name: i for i, name in enumerate(_JOINT_FIELDS[:-1])}
+_F8_SET = {np.dtype(np.float64)}
 _STEP_INDEX = {name: i + 1 for i, (name, _) in enumerate(STEP_FIELDS)}  # column 0 is k
 
 
@@ -483,6 +484,7 @@ class Recorder:
         self._row_dtype = np.dtype([("f", "<f8", (len(_JOINT_FIELDS) - 1, self.n)), ("sat", "?", (self.n,))])
         self._row_bytes = self._row_dtype.itemsize
         self._get_joint_arrays = operator.attrgetter(*_JOINT_FIELDS)
+        self._get_float_arrays = operator.attrgetter(*_JOINT_FIELDS[:-1])
         self._queue: queue.Queue = queue.Queue()
         self._schema = self._build_schema()
         self._offsets_n = pa.array(np.arange(0, self.n * (flush_every + 1), self.n, dtype=np.int32))
@@ -544,8 +546,9 @@ class Recorder:
         # the caller may reuse its arrays), and the per-step scalars. The full
         # lists go to the writer thread, which turns them into numpy columns.
         # entries: (row bytes, (k, t, latency, wall)) per step from log_step, or
-        # (rows bytes, float array (m, 4)) per chunk of a StepBlock from log_steps
-        self._batch: list[tuple[bytes, tuple | np.ndarray]] = []
+        # ((floats (m, fields, n), saturated (m, n)), float array (m, 4)) per chunk of a
+        # StepBlock from log_steps (copies: the caller may reuse its arrays)
+        self._batch: list[tuple] = []
         self._batch_len = 0  # steps in self._batch
 
     def _build_schema(self):
@@ -665,28 +668,33 @@ class Recorder:
         if self._last_k is not None and k0 != self._last_k + 1:
             raise RecordingError(f"recording {self.path}: step {k0} follows step {self._last_k}; "
                                  "steps must be logged once each, in order")
-        for name in _JOINT_FIELDS:
-            arr = getattr(block, name)
-            want = np.bool_ if name in _BOOL_FIELDS else np.float64
-            if not isinstance(arr, np.ndarray) or arr.shape != (m, self.n) or arr.dtype != want:
-                got = f"{type(arr).__name__} {getattr(arr, 'dtype', '')} of shape {np.shape(arr)}"
-                raise RecordingError(f"StepBlock.{name} is {got}, expected a {np.dtype(want).name} array of "
-                                     f"shape ({m}, {self.n}) for joints {self.joint_names}")
+        floats = self._get_float_arrays(block)
+        sat = block.saturated
+        try:
+            ok = ({a.dtype for a in floats} == _F8_SET and isinstance(sat, np.ndarray) and sat.dtype == np.bool_
+                  and sat.shape == (m, self.n))
+            fb = np.concatenate(floats, axis=1).reshape(m, len(floats), self.n) if ok else None  # a copy
+        except (AttributeError, ValueError):
+            ok = False
+        if not ok or fb.shape != (m, len(floats), self.n):
+            for name in _JOINT_FIELDS:  # name the first bad field
+                arr = getattr(block, name)
+                want = np.bool_ if name in _BOOL_FIELDS else np.float64
+                if not isinstance(arr, np.ndarray) or arr.shape != (m, self.n) or arr.dtype != want:
+                    got = f"{type(arr).__name__} {getattr(arr, 'dtype', '')} of shape {np.shape(arr)}"
+                    raise RecordingError(f"StepBlock.{name} is {got}, expected a {np.dtype(want).name} array "
+                                         f"of shape ({m}, {self.n}) for joints {self.joint_names}")
+            raise RecordingError(f"StepBlock from step {k0}: per-joint arrays of inconsistent shapes")  # pragma: no cover
         if self._last_k is None:
             self._first_k = k0
-        rows = np.empty(m, dtype=self._row_dtype)
-        f = rows["f"]
-        for i, name in enumerate(_JOINT_FIELDS[:-1]):
-            f[:, i] = getattr(block, name)
-        rows["sat"] = block.saturated
+        sat = sat.copy()
         sc = np.empty((m, 1 + len(STEP_FIELDS)))
         sc[:, 0] = np.arange(k0, k0 + m)
-        for name, _path in STEP_FIELDS:
-            sc[:, _STEP_INDEX[name]] = getattr(block, name)
+        sc[:, 1], sc[:, 2], sc[:, 3] = block.t, block.exchange_latency_s, block.step_wall_s
         i = 0
         while i < m:  # batches of exactly flush_every steps, as log_step makes them
             take = min(m - i, self.flush_every - self._batch_len)
-            self._batch.append((rows[i:i + take].tobytes(), sc[i:i + take]))
+            self._batch.append(((fb[i:i + take], sat[i:i + take]), sc[i:i + take]))
             self._batch_len += take
             i += take
             self._last_k = k0 + i - 1
@@ -750,10 +758,16 @@ class Recorder:
         """Build one Arrow record batch of the buffered steps and send it (writer thread)."""
         pa = self._pa
         rows, scalars = zip(*batch)
-        data = np.frombuffer(b"".join(rows), dtype=self._row_dtype)
-        m = len(data)
-        jb = data["f"]                                   # (m, fields, n)
-        sat = data["sat"].astype(float)                  # (m, n), 0/1
+        if all(type(r) is bytes for r in rows):          # log_step rows: one bytes row per step
+            data = np.frombuffer(b"".join(rows), dtype=self._row_dtype)
+            jb = data["f"]                               # (m, fields, n)
+            sat = data["sat"].astype(float)              # (m, n), 0/1
+        else:                                            # log_steps chunks (fields, saturated), maybe mixed
+            parts = [(lambda d: (d["f"], d["sat"]))(np.frombuffer(r, dtype=self._row_dtype))
+                     if type(r) is bytes else r for r in rows]
+            jb = np.concatenate([f for f, _ in parts])
+            sat = np.concatenate([b for _, b in parts]).astype(float)
+        m = len(jb)
         if all(type(x) is tuple for x in scalars):       # log_step entries: one tuple per step
             sc = np.array(scalars, dtype=float)          # (m, 1 + len(STEP_FIELDS))
             k = np.array([x[0] for x in scalars], dtype=np.int64)

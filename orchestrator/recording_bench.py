@@ -43,6 +43,8 @@ def measure_recorder(n_steps: int = 5000, n_joints: int = 7, *, flush_every: int
     """Time ``Recorder.log_step`` over ``n_steps`` synthetic steps (µs per step).
 
     Returns ``log_step_us_median`` (a step that only buffers),
+    ``log_steps_block8_us_per_step`` (``Recorder.log_steps`` with blocks of 8
+    steps, the orchestrator's path, hand-offs included, per step),
     ``log_step_us_mean`` (all steps, including the hand-offs to the writer
     thread), ``hand_off_us_median``, ``close_s``, ``file_bytes`` and the settings.
     """
@@ -64,9 +66,24 @@ def measure_recorder(n_steps: int = 5000, n_joints: int = 7, *, flush_every: int
         rec.close()
         close_s = clock() - t0
         size = path.stat().st_size
+        # the orchestrator's path: one StepBlock of 8 steps (an OBSERVATION batch) per call
+        from orchestrator.records import STEP_ARRAY_FIELDS, StepBlock
+        blocks = [StepBlock(chunk[0].k, np.array([r.t for r in chunk]),
+                            *(np.array([getattr(r, f) for r in chunk]) for f in STEP_ARRAY_FIELDS),
+                            np.array([r.exchange_latency_s for r in chunk]), np.array([r.step_wall_s for r in chunk]))
+                  for chunk in (records[i:i + 8] for i in range(0, n_steps, 8))]
+        rec = Recorder(Path(out_dir or tmp) / "bench-blocks.rrd", scenario_name="bench", scenario_text="",
+                       joint_names=[f"j{i}" for i in range(n_joints)], dt=0.002, metadata={}, urdf_path=urdf_path,
+                       flush_every=fe, handle_signals=False)
+        t0 = clock()
+        for b in blocks:
+            rec.log_steps(b)
+        blocks_s = clock() - t0
+        rec.close()
     hand = np.zeros(n_steps, dtype=bool)
     hand[fe - 1::fe] = True
     return {"n_steps": n_steps, "n_joints": n_joints, "flush_every": fe,
+            "log_steps_block8_us_per_step": blocks_s / n_steps * 1e6,
             "log_step_us_median": float(np.median(times[~hand]) * 1e6),
             "log_step_us_mean": float(np.mean(times) * 1e6),
             "hand_off_us_median": float(np.median(times[hand]) * 1e6) if hand.any() else 0.0,

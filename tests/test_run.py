@@ -231,6 +231,9 @@ def test_unknown_key_is_rejected_with_file_key_and_suggestion(tmp_path):
                                           r"\['python', 'fmu'\]"),
     (["runtime.report_every=17"], r"runtime\.report_every: must be an integer in 1\.\.grant_window \(16\)"),
     (["runtime.report_every=0"], r"runtime\.report_every: must be an integer"),
+    (['runtime.pin_cpus="first"'], r'runtime\.pin_cpus: must be "auto", "off" or \[plant_cpu, controller_cpu\]'),
+    (["runtime.pin_cpus=[0]"], r"runtime\.pin_cpus: must be"),
+    (["runtime.pin_cpus=[0, -1]"], r"runtime\.pin_cpus: must be"),
 ])
 def test_bad_overrides_are_rejected_before_anything_starts(overrides, match):
     with pytest.raises(ScenarioError, match=match):
@@ -323,3 +326,68 @@ ev.set(); child.kill(); child.wait()
     assert n_threads >= 3
     assert lowest == min(19, base + 10)
     assert child_prio == base
+
+
+def test_cpu_pinning_of_local_participants():
+    """runtime.pin_cpus: "auto" gives the plant and the controller a CPU each of this process's set,
+    "off" none, a pair those CPUs (checked against what is available), never a remote participant."""
+    from orchestrator.commands.run import participant_cpus
+
+    cpus = sorted(os.sched_getaffinity(0))
+    auto = participant_cpus(load_scenario("fake"))
+    assert auto == ({"plant": cpus[0], "controller": cpus[1]} if len(cpus) >= 2 else {})
+    assert participant_cpus(load_scenario("fake", ['runtime.pin_cpus="off"'])) == {}
+    pair = [cpus[-1], cpus[0]]
+    assert participant_cpus(load_scenario("fake", [f"runtime.pin_cpus={pair}"])) == {
+        "plant": cpus[-1], "controller": cpus[0]}
+    remote = ['launcher.template="ssh {host} {command}"', 'launcher.hosts.plant="a"']
+    assert "plant" not in participant_cpus(load_scenario("fake", remote))
+    with pytest.raises(ScenarioError, match=r"runtime\.pin_cpus: CPU\(s\) \[4096\] not available here"):
+        participant_cpus(load_scenario("fake", ["runtime.pin_cpus=[4096, 0]"]))
+
+
+def test_participant_cpus_flag(capsys):
+    """--cpus LIST pins a participant before Zenoh starts; a bad list or an absent CPU is a clear error."""
+    from controller.errors import ParticipantError
+    from orchestrator.commands.run import apply_cpu_affinity, cpu_list
+
+    assert cpu_list("0") == (0,) and cpu_list("3,1") == (1, 3) and cpu_list("2-4,0") == (0, 2, 3, 4)
+    with pytest.raises(SystemExit):
+        main(["plant", "fake", "--run-id", "x", "--cpus", "one"])
+    assert "not a CPU list" in capsys.readouterr().err
+    with pytest.raises(ParticipantError, match=r"plant: --cpus 4096: CPU\(s\) 4096 not available"):
+        apply_cpu_affinity((4096,), "plant")
+    before = os.sched_getaffinity(0)
+    code = ("import os; from orchestrator.commands.run import apply_cpu_affinity; "
+            f"apply_cpu_affinity(({min(before)},), 'plant'); print(sorted(os.sched_getaffinity(0)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == f"[{min(before)}]"
+    assert os.sched_getaffinity(0) == before
+
+
+def test_run_passes_each_local_participant_its_cpu(procs):
+    """The participants `smcspo run` spawns run on the CPUs runtime.pin_cpus gave them (read from /proc)."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("needs 2 CPUs")
+    p = procs.start(["run", "fake", "--duration", "4", "--no-record", "--json", "--realtime",
+                     "--set", f"runtime.pin_cpus=[{cpus[1]}, {cpus[0]}]"])
+    seen = {}
+    deadline = time.monotonic() + 30
+    # a participant pins itself once it has started (before it opens Zenoh): poll until both have
+    while (len(seen) < 2 or any(len(v) != 1 for v in seen.values())) and time.monotonic() < deadline:
+        try:
+            children = open(f"/proc/{p.pid}/task/{p.pid}/children").read().split()
+        except OSError:
+            break
+        for c in map(int, children):
+            try:
+                argv = open(f"/proc/{c}/cmdline", "rb").read().split(b"\0")
+                role = argv[3].decode()
+                seen[role] = sorted(os.sched_getaffinity(c))
+            except (OSError, IndexError):
+                pass
+        time.sleep(0.05)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    assert seen == {"plant": [cpus[1]], "controller": [cpus[0]]}

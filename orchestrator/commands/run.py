@@ -67,6 +67,15 @@ def apply_cpu_affinity(cpus: tuple[int, ...] | None, who: str) -> None:
         raise ParticipantError(f"{who}: --cpus {','.join(map(str, cpus))}: CPU(s) "
                                f"{','.join(map(str, sorted(set(cpus) - allowed)))} not available to this "
                                f"process (available: {','.join(map(str, sorted(allowed)))})")
+    try:  # every thread already running (numpy's BLAS pool, say); later ones (Zenoh's) inherit it
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:  # a thread that just ended
+            pass
     os.sched_setaffinity(0, cpus)
 
 

@@ -384,7 +384,8 @@ def test_run_passes_each_local_participant_its_cpu(procs):
             try:
                 argv = open(f"/proc/{c}/cmdline", "rb").read().split(b"\0")
                 role = argv[3].decode()
-                seen[role] = sorted(os.sched_getaffinity(c))
+                if role in ("plant", "controller"):  # not, e.g., a `smcspo run` a launcher wraps
+                    seen[role] = sorted(os.sched_getaffinity(c))
             except (OSError, IndexError):
                 pass
         time.sleep(0.05)

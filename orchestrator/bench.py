@@ -17,6 +17,11 @@ Everything is measured in one run, on the 7-DOF KUKA iiwa on PyBullet:
 - ``controller_step_us``: one ``AdaptiveController.step`` (the controller
   engineer's ``controller.bench`` when present, else measured here);
 - ``ideal_steps_per_s = 1 / (round trip + plant step + controller step)``;
+- ``floor_steps_per_s``: the default scenario's plant and controller in two
+  pinned processes over Zenoh with nothing else (raw bytes, no protocol,
+  orchestrator or recording: :mod:`orchestrator.bench_floor`), the bound of
+  any Python participants here, with ``ratio_floor_to_ideal`` and
+  ``ratio_distributed_to_floor``;
 - ``inprocess_steps_per_s`` and ``distributed_steps_per_s`` (recording off)
   and ``distributed_recording_steps_per_s`` (recording on) of the default
   scenario (shortened), and ``ratio_distributed_to_ideal``.
@@ -236,6 +241,12 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     dist = _run_summary(base + ["--no-record"])
     with tempfile.TemporaryDirectory() as tmp:
         dist_rec = _run_summary(base + ["--record", os.path.join(tmp, "bench.rrd")])
+    try:  # the fastest a Python pair gets here with none of the protocol (orchestrator/bench_floor.py)
+        from orchestrator.bench_floor import floor_steps_per_s
+        floor = floor_steps_per_s(scn.n_steps, cpus)
+    except Exception as exc:  # noqa: BLE001 - a failing extra must not hide the figures above
+        floor = float("nan")
+        out["floor_error"] = f"{type(exc).__name__}: {exc}"
     ideal = 1.0 / ((out["pingpong_round_trip_us"] + comp["plant_step_us"] + comp["controller_step_us"]) * 1e-6)
     ideal_codec = 1.0 / ((out["pingpong_codec_round_trip_us"] + comp["plant_step_us"]
                           + comp["controller_step_us"]) * 1e-6)
@@ -248,6 +259,9 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
         "ideal_codec_steps_per_s": ideal_codec,
         "ratio_distributed_to_ideal_codec": dist["steps_per_s"] / ideal_codec,
         "ratio_recording_on_to_off": dist_rec["steps_per_s"] / dist["steps_per_s"],
+        "floor_steps_per_s": floor,
+        "ratio_floor_to_ideal": floor / ideal,
+        "ratio_distributed_to_floor": dist["steps_per_s"] / floor,
         "realtime_factor_distributed": dist["steps_per_s"] * scn.dt,
         "trajectory_sha256_equal": inproc["trajectory_sha256"] == dist["trajectory_sha256"]
         == dist_rec["trajectory_sha256"],

@@ -17,7 +17,8 @@ def test_bench_json_has_every_figure_and_consistent_ratios():
     r = json.loads(proc.stdout)
     for key in ("pingpong_steps_per_s", "pingpong_round_trip_us", "pingpong_codec_round_trip_us",
                 "plant_step_us", "controller_step_us", "inprocess_steps_per_s", "distributed_steps_per_s",
-                "distributed_recording_steps_per_s", "ideal_steps_per_s", "ideal_codec_steps_per_s"):
+                "distributed_recording_steps_per_s", "ideal_steps_per_s", "ideal_codec_steps_per_s",
+                "floor_steps_per_s"):
         assert math.isfinite(r[key]) and r[key] > 0, key
     assert r["pingpong_payload"] == "raw"
     assert (r["sample_bytes"], r["command_bytes"]) == (48 + 24 * 7, 48 + 120 * 7)
@@ -27,6 +28,9 @@ def test_bench_json_has_every_figure_and_consistent_ratios():
     assert math.isclose(r["ideal_steps_per_s"], ideal, rel_tol=1e-12)
     assert math.isclose(r["ratio_distributed_to_ideal"], r["distributed_steps_per_s"] / ideal, rel_tol=1e-12)
     assert math.isclose(r["pingpong_steps_per_s"] * r["pingpong_round_trip_us"], 1e6, rel_tol=1e-12)
+    assert math.isclose(r["ratio_distributed_to_floor"], r["distributed_steps_per_s"] / r["floor_steps_per_s"],
+                        rel_tol=1e-12)
+    assert "floor_error" not in r
     # both ends of the ping-pong sit where `smcspo run` puts the plant and the controller
     from orchestrator.commands.run import participant_cpus
     from orchestrator.scenario import load_scenario

@@ -29,6 +29,8 @@ def format_report(r: dict) -> str:
         f"  distributed       {r['distributed_steps_per_s']:8.0f} steps/s  (recording off)",
         f"  distributed+rec   {r['distributed_recording_steps_per_s']:8.0f} steps/s  (recording on, "
         f"ratio {r['ratio_recording_on_to_off']:.2f})",
+        f"  Python floor      {r['floor_steps_per_s']:8.0f} steps/s  (plant + controller over Zenoh, nothing else: "
+        f"{r['ratio_floor_to_ideal']:.2f} of ideal; distributed is {r['ratio_distributed_to_floor']:.2f} of it)",
         f"  ratio distributed / ideal = {r['ratio_distributed_to_ideal']:.2f}  (target >= 0.8; with the codec "
         f"ping-pong {r['ratio_distributed_to_ideal_codec']:.2f}); "
         f"{r['realtime_factor_distributed']:.1f}x real time (target >= 10x, 5000 steps/s)",

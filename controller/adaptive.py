@@ -552,10 +552,19 @@ class AdaptiveController:
     def _step_native(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
         """:meth:`step` with the C kernel (``kernel = "native"``): one foreign call.
 
+        The outputs are one copy of the C output block, so the returned arrays
+        are fresh (later steps never touch them).
+        """
+        self._native_step(k, t, q, qd, q_ref, qd_ref, qdd_ref)
+        tau, tc, lam, lh, J, eta, x1, x2, x3, psi, s = self._out.copy()
+        return ControlOutput(tau, tc, tau != tc, lam, lh, J, eta, x1, x2, x3, psi, s)
+
+    def _native_step(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref) -> None:
+        """Items 1-10 in C; the outputs are left in ``self._out`` (``OUT_FIELDS`` rows).
+
         The inputs are stacked into the C inputs struct by one ``concatenate``; the C
         step checks them (and ``t``) for NaN/inf before touching the state, and the new
-        state after; a failed step commits nothing. The outputs are one copy of the
-        C output block, so the returned arrays are fresh (later steps never touch them).
+        state after; a failed step commits nothing.
         """
         n = self.n
         try:
@@ -581,8 +590,6 @@ class AdaptiveController:
         if self._py_es:                                        # a seeker subclass's (25)-(26)
             kn = self.kernel
             self.es.adapt_rows(k, self._out[5], kn.lambda_hat, kn.lambda_d)
-        tau, tc, lam, lh, J, eta, x1, x2, x3, psi, s = self._out.copy()
-        return ControlOutput(tau, tc, tau != tc, lam, lh, J, eta, x1, x2, x3, psi, s)
 
     def step_into(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref, out: np.ndarray) -> None:
         """:meth:`step`, writing its :class:`ControlOutput` into ``out`` instead of new arrays.
@@ -598,31 +605,8 @@ class AdaptiveController:
             out[0], out[1], out[2] = o.tau, o.tau_cmd, o.saturated
             out[3:] = (o.lambda_d, o.lambda_hat, o.cost, o.cost_hp, o.xhat1, o.xhat2, o.xhat3, o.psi_hat, o.s_hat)
             return
-        n = self.n
-        try:
-            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
-        except TypeError:
-            bad = True
-        if bad:
-            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
-        try:
-            _concatenate((q, qd, q_ref, qd_ref, qdd_ref), out=self._u)
-        except (ValueError, TypeError):
-            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
-        try:
-            rc = self._call(self._buffers, k, t)               # items 1-10 in C, committed if rc == 0
-        except ctypes.ArgumentError:
-            rc = self._call_coerced(k, t)
-        if rc:
-            if rc == 1:
-                self._raise_nonfinite(False, t, q, qd, q_ref, qd_ref, qdd_ref)
-            raise SmcspoError("the controller state became non-finite (diverged); "
-                              "check J, B, eps_o, eps_c and lambda_d for this plant")
-        self.initialised = True
+        self._native_step(k, t, q, qd, q_ref, qd_ref, qdd_ref)
         res = self._out
-        if self._py_es:                                        # a seeker subclass's (25)-(26)
-            kn = self.kernel
-            self.es.adapt_rows(k, res[5], kn.lambda_hat, kn.lambda_d)
         out[0:2] = res[0:2]
         _not_equal(res[0], res[1], out=out[2])                 # saturated: tau != tau_cmd
         out[3:] = res[2:]

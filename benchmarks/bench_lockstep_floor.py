@@ -14,7 +14,7 @@ import json
 import sys
 
 from orchestrator.bench_floor import floor_steps_per_s
-from orchestrator.commands.run import participant_cpus
+from orchestrator.cpus import bench_cpus
 from orchestrator.scenario import load_scenario
 
 
@@ -24,7 +24,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    cpus = participant_cpus(load_scenario("default"))
+    cpus = bench_cpus(load_scenario("default"))
     runs = [floor_steps_per_s(a.steps, cpus) for _ in range(a.repeats)]
     if a.json:
         print(json.dumps({"floor_steps_per_s": runs, "steps": a.steps, "cpus": cpus}, indent=2))

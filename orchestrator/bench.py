@@ -90,7 +90,7 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, pa
     SAMPLE encoded, decoded and answered with an encoded COMMAND (the definition before
     2026-12-13, which counts the protocol's own Python as transport). ``cpus``: the CPU of the
     ``"plant"`` side (this process, for the duration) and of the ``"controller"`` side, as
-    ``smcspo run`` pins its participants (:func:`orchestrator.commands.run.participant_cpus`).
+    ``smcspo run`` pins its participants (:func:`orchestrator.cpus.bench_cpus`: the CPUs a lone run claims).
     """
     import threading
 
@@ -217,9 +217,9 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     scn = load_scenario(scenario, [f"time.duration={duration_s!r}"])
     out: dict = {"scenario": scenario, "robot": scn.robot, "plant": scn.plant_kind, "n_joints": scn.n_joints,
                  "steps_per_run": scn.n_steps, "cpu_count": os.cpu_count()}
-    from orchestrator.commands.run import participant_cpus
+    from orchestrator.cpus import bench_cpus
 
-    cpus = participant_cpus(scn)
+    cpus = bench_cpus(scn)
     out.update(pingpong(round_trips, scn.n_joints, payload="raw", cpus=cpus))
     codec_pp = pingpong(round_trips, scn.n_joints, payload="codec", cpus=cpus)
     out["pingpong_codec_steps_per_s"] = codec_pp["pingpong_steps_per_s"]

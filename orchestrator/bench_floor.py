@@ -58,12 +58,12 @@ def _controller(endpoint: str, n_steps: int, cpu: int | None) -> None:
 
 
 def floor_steps_per_s(n_steps: int = 2000, cpus: dict[str, int] | None = None) -> float:
-    """Steps/s of the minimal pair over ``n_steps`` (``cpus``: ``participant_cpus`` of the default scenario)."""
+    """Steps/s of the minimal pair over ``n_steps`` (``cpus``: ``orchestrator.cpus.bench_cpus`` of the default scenario)."""
     if cpus is None:
-        from orchestrator.commands.run import participant_cpus
+        from orchestrator.cpus import bench_cpus
         from orchestrator.scenario import load_scenario
 
-        cpus = participant_cpus(load_scenario("default"))
+        cpus = bench_cpus(load_scenario("default"))
     return _plant(n_steps, cpus)
 
 

@@ -26,8 +26,8 @@ A scenario file has these tables (every key optional unless said; see
                  report_every (B: the plant reports steps to the orchestrator in batches of
                  <= B steps; 1 <= B <= grant_window; default min(8, grant_window)),
                  pin_cpus = "auto" (default: participants that `smcspo run` starts on this
-                 machine get a CPU each, the plant the first of this process's CPUs,
-                 the controller the second, when it has >= 2) | "off" | [plant, controller]
+                 machine each claim a CPU no other participant here holds, when this
+                 process may use >= 2; orchestrator/cpus.py) | "off" | [plant, controller]
     [launcher]   template (e.g. "ssh {host} {command}"), [launcher.hosts] plant, controller
     [recording]  enabled, path
 

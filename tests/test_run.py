@@ -329,13 +329,15 @@ ev.set(); child.kill(); child.wait()
 
 
 def test_cpu_pinning_of_local_participants():
-    """runtime.pin_cpus: "auto" gives the plant and the controller a CPU each of this process's set,
-    "off" none, a pair those CPUs (checked against what is available), never a remote participant."""
-    from orchestrator.commands.run import participant_cpus
+    """runtime.pin_cpus: "auto" lets the plant and the controller claim a CPU each, "off" pins nobody,
+    a pair gives those CPUs (checked against what is available), never to a remote participant."""
+    from orchestrator.cpus import bench_cpus, participant_cpus
 
     cpus = sorted(os.sched_getaffinity(0))
     auto = participant_cpus(load_scenario("fake"))
-    assert auto == ({"plant": cpus[0], "controller": cpus[1]} if len(cpus) >= 2 else {})
+    assert auto == ({"plant": "auto", "controller": "auto"} if len(cpus) >= 2 else {})
+    if len(cpus) >= 2:
+        assert bench_cpus(load_scenario("fake")) == {"plant": cpus[0], "controller": cpus[1]}
     assert participant_cpus(load_scenario("fake", ['runtime.pin_cpus="off"'])) == {}
     pair = [cpus[-1], cpus[0]]
     assert participant_cpus(load_scenario("fake", [f"runtime.pin_cpus={pair}"])) == {
@@ -349,32 +351,67 @@ def test_cpu_pinning_of_local_participants():
 def test_participant_cpus_flag(capsys):
     """--cpus LIST pins a participant before Zenoh starts; a bad list or an absent CPU is a clear error."""
     from controller.errors import ParticipantError
-    from orchestrator.commands.run import apply_cpu_affinity, cpu_list
+    from orchestrator.cpus import apply_cpu_affinity, cpu_list
 
     assert cpu_list("0") == (0,) and cpu_list("3,1") == (1, 3) and cpu_list("2-4,0") == (0, 2, 3, 4)
+    assert cpu_list("auto") == "auto"
     with pytest.raises(SystemExit):
         main(["plant", "fake", "--run-id", "x", "--cpus", "one"])
     assert "not a CPU list" in capsys.readouterr().err
     with pytest.raises(ParticipantError, match=r"plant: --cpus 4096: CPU\(s\) 4096 not available"):
         apply_cpu_affinity((4096,), "plant")
     before = os.sched_getaffinity(0)
-    code = ("import os; from orchestrator.commands.run import apply_cpu_affinity; "
+    code = ("import os; from orchestrator.cpus import apply_cpu_affinity; "
             f"apply_cpu_affinity(({min(before)},), 'plant'); print(sorted(os.sched_getaffinity(0)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == f"[{min(before)}]"
     assert os.sched_getaffinity(0) == before
 
 
-def test_run_passes_each_local_participant_its_cpu(procs):
-    """The participants `smcspo run` spawns run on the CPUs runtime.pin_cpus gave them (read from /proc)."""
+_CLAIMER = """
+import os, sys
+from pathlib import Path
+from orchestrator.cpus import claim_cpu
+c = claim_cpu(Path(sys.argv[1]))
+print(c, sorted(os.sched_getaffinity(0)), flush=True)
+sys.stdin.read()  # hold the claim until the test closes our stdin
+"""
+
+
+def test_auto_claims_give_each_process_its_own_cpu_and_end_with_it(tmp_path):
+    """claim_cpu: distinct CPUs while they last, then unpinned; a claim ends with its process."""
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
         pytest.skip("needs 2 CPUs")
-    p = procs.start(["run", "fake", "--duration", "4", "--no-record", "--json", "--realtime",
-                     "--set", f"runtime.pin_cpus=[{cpus[1]}, {cpus[0]}]"])
+
+    def start():
+        p = subprocess.Popen([sys.executable, "-c", _CLAIMER, str(tmp_path)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+        got, affinity = p.stdout.readline().split(" ", 1)
+        return p, (None if got == "None" else int(got)), affinity.strip()
+
+    held = [start() for _ in cpus]
+    try:
+        assert sorted(c for _, c, _ in held) == cpus  # each CPU once
+        assert all(aff == f"[{c}]" for _, c, aff in held)
+        extra, c_extra, aff_extra = start()
+        assert c_extra is None and aff_extra == str(cpus)  # all held: unpinned, affinity untouched
+        extra.communicate(timeout=10)
+        first, c_first, _ = held.pop(0)
+        first.communicate(timeout=10)  # ends: its CPU is free again
+        again, c_again, _ = start()
+        held.append((again, c_again, None))
+        assert c_again == c_first
+    finally:
+        for p, _, _ in held:
+            p.communicate(timeout=10)
+
+
+def _participant_affinities(p, timeout=30.0):
+    """{role: sorted CPUs} of a running `smcspo run`'s plant and controller, read from /proc once
+    both have pinned themselves (or at the timeout: what they had then)."""
     seen = {}
-    deadline = time.monotonic() + 30
-    # a participant pins itself once it has started (before it opens Zenoh): poll until both have
+    deadline = time.monotonic() + timeout
     while (len(seen) < 2 or any(len(v) != 1 for v in seen.values())) and time.monotonic() < deadline:
         try:
             children = open(f"/proc/{p.pid}/task/{p.pid}/children").read().split()
@@ -384,11 +421,28 @@ def test_run_passes_each_local_participant_its_cpu(procs):
             try:
                 argv = open(f"/proc/{c}/cmdline", "rb").read().split(b"\0")
                 role = argv[3].decode()
-                if role in ("plant", "controller"):  # not, e.g., a `smcspo run` a launcher wraps
+                if role in ("plant", "controller"):  # not a forked child that has not exec'd yet
                     seen[role] = sorted(os.sched_getaffinity(c))
             except (OSError, IndexError):
                 pass
         time.sleep(0.05)
+    return seen
+
+
+@pytest.mark.parametrize("pin", ["pair", "auto"])
+def test_run_passes_each_local_participant_its_cpu(procs, pin):
+    """The participants `smcspo run` spawns run on the CPUs runtime.pin_cpus gave them (read from /proc):
+    a pair as given, "auto" one claimed CPU each, different ones."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("needs 2 CPUs")
+    extra = ["--set", f"runtime.pin_cpus=[{cpus[1]}, {cpus[0]}]"] if pin == "pair" else []
+    p = procs.start(["run", "fake", "--duration", "4", "--no-record", "--json", "--realtime", *extra])
+    seen = _participant_affinities(p)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 0, err
-    assert seen == {"plant": [cpus[1]], "controller": [cpus[0]]}
+    if pin == "pair":
+        assert seen == {"plant": [cpus[1]], "controller": [cpus[0]]}
+    else:
+        assert set(seen) == {"plant", "controller"}
+        assert all(len(v) == 1 for v in seen.values()) and seen["plant"] != seen["controller"]

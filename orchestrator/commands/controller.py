@@ -6,7 +6,8 @@ import sys
 
 
 def register(subparsers) -> None:
-    from orchestrator.commands.run import add_cpu_argument, add_zenoh_arguments
+    from orchestrator.commands.run import add_zenoh_arguments
+    from orchestrator.cpus import add_cpu_argument
     from orchestrator.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("controller", help="run the controller participant of a run (SMCSPO+ES)")
@@ -19,7 +20,8 @@ def register(subparsers) -> None:
 
 def handle(args) -> int:
     from orchestrator.commands.plant import participant_config
-    from orchestrator.commands.run import apply_cpu_affinity, zenoh_settings
+    from orchestrator.commands.run import zenoh_settings
+    from orchestrator.cpus import apply_cpu_affinity
     from orchestrator.participants import ControllerParticipant
     from orchestrator.scenario import close_controller, load_scenario, scenario_overrides_from_args
     from orchestrator.zenoh_transport import ZenohTransport

@@ -6,7 +6,8 @@ import sys
 
 
 def register(subparsers) -> None:
-    from orchestrator.commands.run import add_cpu_argument, add_zenoh_arguments
+    from orchestrator.commands.run import add_zenoh_arguments
+    from orchestrator.cpus import add_cpu_argument
     from orchestrator.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("plant", help="run the plant participant of a run (PyBullet or FMU)")
@@ -29,7 +30,8 @@ def participant_config(scn, run_id: str):
 
 
 def handle(args) -> int:
-    from orchestrator.commands.run import apply_cpu_affinity, zenoh_settings
+    from orchestrator.commands.run import zenoh_settings
+    from orchestrator.cpus import apply_cpu_affinity
     from orchestrator.participants import PlantParticipant
     from orchestrator.scenario import load_scenario, scenario_overrides_from_args
     from orchestrator.zenoh_transport import ZenohTransport

@@ -31,87 +31,6 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE.json5", help="start from this Zenoh configuration file")
 
 
-def cpu_list(text: str) -> tuple[int, ...]:
-    """Parse a CPU list (``0``, ``0,2``, ``2-3``) for ``--cpus``; argparse reports a bad one."""
-    cpus: set[int] = set()
-    try:
-        for part in text.split(","):
-            lo, sep, hi = part.strip().partition("-")
-            a = int(lo)
-            b = int(hi) if sep else a
-            if a < 0 or b < a:
-                raise ValueError(part)
-            cpus.update(range(a, b + 1))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a CPU list (CPU numbers >= 0, e.g. 0 or 0,2 or 2-3)") from None
-    return tuple(sorted(cpus))
-
-
-def add_cpu_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cpus", type=cpu_list, metavar="LIST",
-                   help="run this process on these CPUs only (Linux affinity), e.g. 1 or 2-3; "
-                        "`smcspo run` passes one per participant (runtime.pin_cpus)")
-
-
-def apply_cpu_affinity(cpus: tuple[int, ...] | None, who: str) -> None:
-    """Pin this process (and the threads it starts later: Zenoh's) to ``cpus``; ParticipantError if it cannot."""
-    if not cpus:
-        return
-    from controller.errors import ParticipantError
-
-    if not hasattr(os, "sched_setaffinity"):
-        raise ParticipantError(f"{who}: --cpus needs Linux CPU affinity, which this system lacks; leave it out")
-    allowed = os.sched_getaffinity(0)
-    if not set(cpus) <= allowed:
-        raise ParticipantError(f"{who}: --cpus {','.join(map(str, cpus))}: CPU(s) "
-                               f"{','.join(map(str, sorted(set(cpus) - allowed)))} not available to this "
-                               f"process (available: {','.join(map(str, sorted(allowed)))})")
-    try:  # every thread already running (numpy's BLAS pool, say); later ones (Zenoh's) inherit it
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
-    for tid in tids:
-        try:
-            os.sched_setaffinity(tid, cpus)
-        except OSError:  # a thread that just ended
-            pass
-    os.sched_setaffinity(0, cpus)
-
-
-def participant_cpus(scn) -> dict[str, int]:
-    """The CPU of each participant `smcspo run` starts on this machine (``runtime.pin_cpus``).
-
-    ``"auto"``: the plant on the first CPU this process may use, the controller
-    on the second, when there are at least two (the lock-step exchange runs one
-    participant at a time; a core each keeps their caches and spares the
-    migrations: measured 3,196-3,248 steps/s pinned against 2,714-2,749
-    unpinned, default scenario, 2 cores). ``"off"``: none. A pair: those CPUs.
-    Participants started on another host (launcher hosts) are never pinned.
-    """
-    pin = scn.pin_cpus
-    if pin == "off":
-        out: dict[str, int] = {}
-    elif pin == "auto":
-        try:
-            cpus = sorted(os.sched_getaffinity(0))
-        except AttributeError:  # not Linux
-            cpus = []
-        out = {"plant": cpus[0], "controller": cpus[1]} if len(cpus) >= 2 else {}
-    else:
-        out = {"plant": pin[0], "controller": pin[1]}
-        try:
-            allowed = os.sched_getaffinity(0)
-        except AttributeError:
-            raise ScenarioError(f"{scn.source}: runtime.pin_cpus: CPU affinity needs Linux; "
-                                'set it to "off"') from None
-        missing = sorted({c for r, c in out.items() if not scn.launcher_hosts.get(r)} - allowed)
-        if missing:
-            raise ScenarioError(f"{scn.source}: runtime.pin_cpus: CPU(s) {missing} not available here "
-                                f"(available: {sorted(allowed)}); use \"auto\" or \"off\"")
-    return {role: cpu for role, cpu in out.items() if not scn.launcher_hosts.get(role)}
-
-
 def zenoh_settings(args):
     from orchestrator.zenoh_transport import ZenohSettings, check_endpoint
 
@@ -342,6 +261,8 @@ def run_distributed(scn, args, run_id, rec_path, progress, realtime) -> int:
     sink = None
     try:
         sink = open_sink(scn, rec_path, run_id, "join" if args.join else "distributed")
+        from orchestrator.cpus import participant_cpus
+
         pins = {} if args.join else participant_cpus(scn)
         cmds = {role: participant_command(role, scn, run_id, zargs)
                 + (["--cpus", str(pins[role])] if role in pins else []) for role in ("plant", "controller")}

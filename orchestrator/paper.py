@@ -115,7 +115,7 @@ def quick_overrides(duration: float = 1.2, t_hold: float = 0.3, t_move: float = 
 
 # --------------------------------------------------------------------------- one run
 class ArraySink:
-    """A record sink (``log_step`` / ``close``) keeping the arrays the paper needs."""
+    """A record sink (``log_step`` / ``log_steps`` / ``close``) keeping the arrays the paper needs."""
 
     FIELDS = ("q", "q_ref", "xhat1", "lambda_d", "tau", "cost", "psi_hat", "s_hat")
 
@@ -133,6 +133,16 @@ class ArraySink:
             self.arrays[f][k] = getattr(r, f)
         self.xtilde1[k] = r.xhat1 - r.q
         self.count = max(self.count, k + 1)
+
+    def log_steps(self, block) -> None:
+        """A :class:`orchestrator.records.StepBlock`: the rows ``k0 .. k0+m-1`` at once."""
+        k0, m = block.k0, len(block)
+        rows = slice(k0, k0 + m)
+        self.t[rows] = block.t
+        for f in self.FIELDS:
+            self.arrays[f][rows] = getattr(block, f)
+        self.xtilde1[rows] = block.xhat1 - block.q
+        self.count = max(self.count, k0 + m)
 
     def close(self, status: str) -> None:
         self.status = status

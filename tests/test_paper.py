@@ -51,3 +51,28 @@ def test_results_are_consistent(quick_report):
         assert b["ctc"]["joints"][1]["rmse_deg"] < b["pd"]["joints"][1]["rmse_deg"]
     st = r["stability"]["paper-sim"]
     assert max(st["growth_rigid"]) > 0 > max(st["growth_with_armature"])
+
+
+def test_array_sink_blocks_equal_steps():
+    """ArraySink keeps the same arrays whether the orchestrator hands it blocks or single steps."""
+    import numpy as np
+    from numpy.testing import assert_array_equal
+
+    from orchestrator.paper import ArraySink
+    from orchestrator.records import STEP_ARRAY_FIELDS, StepBlock
+    from orchestrator.recording_bench import synthetic_records
+
+    recs = synthetic_records(40, 3, seed=5)
+    a, b = ArraySink(40, 3), ArraySink(40, 3)
+    for r in recs:
+        a.log_step(r)
+    for i in range(0, 40, 8):
+        c = recs[i:i + 8]
+        b.log_steps(StepBlock(c[0].k, np.array([r.t for r in c]),
+                              *(np.array([getattr(r, f) for r in c]) for f in STEP_ARRAY_FIELDS),
+                              np.array([r.exchange_latency_s for r in c]), np.array([r.step_wall_s for r in c])))
+    assert a.count == b.count == 40
+    assert_array_equal(a.t, b.t)
+    assert_array_equal(a.xtilde1, b.xtilde1)
+    for f in ArraySink.FIELDS:
+        assert_array_equal(a.arrays[f], b.arrays[f], err_msg=f)

@@ -96,9 +96,12 @@ def claim_cpu(claim_dir: Path | None = None) -> int | None:
         return None
     d = Path(claim_dir) if claim_dir is not None else CLAIM_DIR
     try:
-        d.mkdir(mode=0o1777, exist_ok=True)
+        if not d.is_dir():
+            d.mkdir(exist_ok=True)
+            os.chmod(d, 0o1777)  # every user's runs claim here (sticky, as /tmp; mkdir's mode is umasked)
     except OSError:
-        return None  # no place for claims (read-only tmp): stay unpinned
+        if not d.is_dir():
+            return None  # no place for claims (read-only tmp): stay unpinned
     for c in cpus:
         try:
             fd = os.open(d / f"cpu{c}.lock", os.O_RDONLY | os.O_CREAT, 0o666)

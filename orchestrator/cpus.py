@@ -8,8 +8,8 @@ steps/s pinned against 2,714-2,749 unpinned; docs/protocol.md, Performance).
 ``runtime.pin_cpus`` (scenario) and ``--cpus`` (``smcspo plant`` /
 ``smcspo controller``):
 
-- ``"auto"`` (default): each participant `smcspo run` starts on this machine
-  claims a CPU that no other participant on this machine holds: an exclusive
+- ``"auto"`` (default; not in ``--realtime`` runs, see :func:`participant_cpus`):
+  each participant `smcspo run` starts on this machine claims a CPU that no other participant on this machine holds: an exclusive
   ``flock`` on ``<tmp>/smcspo-cpus/cpu<N>.lock``, held for the process's life
   (the kernel drops it when the process ends, also on a crash). The plant and
   the controller of one run so get two different CPUs, and several runs at
@@ -140,15 +140,24 @@ def apply_cpu_affinity(cpus: tuple[int, ...] | str | None, who: str) -> int | tu
     return tuple(cpus)
 
 
-def participant_cpus(scn) -> dict[str, int | str]:
+def participant_cpus(scn, realtime: bool = False) -> dict[str, int | str]:
     """The ``--cpus`` of each participant `smcspo run` starts on this machine (``runtime.pin_cpus``).
 
     ``"auto"``: ``"auto"`` for the plant and the controller when this process
-    may use at least two CPUs; ``"off"``: none; a pair: those CPUs, checked
-    here (ScenarioError naming the missing ones). Participants started on
-    another host (launcher hosts) get nothing.
+    may use at least two CPUs and the run is not ``realtime``; ``"off"``:
+    none; a pair: those CPUs, checked here (ScenarioError naming the missing
+    ones). Participants started on another host (launcher hosts) get nothing.
+
+    Why not in realtime runs: pinned, a participant cannot move to the free
+    CPU when the (unniced, pacing) orchestrator runs on its own, and the tail
+    suffers. Measured 2026-12-13, default scenario, 4 s ``--realtime``, 2 CPUs:
+    deadline misses in 4 of 7 runs pinned (2-3 each, max step time up to
+    4.8 ms), in none of 7 unpinned (max step time 1.1-1.8 ms); median step
+    time 558-576 against 573-668 us.
     """
     pin = scn.pin_cpus
+    if pin == "auto" and realtime:
+        pin = "off"
     if pin == "off":
         out: dict[str, int | str] = {}
     elif pin == "auto":

@@ -27,7 +27,8 @@ A scenario file has these tables (every key optional unless said; see
                  <= B steps; 1 <= B <= grant_window; default min(8, grant_window)),
                  pin_cpus = "auto" (default: participants that `smcspo run` starts on this
                  machine each claim a CPU no other participant here holds, when this
-                 process may use >= 2; orchestrator/cpus.py) | "off" | [plant, controller]
+                 process may use >= 2 and the run is not realtime; orchestrator/cpus.py)
+                 | "off" | [plant, controller]
     [launcher]   template (e.g. "ssh {host} {command}"), [launcher.hosts] plant, controller
     [recording]  enabled, path
 

@@ -338,10 +338,12 @@ def test_cpu_pinning_of_local_participants():
     assert auto == ({"plant": "auto", "controller": "auto"} if len(cpus) >= 2 else {})
     if len(cpus) >= 2:
         assert bench_cpus(load_scenario("fake")) == {"plant": cpus[0], "controller": cpus[1]}
+    assert participant_cpus(load_scenario("fake"), realtime=True) == {}  # the tail: see participant_cpus
     assert participant_cpus(load_scenario("fake", ['runtime.pin_cpus="off"'])) == {}
     pair = [cpus[-1], cpus[0]]
-    assert participant_cpus(load_scenario("fake", [f"runtime.pin_cpus={pair}"])) == {
-        "plant": cpus[-1], "controller": cpus[0]}
+    for realtime in (False, True):  # an explicit pair is honoured either way
+        assert participant_cpus(load_scenario("fake", [f"runtime.pin_cpus={pair}"]), realtime) == {
+            "plant": cpus[-1], "controller": cpus[0]}
     remote = ['launcher.template="ssh {host} {command}"', 'launcher.hosts.plant="a"']
     assert "plant" not in participant_cpus(load_scenario("fake", remote))
     with pytest.raises(ScenarioError, match=r"runtime\.pin_cpus: CPU\(s\) \[4096\] not available here"):
@@ -437,7 +439,9 @@ def test_run_passes_each_local_participant_its_cpu(procs, pin):
     if len(cpus) < 2:
         pytest.skip("needs 2 CPUs")
     extra = ["--set", f"runtime.pin_cpus=[{cpus[1]}, {cpus[0]}]"] if pin == "pair" else []
-    p = procs.start(["run", "fake", "--duration", "4", "--no-record", "--json", "--realtime", *extra])
+    # long enough (simulated; the fake plant is fast) to read /proc while it runs; not --realtime,
+    # where "auto" pins nobody
+    p = procs.start(["run", "fake", "--duration", "16", "--no-record", "--json", *extra])
     seen = _participant_affinities(p)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 0, err

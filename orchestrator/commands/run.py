@@ -263,7 +263,7 @@ def run_distributed(scn, args, run_id, rec_path, progress, realtime) -> int:
         sink = open_sink(scn, rec_path, run_id, "join" if args.join else "distributed")
         from orchestrator.cpus import participant_cpus
 
-        pins = {} if args.join else participant_cpus(scn)
+        pins = {} if args.join else participant_cpus(scn, realtime)
         cmds = {role: participant_command(role, scn, run_id, zargs)
                 + (["--cpus", str(pins[role])] if role in pins else []) for role in ("plant", "controller")}
         if args.join:

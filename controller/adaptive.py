@@ -479,13 +479,7 @@ class AdaptiveController:
         ParameterError
             An input has the wrong length or contains NaN/inf (the state is unchanged).
         """
-        n = self.n
-        try:
-            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
-        except TypeError:
-            bad = True
-        if bad:
-            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        self._check_lengths(q, qd, q_ref, qd_ref, qdd_ref)
         core = self.core
         es = self.es
         init = not self.initialised
@@ -520,13 +514,7 @@ class AdaptiveController:
 
     def _step_fused(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
         """:meth:`step` with the fused kernel (``config.kernel = "fused"``)."""
-        n = self.n
-        try:
-            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
-        except TypeError:
-            bad = True
-        if bad:
-            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        self._check_lengths(q, qd, q_ref, qd_ref, qdd_ref)
         kn = self.kernel
         init = not self.initialised
         try:
@@ -566,13 +554,7 @@ class AdaptiveController:
         step checks them (and ``t``) for NaN/inf before touching the state, and the new
         state after; a failed step commits nothing.
         """
-        n = self.n
-        try:
-            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
-        except TypeError:
-            bad = True
-        if bad:
-            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
+        self._check_lengths(q, qd, q_ref, qd_ref, qdd_ref)
         try:
             _concatenate((q, qd, q_ref, qd_ref, qdd_ref), out=self._u)
         except (ValueError, TypeError):
@@ -640,6 +622,16 @@ class AdaptiveController:
             (self.kernel.xhat if self._fused else self.core.xhat)[...] = 0.0
             if not self._fused:
                 self.core.abort()
+
+    def _check_lengths(self, q, qd, q_ref, qd_ref, qdd_ref) -> None:
+        """ParameterError naming the input if one is not of length ``n`` (every kernel's first check)."""
+        n = self.n
+        try:
+            bad = len(q) != n or len(qd) != n or len(q_ref) != n or len(qd_ref) != n or len(qdd_ref) != n
+        except TypeError:
+            bad = True
+        if bad:
+            self._raise_shape(q, qd, q_ref, qd_ref, qdd_ref)
 
     def _raise_shape(self, *inputs):
         for name, x in zip(_INPUT_NAMES, inputs):

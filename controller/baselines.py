@@ -161,7 +161,21 @@ class PDConfig:
     tau_max: np.ndarray
 
 
-class PDController:
+class _Stateless:
+    """The state interface (``reset`` / ``get_state`` / ``set_state``) of a controller without state."""
+
+    def reset(self) -> None:
+        """No internal state."""
+
+    def get_state(self) -> dict:
+        return {}
+
+    def set_state(self, state: dict) -> None:
+        if state:
+            raise ParameterError(f"{type(self).__name__} has no state; got keys {sorted(state)}")
+
+
+class PDController(_Stateless):
     """Independent-joint PD on the measured state, gravity not compensated.
 
     ``tau = clip(-Kp (q - q_ref) - Kd (qd - qd_ref), -tau_max, tau_max)``;
@@ -186,16 +200,6 @@ class PDController:
         self.config = PDConfig(Kp=_per_joint("Kp", Kp, self.n, nonnegative=True),
                                Kd=_per_joint("Kd", Kd, self.n, nonnegative=True),
                                tau_max=_per_joint("tau_max", tau_max, self.n, positive=True))
-
-    def reset(self) -> None:
-        """No internal state."""
-
-    def get_state(self) -> dict:
-        return {}
-
-    def set_state(self, state: dict) -> None:
-        if state:
-            raise ParameterError(f"PDController has no state; got keys {sorted(state)}")
 
     def step(self, k, t, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
         """Torque for sample ``k`` (N m); see the class docstring."""
@@ -348,7 +352,7 @@ class CTCConfig:
     tau_max: np.ndarray
 
 
-class ComputedTorqueController:
+class ComputedTorqueController(_Stateless):
     """Computed-torque (inverse-dynamics) control with a supplied exact model.
 
     ``tau = M(q) (qdd_ref - Kd e_dot - Kp e) + h(q, qd)``, ``e = q - q_ref``,
@@ -382,16 +386,6 @@ class ComputedTorqueController:
         self.config = CTCConfig(Kp=_per_joint("Kp", Kp, self.n, nonnegative=True),
                                 Kd=_per_joint("Kd", Kd, self.n, nonnegative=True),
                                 tau_max=_per_joint("tau_max", tau_max, self.n, positive=True))
-
-    def reset(self) -> None:
-        """No internal state."""
-
-    def get_state(self) -> dict:
-        return {}
-
-    def set_state(self, state: dict) -> None:
-        if state:
-            raise ParameterError(f"ComputedTorqueController has no state; got keys {sorted(state)}")
 
     def step(self, k, t, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
         """Torque for sample ``k`` (N m); see the class docstring."""

@@ -30,7 +30,6 @@ import contextlib
 import ctypes
 import functools
 import hashlib
-import math
 import os
 import shutil
 import subprocess

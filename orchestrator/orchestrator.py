@@ -448,7 +448,7 @@ class Orchestrator:
                           f"{m.role.label} failed at step {m.step}: {m.reason}")
 
     def _run(self) -> RunResult:
-        cfg, keys = self.config, self.keys
+        cfg = self.config
         N, n, dt = cfg.n_steps, cfg.n_joints, cfg.dt
         Q = np.zeros((N, n))
         QREF = np.zeros((N, n))

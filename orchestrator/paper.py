@@ -1030,9 +1030,9 @@ def render_report(data: dict, results: dict, secant: TuningResult) -> str:
     # --- past the paper
     ph = data["phase_compensated_tise_one_run"]
     L += ["## Going past the paper (options, next to the paper's protocol)", "",
-          f"**Secant step between iterations (TISE).** Same runs with ES online; only the rule for the next "
-          f"initial gain changes: a secant on log(mean abs ehat_2) vs log(lambda_d) aims at 0.8 x threshold, "
-          f"with a trust region of x1.6 per iteration (orchestrator/paper.py: tune_secant). Result: "
+          "**Secant step between iterations (TISE).** Same runs with ES online; only the rule for the next "
+          "initial gain changes: a secant on log(mean abs ehat_2) vs log(lambda_d) aims at 0.8 x threshold, "
+          "with a trust region of x1.6 per iteration (orchestrator/paper.py: tune_secant). Result: "
           + (f"converged in {secant.iterations_to_converge} iterations" if secant.converged
              else f"not converged in {len(secant.iterations)} ({secant.stop_reason})")
           + f", lambda* = {_fmt(secant.lambda_star)}, e_mean = {_fmt(secant.e_mean_deg)} deg, against "

@@ -416,15 +416,10 @@ class PlantParticipant(Participant):
             m, produced = self._m, self.next_k - 1
             if m == 0 and produced == self._reported:
                 return
-            i, chunk = 0, self._chunk
-            while True:
-                j = min(m, i + chunk)
+            for i in range(0, m or 1, self._chunk):  # one message even for 0 steps (it reports `produced`)
                 k0 = self._k0 + i
-                self._obs_put(self._obs_encode(k0, k0 * self._dt, produced, self._rows[i:j]))
+                self._obs_put(self._obs_encode(k0, k0 * self._dt, produced, self._rows[i:min(m, i + self._chunk)]))
                 self.batches += 1
-                i = j
-                if i >= m:
-                    break
             self._k0 += m
             self._m = 0
             self._reported = produced
@@ -477,15 +472,13 @@ class ControllerParticipant(Participant):
         self._encode = self.codec.command
         self._ref = self.trajectory.sample
         self._ref_many = getattr(self.trajectory, "sample_many", None)
-        self._ref_block = np.zeros((0, 3, self.config.n_joints))
-        self._ref_t = np.zeros(0)
+        self._ref_block = self._ref_t = np.zeros(0)  # filled by _reference
         self._ref_k0 = 0
         self._step = self.controller.step
         self._step_into = getattr(self.controller, "step_into", None)
         self._frame = self.codec.command_frame()
-        self._fields = self._frame.fields
-        self._control_rows = self._fields[:12]  # ControlOutput rows; 12..14 are the reference
-        self._ref_rows = self._fields[12:]
+        self._control_rows = self._frame.fields[:12]  # ControlOutput rows; 12..14 are the reference
+        self._ref_rows = self._frame.fields[12:]
         n = self.config.n_joints
         self._q, self._qd = slice(0, n), slice(n, 2 * n)
 

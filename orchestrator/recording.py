@@ -545,11 +545,16 @@ class Recorder:
         # One batch: the per-joint arrays of each step as raw bytes (a copy, so
         # the caller may reuse its arrays), and the per-step scalars. The full
         # lists go to the writer thread, which turns them into numpy columns.
-        # entries: (row bytes, (k, t, latency, wall)) per step from log_step, or
-        # ((floats (m, fields, n), saturated (m, n)), float array (m, 4)) per chunk of a
-        # StepBlock from log_steps (copies: the caller may reuse its arrays)
+        # chunks of consecutive steps: ((floats (m, fields, n), saturated (m, n)), float array
+        # (m, 1 + len(STEP_FIELDS)) of k, t, latency, wall), copies (the caller may reuse its
+        # arrays); log_step adds 1-step chunks, log_steps a StepBlock's worth
         self._batch: list[tuple] = []
-        self._batch_len = 0  # steps in self._batch
+
+    def _batch_steps(self) -> int:
+        """Steps in the current batch, read from its chunks (their k column), so that one
+        ``append`` is all that changes it: a signal between two statements cannot skew it."""
+        b = self._batch
+        return int(b[-1][1][-1, 0] - b[0][1][0, 0]) + 1 if b else 0
 
     def _build_schema(self):
         pa = self._pa
@@ -614,7 +619,7 @@ class Recorder:
     @property
     def steps_logged(self) -> int:
         """Steps given to :meth:`log_step` so far (written or still buffered)."""
-        return self._steps_written + self._batch_len
+        return self._steps_written + self._batch_steps()
 
     @property
     def closed(self) -> bool:
@@ -646,10 +651,11 @@ class Recorder:
         if len(row) != self._row_bytes:
             raise RecordingError(f"recording {self.path}: step {k} has per-joint arrays of the wrong size or "
                                  f"dtype (expected float64 of shape ({self.n},), saturated bool)")
-        self._batch.append((row, self._get_scalars(record)))  # one append: a step is in the batch or not
-        self._batch_len += 1
+        d = np.frombuffer(row, dtype=self._row_dtype)  # the 1-step chunk log_steps would make
+        sc = np.array([self._get_scalars(record)], dtype=float)
+        self._batch.append(((d["f"], d["sat"]), sc))  # one append: a step is in the batch or not
         self._last_k = k
-        if self._batch_len == self.flush_every:
+        if self._batch_steps() == self.flush_every:
             self._hand_off()
 
     def log_steps(self, block: StepBlock) -> None:
@@ -693,12 +699,11 @@ class Recorder:
         sc[:, 1], sc[:, 2], sc[:, 3] = block.t, block.exchange_latency_s, block.step_wall_s
         i = 0
         while i < m:  # batches of exactly flush_every steps, as log_step makes them
-            take = min(m - i, self.flush_every - self._batch_len)
+            take = min(m - i, self.flush_every - self._batch_steps())
             self._batch.append(((fb[i:i + take], sat[i:i + take]), sc[i:i + take]))
-            self._batch_len += take
             i += take
             self._last_k = k0 + i - 1
-            if self._batch_len == self.flush_every:
+            if self._batch_steps() == self.flush_every:
                 self._hand_off()
 
     def _check_first(self, record: StepRecord) -> None:
@@ -715,7 +720,7 @@ class Recorder:
         """Give the filled buffers to the writer thread and start fresh ones."""
         if self._writer_error is not None:
             raise RecordingError(f"writing {self.path} failed: {self._writer_error}") from self._writer_error
-        m = self._batch_len
+        m = self._batch_steps()
         if m == 0:
             return
         was_busy, self._busy = self._busy, True  # a signal now would hand the batch off twice
@@ -754,26 +759,15 @@ class Recorder:
             finally:
                 self._queue.task_done()
 
-    def _send_batch(self, batch: list[tuple[bytes, tuple]]) -> None:
+    def _send_batch(self, batch: list[tuple]) -> None:
         """Build one Arrow record batch of the buffered steps and send it (writer thread)."""
         pa = self._pa
         rows, scalars = zip(*batch)
-        if all(type(r) is bytes for r in rows):          # log_step rows: one bytes row per step
-            data = np.frombuffer(b"".join(rows), dtype=self._row_dtype)
-            jb = data["f"]                               # (m, fields, n)
-            sat = data["sat"].astype(float)              # (m, n), 0/1
-        else:                                            # log_steps chunks (fields, saturated), maybe mixed
-            parts = [(lambda d: (d["f"], d["sat"]))(np.frombuffer(r, dtype=self._row_dtype))
-                     if type(r) is bytes else r for r in rows]
-            jb = np.concatenate([f for f, _ in parts])
-            sat = np.concatenate([b for _, b in parts]).astype(float)
+        jb = np.concatenate([f for f, _ in rows])           # (m, fields, n)
+        sat = np.concatenate([b for _, b in rows]).astype(float)  # (m, n), 0/1
         m = len(jb)
-        if all(type(x) is tuple for x in scalars):       # log_step entries: one tuple per step
-            sc = np.array(scalars, dtype=float)          # (m, 1 + len(STEP_FIELDS))
-            k = np.array([x[0] for x in scalars], dtype=np.int64)
-        else:                                            # log_steps chunks (k exact in float64)
-            sc = np.concatenate([np.asarray(x, dtype=float).reshape(-1, 1 + len(STEP_FIELDS)) for x in scalars])
-            k = sc[:, 0].astype(np.int64)
+        sc = np.concatenate(scalars)                        # (m, 1 + len(STEP_FIELDS)): k (exact), t, ...
+        k = sc[:, 0].astype(np.int64)
         t = sc[:, _STEP_INDEX["t"]]
         q, q_ref = jb[:, _FLOAT_INDEX["q"]], jb[:, _FLOAT_INDEX["q_ref"]]
         error = q - q_ref  # e = q - q_ref (docs/conventions.md)

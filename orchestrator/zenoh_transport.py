@@ -51,7 +51,7 @@ from pathlib import Path
 from typing import Callable
 
 from controller.errors import TransportError
-from orchestrator.transport import Delivery, Event, Presence, PresenceToken, Transport
+from orchestrator.transport import Delivery, Presence, PresenceToken, Transport
 
 
 #: Zenoh's async runtime with one receive worker instead of one per core: measured on this

@@ -1,6 +1,5 @@
 """Robot registry, URDF parsing and the Indy-7 URDF (pure; pinocchio as the independent reader)."""
 
-import math
 
 import numpy as np
 import pytest

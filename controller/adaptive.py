@@ -20,7 +20,7 @@ import numpy as np
 
 from controller.costs import COST_NAMES, DEFAULT_WEIGHTS, WindowedCost, unit_scale
 from common.errors import ParameterError, SmcspoError
-from controller.es import EsState, ExtremumSeeker, omega_rad_per_sample
+from controller.es import ES_UPDATES, EsState, ExtremumSeeker, omega_rad_per_sample
 from controller.kernel import JPREV, OUTPUT_ROWS, ZETA, FusedStep
 from controller.smcspo import Smcspo, SmcspoState, startup_transfer
 
@@ -98,6 +98,14 @@ class ControllerConfig:
         at ``fade_start`` to 0 at ``fade_end``; (25) being proportional to it, ES then
         stops and ``lambda_d = lambda_hat`` stays where ES left it
         (:meth:`controller.es.ExtremumSeeker.dither`).
+    es_update : ``"sample"`` (default: the paper's (24)-(26) every step) or ``"cycle"`` (one ES
+        step per pair of cycles of a periodic task, :class:`controller.es.ExtremumSeeker`;
+        docs/controller.md, "ES over cycles"; ``gamma`` is then in 1/s, the largest step).
+    cycle_samples : samples per cycle of the task, with ``es_update = "cycle"`` (>= 2; a
+        scenario with a ``"cycles"`` trajectory sets it from the trajectory). Default 0.
+    cycle_offset : first sample of cycle 0 (>= 0; the start-up hold). Default 0.
+    cycle_target : ``es_update = "cycle"``: ES freezes once a cycle's mean cost is below it
+        (cost units; 0 = never, default).
     dt : sampling interval, s (> 0). Default 0.002.
     n_joints : number of joints, optional (see above).
     kernel : implementation of the step: ``"auto"`` (default: ``"native"`` if it can be
@@ -131,6 +139,10 @@ class ControllerConfig:
     t_start: float = 1.0
     fade_start: float = 0.0
     fade_end: float = 0.0
+    es_update: str = "sample"
+    cycle_samples: int = 0
+    cycle_offset: int = 0
+    cycle_target: float = 0.0
     dt: float = 0.002
     n_joints: int | None = None
     kernel: str = "auto"
@@ -160,7 +172,8 @@ class ControllerConfig:
             raise ParameterError(f"B must be finite, got {self.B.tolist()}")
         if not (self.tau_max > 0).all():
             raise ParameterError(f"tau_max must be > 0 (inf for no limit), got {self.tau_max.tolist()}")
-        for name in ("h", "omega", "alpha", "gamma", "dt", "lambda_start", "t_start", "fade_start", "fade_end"):
+        for name in ("h", "omega", "alpha", "gamma", "dt", "lambda_start", "t_start", "fade_start", "fade_end",
+                     "cycle_target"):
             setattr(self, name, _finite_scalar(name, getattr(self, name)))
         if self.lambda_start < 0:
             raise ParameterError(f"lambda_start must be >= 0 1/s (0 = no start-up schedule), got {self.lambda_start!r}")
@@ -171,6 +184,13 @@ class ControllerConfig:
         if not isinstance(self.es_enabled, (bool, np.bool_)):
             raise ParameterError(f"es_enabled must be true or false, got {self.es_enabled!r}")
         self.es_enabled = bool(self.es_enabled)
+        if self.es_update not in ES_UPDATES:
+            raise ParameterError(f"es_update must be one of {ES_UPDATES}, got {self.es_update!r}")
+        for name in ("cycle_samples", "cycle_offset"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ParameterError(f"{name} must be an integer >= 0 (samples), got {v!r}")
+            setattr(self, name, int(v))
         if self.es_mode not in ("per_joint", "shared"):
             raise ParameterError(f"es_mode must be 'per_joint' or 'shared', got {self.es_mode!r}")
         sc = self.shared_cost
@@ -203,9 +223,15 @@ class ControllerConfig:
                     raise ParameterError(f"{name} must be the same for every joint in es_mode='shared', "
                                          f"got {arr.tolist()}")
         # ES settings are checked by the seeker itself (one place for the rules).
-        ExtremumSeeker(self.lambda_d_ini, h=self.h, omega=self.omega_rad_per_sample, alpha=self.alpha,
-                       gamma=self.gamma, lambda_min=self.lambda_min, lambda_max=self.lambda_max,
-                       enabled=self.es_enabled, fade_start=self.fade_start, fade_end=self.fade_end, dt=self.dt)
+        self.seeker()
+
+    def seeker(self) -> ExtremumSeeker:
+        """The :class:`~controller.es.ExtremumSeeker` of these settings (it checks them)."""
+        return ExtremumSeeker(self.lambda_d_ini, h=self.h, omega=self.omega_rad_per_sample, alpha=self.alpha,
+                              gamma=self.gamma, lambda_min=self.lambda_min, lambda_max=self.lambda_max,
+                              enabled=self.es_enabled, fade_start=self.fade_start, fade_end=self.fade_end,
+                              dt=self.dt, update=self.es_update, cycle_samples=self.cycle_samples,
+                              cycle_offset=self.cycle_offset, cycle_target=self.cycle_target)
 
     @property
     def omega_rad_per_sample(self) -> float:
@@ -352,9 +378,7 @@ class AdaptiveController:
             raise ParameterError(f"config must be a ControllerConfig, got {type(config).__name__}")
         self.config = c = config
         self.n = n = c.n_joints
-        self.es = ExtremumSeeker(c.lambda_d_ini, h=c.h, omega=c.omega_rad_per_sample, alpha=c.alpha,
-                                 gamma=c.gamma, lambda_min=c.lambda_min, lambda_max=c.lambda_max,
-                                 enabled=c.es_enabled, fade_start=c.fade_start, fade_end=c.fade_end, dt=c.dt)
+        self.es = c.seeker()
         self.cost = WindowedCost(c.cost, n, c.window_samples)
         native = _native_kernel(c) if c.kernel in ("auto", "native") else None
         self.kernel_name = "native" if native is not None else ("modular" if c.kernel == "auto" else c.kernel)
@@ -413,6 +437,9 @@ class AdaptiveController:
                            and type(es).dither is ExtremumSeeker.dither
                            and (es.gamma, es.alpha, es.omega) == (c.gamma, c.alpha, c.omega_rad_per_sample)
                            and (es.fade_start, es.fade_end, es.dt) == (c.fade_start, c.fade_end, c.dt)
+                           and type(es).adapt_cycle is ExtremumSeeker.adapt_cycle
+                           and (es.update_mode, es.cycle_samples, es.cycle_offset, es.cycle_target)
+                           == (c.es_update, c.cycle_samples, c.cycle_offset, c.cycle_target)
                            and np.array_equal(es.lambda_min, c.lambda_min)
                            and np.array_equal(es.lambda_max, c.lambda_max))
             self._py_es = self._es_on and not kn.es_in_c
@@ -435,14 +462,14 @@ class AdaptiveController:
             ring, pos = kn.cost_ring_state()
             return ControllerState(SmcspoState(kn.xhat.copy(), self.initialised),
                                    EsState(kn.zeta.copy(), kn.cost_prev.copy(), kn.lambda_hat.copy(),
-                                           kn.lambda_d.copy()),
+                                           kn.lambda_d.copy(), kn.cycle.copy()),
                                    ring, pos)
         ring, pos = self.cost.get_state()
         if self._fused:
             kn = self.kernel
             return ControllerState(SmcspoState(kn.xhat.copy(), self.initialised),
                                    EsState(kn.W[ZETA].copy(), kn.W[JPREV].copy(), kn.lambda_hat.copy(),
-                                           kn.lambda_d.copy()),
+                                           kn.lambda_d.copy(), self.es.cycle.copy()),
                                    ring, pos)
         return ControllerState(self.core.get_state(), self.es.get_state(), ring, pos)
 
@@ -466,6 +493,7 @@ class AdaptiveController:
             kn.cost_prev[...] = state.es.J_prev
             kn.lambda_hat[...] = state.es.lambda_hat
             kn.lambda_d[...] = state.es.lambda_d
+            kn.cycle[...] = 0.0 if state.es.cycle is None else state.es.cycle
             kn.set_cost_ring_state(state.cost_ring, state.cost_pos)
         elif self._fused:
             kn = self.kernel
@@ -474,6 +502,7 @@ class AdaptiveController:
             kn.W[JPREV] = state.es.J_prev
             kn.lambda_hat[...] = state.es.lambda_hat
             kn.set_lambda(state.es.lambda_d)
+            self.es.cycle[...] = 0.0 if state.es.cycle is None else state.es.cycle
         else:
             self.core.set_state(state.smcspo)
             self.es.set_state(state.es)
@@ -566,15 +595,23 @@ class AdaptiveController:
         if self._start_on:
             lam_old = kn.lambda_d.copy()
             if self._es_on:
-                self.es.adapt_rows(k, kn.eta, kn.lambda_hat, kn.lambda_d)   # (25)-(26)
+                self._adapt_fused(k, kn)                      # (25)-(26)
             dt, l0, ts = self._start                           # item 11: start-up schedule
             startup_transfer(lam_old, kn.lambda_d if self._es_on else self.config.lambda_d_ini,
                              kn.xhat, t, dt, l0, ts, kn.lambda_d)
             kn.set_lambda(kn.lambda_d)
         elif self._es_on:
-            self.es.adapt_rows(k, kn.eta, kn.lambda_hat, kn.lambda_d)   # (25)-(26)
+            self._adapt_fused(k, kn)                          # (25)-(26)
             kn.set_lambda(kn.lambda_d)                         # item 1 for step k+1
         return out
+
+    def _adapt_fused(self, k: int, kn) -> None:
+        """(25)-(26), or the cycle law, on the fused kernel's rows."""
+        es = self.es
+        if es.update_mode == "cycle":
+            es.adapt_cycle(k, kn.J, kn.lambda_hat, kn.lambda_d, es.cycle)
+        else:
+            es.adapt_rows(k, kn.eta, kn.lambda_hat, kn.lambda_d)
 
     def _step_native(self, k: int, t: float, q, qd, q_ref, qd_ref, qdd_ref) -> ControlOutput:
         """:meth:`step` with the C kernel (``kernel = "native"``): one foreign call.
@@ -611,7 +648,10 @@ class AdaptiveController:
         if self._py_es:                                        # a seeker subclass's (25)-(26)
             kn = self.kernel
             lam_old = kn.lambda_d.copy() if self._start_on else None
-            self.es.adapt_rows(k, self._out[5], kn.lambda_hat, kn.lambda_d)
+            if self.es.update_mode == "cycle":
+                self.es.adapt_cycle(k, self._out[4], kn.lambda_hat, kn.lambda_d, kn.cycle)
+            else:
+                self.es.adapt_rows(k, self._out[5], kn.lambda_hat, kn.lambda_d)
             if self._start_on:                                 # item 11 (in C with the stock seeker)
                 dt, l0, ts = self._start
                 startup_transfer(lam_old, kn.lambda_d, kn.xhat, t, dt, l0, ts, kn.lambda_d)

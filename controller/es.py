@@ -11,6 +11,19 @@ The printed sign of (25) climbs the cost; we descend (docs/conventions.md). ``P`
 onto ``[lambda_min, lambda_max]``; ``lambda_min > alpha`` keeps ``lambda_d > 0``.
 The seeker is vectorised over ``m`` channels (``m = n`` per-joint gains; a
 shared gain is ``m = n`` identical channels fed the same cost).
+
+``update = "cycle"`` (not in the paper) is the same seeker in the iteration domain of a
+periodic task (docs/controller.md, "ES over cycles"): cycle ``c`` is the samples
+``k = k0 + c M .. k0 + (c+1) M - 1`` (``M = cycle_samples``, ``k0 = cycle_offset``), its
+cost ``C_c`` the mean of ``J(k)`` over them, and the dither one step per cycle:
+
+- ``lambda_d(k) = lambda_hat - alpha (-1)^c`` in cycle ``c`` (``lambda_hat`` before ``k0``):
+  each pair of cycles ``(c, c+1)``, ``c`` even, runs at ``lambda_hat - alpha`` then ``+ alpha``
+- after an odd cycle ``c``: ``r = (C_c - C_{c-1}) / (C_c + C_{c-1})`` (``= alpha d ln C/d lambda``
+  to first order) and ``lambda_hat <- P(lambda_hat - gamma r)``; ``gamma`` is in 1/s and
+  bounds the step: ``|r| < 1``
+- freeze: once a cycle's ``C_c < cycle_target`` (``cycle_target > 0``), ``lambda_hat`` is set
+  to that cycle's ``lambda_d`` and neither moves nor dithers again.
 """
 
 from __future__ import annotations
@@ -22,6 +35,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.errors import ParameterError
+
+#: Values of ``ExtremumSeeker(update=...)``: the paper's per-sample law, or one step per cycle.
+ES_UPDATES = ("sample", "cycle")
+
+#: Rows of the cycle state ``EsState.cycle`` (shape (3, m)): the sum of ``J`` over the
+#: current cycle, the cost of the last even (``-alpha``) cycle, frozen (1.0) or not (0.0).
+CYC_SUM, CYC_MINUS, CYC_FROZEN = range(3)
 
 #: Table I of the paper.
 TABLE_I = {"h": 0.5, "omega": 0.4, "alpha": 0.5, "gamma": 500.0, "dt": 0.002}
@@ -59,22 +79,26 @@ def averaged_rate(gamma: float, alpha: float, f2: float, omega: float, h: float)
 class EsState:
     """Explicit ES state; arrays of shape (m,).
 
-    ``k_next`` is the step index the next update expects (informative).
+    ``cycle`` (shape (3, m), rows ``CYC_SUM, CYC_MINUS, CYC_FROZEN``) is the state of
+    ``update = "cycle"``; None (all zero) for the paper's per-sample law.
     """
 
     zeta: np.ndarray
     J_prev: np.ndarray
     lambda_hat: np.ndarray
     lambda_d: np.ndarray
+    cycle: np.ndarray | None = None
 
     def copy(self) -> "EsState":
         return EsState(self.zeta.copy(), self.J_prev.copy(), self.lambda_hat.copy(),
-                       self.lambda_d.copy())
+                       self.lambda_d.copy(), None if self.cycle is None else self.cycle.copy())
 
     def __eq__(self, other) -> bool:
+        def cyc(s):
+            return np.zeros((3, s.zeta.shape[0])) if s.cycle is None else s.cycle
         return isinstance(other, EsState) and all(
             np.array_equal(getattr(self, f), getattr(other, f))
-            for f in ("zeta", "J_prev", "lambda_hat", "lambda_d"))
+            for f in ("zeta", "J_prev", "lambda_hat", "lambda_d")) and np.array_equal(cyc(self), cyc(other))
 
 
 # Rows of the work array: outputs of a step first (cost, eta, lambda_d, lambda_hat).
@@ -108,11 +132,21 @@ class ExtremumSeeker:
         ``fade_end`` on and ``lambda_d = lambda_hat``. ``fade_end = 0`` (default): no fade.
     dt : float
         Sampling interval, s (the fade's clock ``k dt``).
+    update : {"sample", "cycle"}
+        ``"sample"`` (default): (24)-(26) every step. ``"cycle"``: one step per pair of
+        cycles of a periodic task (module docstring); ``h`` and ``omega`` are then unused
+        (the filter still runs, ``eta`` is reported), ``gamma`` is in 1/s and no fade applies.
+    cycle_samples : int
+        ``M``, samples per cycle (>= 2), with ``update = "cycle"``.
+    cycle_offset : int
+        ``k0``, the first sample of cycle 0 (>= 0; the start-up hold before it), with ``"cycle"``.
+    cycle_target : float
+        Freeze once a cycle's mean cost is below it (cost units; 0 = never), with ``"cycle"``.
     """
 
     def __init__(self, lambda_ini, *, h=0.5, omega=0.4, alpha=0.5, gamma=500.0,
                  lambda_min=1.0, lambda_max=1000.0, enabled=True, fade_start=0.0, fade_end=0.0,
-                 dt=0.002) -> None:
+                 dt=0.002, update="sample", cycle_samples=0, cycle_offset=0, cycle_target=0.0) -> None:
         lam0 = np.array(lambda_ini, dtype=float, ndmin=1)
         m = lam0.shape[0]
         lmin = np.broadcast_to(np.asarray(lambda_min, dtype=float), (m,)).copy()
@@ -124,6 +158,21 @@ class ExtremumSeeker:
         if fade_end != 0.0 and not 0.0 <= fade_start < fade_end:
             raise ParameterError(f"the dither fade needs 0 <= fade_start < fade_end (s; fade_end = 0: no fade), "
                                  f"got fade_start = {fade_start!r}, fade_end = {fade_end!r}")
+        if update not in ES_UPDATES:
+            raise ParameterError(f"es_update must be one of {ES_UPDATES}, got {update!r}")
+        for name, val in (("cycle_samples", cycle_samples), ("cycle_offset", cycle_offset)):
+            if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 0:
+                raise ParameterError(f"{name} must be an integer >= 0 (samples), got {val!r}")
+        if not (math.isfinite(cycle_target) and cycle_target >= 0.0):
+            raise ParameterError(f"cycle_target must be finite and >= 0 (cost units; 0 = no freeze), "
+                                 f"got {cycle_target!r}")
+        if update == "cycle":
+            if cycle_samples < 2:
+                raise ParameterError(f'es_update = "cycle" needs cycle_samples >= 2 (samples per cycle of the '
+                                     f'task; a "cycles" trajectory sets it), got {cycle_samples!r}')
+            if fade_end != 0.0:
+                raise ParameterError('es_update = "cycle" has no dither fade (it freezes by cycle_target): '
+                                     'set fade_end = 0')
         if not 0.0 <= h < 1.0:
             raise ParameterError(f"h must satisfy 0 <= h < 1 (high-pass (z-1)/(z+h)), got {h!r}")
         if not 0.0 < omega < math.pi:
@@ -155,6 +204,11 @@ class ExtremumSeeker:
         self.lambda_min = lmin
         self.lambda_max = lmax
         self.lambda_ini = lam0
+        self.update_mode = update
+        self.cycle_samples = int(cycle_samples)
+        self.cycle_offset = int(cycle_offset)
+        self.cycle_target = float(cycle_target)
+        self.cycle = np.zeros((3, m))
         self.E = np.zeros((7, m))
         E = self.E
         (self.J, self.eta, self.lambda_d, self.lambda_hat, self.zeta, self.J_prev, self._tmp) = E
@@ -180,18 +234,26 @@ class ExtremumSeeker:
     def reset(self) -> None:
         """``zeta(-1) = J(-1) = 0``, ``lambda_hat(0) = lambda_ini``, ``lambda_d(0) = lambda_hat(0) + alpha``."""
         self.E[...] = 0.0
+        self.cycle[...] = 0.0
         self.lambda_hat[...] = self.lambda_ini
-        self.lambda_d[...] = self.lambda_ini + (self.alpha if self.enabled else 0.0)
+        self.lambda_d[...] = self.lambda_ini + (self.initial_dither() if self.enabled else 0.0)
+
+    def initial_dither(self) -> float:
+        """``lambda_d(0) - lambda_hat(0)``, 1/s: ``alpha`` (26), or the cycle dither of step 0."""
+        if self.update_mode == "cycle":
+            return -self.alpha if self.cycle_offset == 0 else 0.0
+        return self.alpha
 
     def get_state(self) -> EsState:
         return EsState(self.zeta.copy(), self.J_prev.copy(), self.lambda_hat.copy(),
-                       self.lambda_d.copy())
+                       self.lambda_d.copy(), self.cycle.copy())
 
     def set_state(self, s: EsState) -> None:
         self.zeta[...] = s.zeta
         self.J_prev[...] = s.J_prev
         self.lambda_hat[...] = s.lambda_hat
         self.lambda_d[...] = s.lambda_d
+        self.cycle[...] = 0.0 if s.cycle is None else s.cycle
 
     def filter(self) -> None:
         """(24) and the high-pass output ``eta(k)`` from ``self.J`` (= ``J(k)``, set by the caller)."""
@@ -205,7 +267,47 @@ class ExtremumSeeker:
     def adapt(self, k: int) -> None:
         """(25)-(26): ``lambda_hat(k+1)``, ``lambda_d(k+1)`` from ``eta(k)``; no-op when disabled."""
         if self.enabled:
-            self.adapt_rows(k, self.eta, self.lambda_hat, self.lambda_d)
+            if self.update_mode == "cycle":
+                self.adapt_cycle(k, self.J, self.lambda_hat, self.lambda_d, self.cycle)
+            else:
+                self.adapt_rows(k, self.eta, self.lambda_hat, self.lambda_d)
+
+    def adapt_cycle(self, k: int, J, lambda_hat, lambda_d, cycle) -> None:
+        """``update = "cycle"`` at step ``k`` from the cost ``J(k)`` (shape (m,)), in place on
+        ``lambda_hat``, ``lambda_d`` (``lambda_d(k)`` in, ``lambda_d(k+1)`` out) and ``cycle``
+        (shape (3, m)); the one implementation of the law (the C core mirrors it)."""
+        M, k0 = self.cycle_samples, self.cycle_offset
+        i = k - k0
+        if i >= 0:
+            csum = cycle[CYC_SUM]
+            np.add(csum, J, out=csum)
+            if (i + 1) % M == 0:                               # the last sample of cycle c
+                even = (i // M) % 2 == 0
+                target = self.cycle_target
+                for ch in range(self.m):
+                    C = float(csum[ch]) / M                    # C_c, the cycle's mean cost
+                    csum[ch] = 0.0
+                    if cycle[CYC_FROZEN, ch] != 0.0:
+                        continue
+                    if target > 0.0 and C < target:            # freeze at this cycle's gain
+                        cycle[CYC_FROZEN, ch] = 1.0
+                        lh = float(lambda_d[ch])
+                    elif even:
+                        cycle[CYC_MINUS, ch] = C
+                        continue
+                    else:                                      # a pair: C_- at -alpha, C_+ = C at +alpha
+                        minus = float(cycle[CYC_MINUS, ch])
+                        den = C + minus
+                        r = (C - minus) / den if den > 0.0 else 0.0
+                        lh = float(lambda_hat[ch]) - self.gamma * r
+                    lambda_hat[ch] = min(max(lh, float(self.lambda_min[ch])), float(self.lambda_max[ch]))
+        i1 = i + 1
+        if i1 < 0:
+            d = 0.0
+        else:
+            d = -self.alpha if (i1 // M) % 2 == 0 else self.alpha
+        for ch in range(self.m):
+            lambda_d[ch] = float(lambda_hat[ch]) + (0.0 if cycle[CYC_FROZEN, ch] != 0.0 else d)
 
     def adapt_rows(self, k: int, eta, lambda_hat, lambda_d) -> None:
         """(25)-(26) in place on the given arrays (shape (m,)); the one implementation of the law."""

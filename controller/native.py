@@ -54,12 +54,14 @@ _COST = {"es": 1, "ie": 2, "ise": 3, "tise": 4}
 _OMEGA_UNIT = {"rad_per_sample": 1, "hz": 2}
 _COST_UNIT = {"rad": 1, "deg": 2}
 _ES_MODE = {"per_joint": 1, "shared": 2}
+_ES_UPDATE = {"sample": 1, "cycle": 2}
 
 #: Rows of :attr:`NativeStep.out`, the ``ControlOutput`` fields in order (``saturated`` apart).
 OUT_FIELDS = ("tau", "tau_cmd", "lambda_d", "lambda_hat", "cost", "cost_hp",
               "xhat1", "xhat2", "xhat3", "psi_hat", "s_hat")
 #: Rows of :attr:`NativeStep.S`, the state arrays of ``smcspo_state`` in order.
-STATE_FIELDS = ("xhat1", "xhat2", "xhat3", "lambda_hat", "lambda_d", "zeta", "cost_prev")
+STATE_FIELDS = ("xhat1", "xhat2", "xhat3", "lambda_hat", "lambda_d", "zeta", "cost_prev",
+                "cycle_sum", "cycle_minus", "cycle_frozen")
 
 
 def _digest(n: int, cc_name: str) -> str:
@@ -162,7 +164,8 @@ def _structs(n: int):
                     ("shared_cost_joint", i), ("h", d), ("omega", d), ("omega_unit", i), ("alpha", d),
                     ("gamma", d), ("lambda_min", D), ("lambda_max", D), ("cost", i), ("cost_unit", i),
                     ("w1", d), ("w2", d), ("w3", d), ("window_samples", i),
-                    ("lambda_start", d), ("t_start", d), ("fade_start", d), ("fade_end", d)]
+                    ("lambda_start", d), ("t_start", d), ("fade_start", d), ("fade_end", d),
+                    ("es_update", i), ("cycle_samples", i), ("cycle_offset", i), ("cycle_target", d)]
 
     class State(ctypes.Structure):
         _fields_ = [("k", ctypes.c_long), ("initialised", i)] + [(f, D) for f in STATE_FIELDS]
@@ -204,9 +207,10 @@ class NativeStep:
         ``q, qd, q_ref, qd_ref, qdd_ref`` of the next sample, stacked.
     out : ndarray (11, n)
         Outputs of the last step, rows :data:`OUT_FIELDS` (overwritten by each step).
-    S : ndarray (7, n)
+    S : ndarray (10, n)
         State rows :data:`STATE_FIELDS`; ``xhat`` (3, n), ``lambda_hat``, ``lambda_d``,
-        ``zeta``, ``cost_prev`` are views of it.
+        ``zeta``, ``cost_prev`` and ``cycle`` (3, n: the rows of ``controller.es.EsState.cycle``)
+        are views of it.
     ring : ndarray (n, N)
         Cost history, ``ring[j, (c_k + i) % N] = f(k - N + i)`` with ``c_k`` = :attr:`c_k`.
     """
@@ -231,6 +235,8 @@ class NativeStep:
         self._lambda_start = float(c.lambda_start)
         p.lambda_start, p.t_start = self._lambda_start, c.t_start
         p.fade_start, p.fade_end = c.fade_start, c.fade_end
+        p.es_update = _ES_UPDATE[c.es_update]
+        p.cycle_samples, p.cycle_offset, p.cycle_target = c.cycle_samples, c.cycle_offset, c.cycle_target
         self.es_enabled = bool(c.es_enabled)
         self.set_es_in_c(es_in_c)
         msg = ctypes.create_string_buffer(512)
@@ -246,6 +252,7 @@ class NativeStep:
         self.S = _doubles(self.state, "xhat1", len(STATE_FIELDS), n)
         self.xhat = self.S[0:3]
         self.lambda_hat, self.lambda_d, self.zeta, self.cost_prev = self.S[3:7]
+        self.cycle = self.S[7:10]
         b = self._buffers = Buffers()
         addr = ctypes.addressof
         b.p, b.s, b.u, b.y, b.next = (addr(self.params), addr(self.state), addr(self._u), addr(self._y),

@@ -119,3 +119,74 @@ class CubicTrajectory:
         out[moving, 1] = vel * d
         out[moving, 2] = acc * d
         return out
+
+
+class CyclesTrajectory:
+    """A hold, then the same move and return ``cycles`` times: a periodic task.
+
+    ``q(t) = q_start`` for ``t <= t_hold`` (the start-up hold). Then cycle ``c``
+    (``c = 0 .. cycles-1``) starts at ``t_c = t_hold + c P``, ``P = 2 (t_move + t_hold)``:
+    the cubic of :class:`CubicTrajectory` from ``q_start`` to ``q_goal`` over ``t_move``,
+    a hold of ``t_hold`` at ``q_goal``, the cubic back over ``t_move`` and a hold of
+    ``t_hold`` at ``q_start``. After the last cycle the reference holds ``q_start``.
+    Each cycle is the same function of the time since its start, so a cost summed over
+    a cycle depends on the gains in force and not on the cycle's index (the iteration
+    domain of the cycle-synchronous extremum seeker, docs/controller.md).
+
+    Parameters
+    ----------
+    q_start, q_goal : array_like, shape (n,)
+        The two end positions, rad.
+    t_hold : float
+        Every hold, s (>= 0).
+    t_move : float
+        Each of the two moves, s (> 0).
+    cycles : int
+        Number of cycles (>= 1).
+    """
+
+    def __init__(self, q_start, q_goal, t_hold: float, t_move: float, cycles: int) -> None:
+        self.go = CubicTrajectory(q_start, q_goal, 0.0, t_move)
+        self.back = CubicTrajectory(q_goal, q_start, 0.0, t_move)
+        if not (math.isfinite(t_hold) and t_hold >= 0.0):
+            raise ParameterError(f"t_hold must be a finite time >= 0 s, got {t_hold!r}")
+        if isinstance(cycles, bool) or not isinstance(cycles, (int, np.integer)) or cycles < 1:
+            raise ParameterError(f"cycles must be an integer >= 1, got {cycles!r}")
+        self.n = self.go.n
+        self.q_start, self.q_goal = self.go.q_start, self.go.q_goal
+        self.t_hold = float(t_hold)
+        self.t_move = self.go.t_move
+        self.cycles = int(cycles)
+        self.period = 2.0 * (self.t_move + self.t_hold)
+        self.t_end = self.t_hold + self.cycles * self.period
+        self._zero = np.zeros(self.n)
+
+    def phase(self, t: float) -> tuple[int, float]:
+        """``(c, u)``: the cycle of time ``t`` and the time since its start, s
+        (``c = -1`` before the first cycle, ``c = cycles`` after the last)."""
+        if t <= self.t_hold:
+            return -1, 0.0
+        if t >= self.t_end:
+            return self.cycles, 0.0
+        tau = t - self.t_hold
+        c = min(int(tau // self.period), self.cycles - 1)
+        return c, tau - c * self.period
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(q_ref, qd_ref, qdd_ref)`` at time ``t`` (s); fresh arrays, shape (n,)."""
+        c, u = self.phase(t)
+        if c < 0 or c >= self.cycles:
+            return self.q_start.copy(), self._zero.copy(), self._zero.copy()
+        back_at = self.t_move + self.t_hold
+        if u < back_at:
+            return self.go.sample(u)
+        return self.back.sample(u - back_at)
+
+    def sample_many(self, t) -> np.ndarray:
+        """``sample`` at each time of ``t`` (s), as one array ``(len(t), 3, n)`` (rows ``q_ref``,
+        ``qd_ref``, ``qdd_ref``); the same float64 operations as :meth:`sample` (tested)."""
+        t = np.asarray(t, dtype=float)
+        out = np.empty((t.shape[0], 3, self.n))
+        for i, ti in enumerate(t.tolist()):
+            out[i, 0], out[i, 1], out[i, 2] = self.sample(ti)
+        return out

@@ -123,6 +123,10 @@ def fmu_parameters(config) -> dict[str, float | int | bool]:
         "t_start": float(config.t_start),
         "fade_start": float(config.fade_start),
         "fade_end": float(config.fade_end),
+        "es_update": code_of("es_update", config.es_update),
+        "cycle_samples": int(config.cycle_samples),
+        "cycle_offset": int(config.cycle_offset),
+        "cycle_target": float(config.cycle_target),
     }
     for name in _PER_JOINT:
         values = np.broadcast_to(np.asarray(getattr(config, name), dtype=float), (n,))
@@ -171,6 +175,8 @@ def controller_config_fields(params) -> dict:
         "weights": [get("w1"), get("w2"), get("w3")], "window_samples": get("window_samples", int),
         "lambda_start": get("lambda_start"), "t_start": get("t_start"),
         "fade_start": get("fade_start"), "fade_end": get("fade_end"),
+        "es_update": coded("es_update"), "cycle_samples": get("cycle_samples", int),
+        "cycle_offset": get("cycle_offset", int), "cycle_target": get("cycle_target"),
     }
     for name in _PER_JOINT:
         fields[name] = [get(f"{name}[{j + 1}]") for j in range(n)]

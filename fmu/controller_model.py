@@ -62,6 +62,10 @@ CODES: dict[str, tuple[tuple[str, str], ...]] = {
         ("per_joint", "one ES loop and one lambda_d per joint"),
         ("shared", "one ES loop and one lambda_d for all joints"),
     ),
+    "es_update": (
+        ("sample", "the paper's ES (24)-(26), one update per sample"),
+        ("cycle", "one ES step per pair of cycles of a periodic task (cycle_samples, cycle_offset)"),
+    ),
 }
 
 
@@ -216,6 +220,16 @@ VARIABLES: tuple[Var, ...] = (
     _p("fade_end", "VR_FADE_END", "Real",
        "dither fade: the amplitude falls linearly to 0 at fade_end, where ES stops; 0 = no fade (the paper)",
        declared_type="Time", start="SMCSPO_START_FADE_END"),
+    _p("es_update", "VR_ES_UPDATE", "Integer",
+       "ES law: sample (the paper) or cycle (dither +-alpha one cycle each, lambda_hat -= gamma "
+       "(C_+ - C_-)/(C_+ + C_-) after each pair of cycles, C the cycle's mean cost)", start="1", min="1", max="2"),
+    _p("cycle_samples", "VR_CYCLE_SAMPLES", "Integer",
+       "es_update = cycle: samples per cycle of the task (>= 2)", start="0", min="0"),
+    _p("cycle_offset", "VR_CYCLE_OFFSET", "Integer",
+       "es_update = cycle: first sample of cycle 0 (the start-up hold before it)", start="0", min="0"),
+    _p("cycle_target", "VR_CYCLE_TARGET", "Real",
+       "es_update = cycle: ES freezes once a cycle's mean cost is below it; 0 = never",
+       start="SMCSPO_START_CYCLE_TARGET"),
     # --- parameters, per joint
     _p("J", "VR_J", "Real", "decoupled inertia J of joint {j} in the model (4), > 0", per_joint=True,
        declared_type="MomentOfInertia", start="SMCSPO_START_J"),

@@ -218,6 +218,7 @@ class RunResult:
     participant_exit: dict = field(default_factory=dict)  # in-process: role -> exit code
     participants: dict = field(default_factory=dict)      # in-process: role -> Participant
     rejected_examples: dict[str, list] = field(default_factory=dict)  # reason -> first few messages
+    xhat1: np.ndarray | None = None   # (steps, n) the controller's position estimate, rad (ehat = xhat1 - q_ref)
 
     @property
     def ok(self) -> bool:
@@ -521,6 +522,7 @@ class Orchestrator:
         Q = np.zeros((N, n))
         QREF = np.zeros((N, n))
         LAM = np.zeros((N, n))
+        self._XH1 = XH1 = np.zeros((N, n))
         grant_wall = np.zeros(N)
         done_wall = np.zeros(N)
         wall0 = time.perf_counter()
@@ -545,7 +547,8 @@ class Orchestrator:
         result = RunResult(cfg, done, wall, Q[:done], QREF[:done], LAM[:done],
                            grant_wall[:done], done_wall[:done], dict(self.rejected), error,
                            getattr(error, "code", EndCode.OK), getattr(error, "role", Role.NONE),
-                           rejected_examples={r: list(e) for r, e in self.rejections.examples.items()})
+                           rejected_examples={r: list(e) for r, e in self.rejections.examples.items()},
+                           xhat1=XH1[:done])
         if self.sink is not None:
             self.sink.close(result.status)
         return result
@@ -594,6 +597,7 @@ class Orchestrator:
         self._Q[k0:k0 + cnt] = q
         self._QREF[k0:k0 + cnt] = rec[:, self._c_qref:self._c_qref + n]
         self._LAM[k0:k0 + cnt] = rec[:, self._c_lam:self._c_lam + n]
+        self._XH1[k0:k0 + cnt] = rec[:, self._c_xh1:self._c_xh1 + n]
         self._done_wall[k0:k0 + cnt] = now
         sink = self.sink
         if sink is not None:
@@ -663,6 +667,7 @@ class Orchestrator:
         n = cfg.n_joints
         self._c_qref = 2 + (3 + _F["q_ref"]) * n
         self._c_lam = 2 + (3 + _F["lambda_d"]) * n
+        self._c_xh1 = 2 + (3 + _F["xhat1"]) * n
         self._produced = -1
         grant_msg = self.codec.grant
         put_grant = self._grant

@@ -94,15 +94,51 @@ def move_summary(scn) -> dict:
     """The ``move`` object of the run summary: what the reference did (deg, s)."""
     import math
 
-    t_end = scn.t_hold + scn.t_move if scn.trajectory_kind == "cubic" else 0.0
-    return {
-        "kind": scn.trajectory_kind,
+    kind = scn.trajectory_kind
+    moves = kind in ("cubic", "cycles")
+    if kind == "cycles":
+        t_end = scn.t_hold + scn.cycles * 2.0 * (scn.t_move + scn.t_hold)
+    else:
+        t_end = scn.t_hold + scn.t_move if moves else 0.0
+    out = {
+        "kind": kind,
         "from_deg": [math.degrees(x) for x in scn.q0],
-        "to_deg": [math.degrees(x) for x in (scn.q_goal if scn.trajectory_kind == "cubic" else scn.q0)],
+        "to_deg": [math.degrees(x) for x in (scn.q_goal if moves else scn.q0)],
         "t_hold_s": scn.t_hold,
-        "t_move_s": scn.t_move if scn.trajectory_kind == "cubic" else 0.0,
+        "t_move_s": scn.t_move if moves else 0.0,
         "final_hold_s": max(0.0, scn.duration - t_end),
     }
+    if kind == "cycles":
+        out["cycles"] = scn.cycles
+        out["cycle_s"] = 2.0 * (scn.t_move + scn.t_hold)
+    return out
+
+
+#: The joint of the per-cycle criterion when the controller's ES does not take its cost from one
+#: joint: joint 2 (0-based 1), the joint the paper observes.
+CYCLE_JOINT_DEFAULT = 1
+
+
+def cycle_metrics(xhat1, q_ref, lambda_d, dt: float, t_hold: float, t_cycle: float, cycles: int,
+                  joint: int) -> list[dict]:
+    """Per completed cycle of a ``"cycles"`` trajectory: ``index`` (0-based),
+    ``mean_abs_ehat_deg`` (mean ``|xhat1 - q_ref|`` of ``joint`` over the cycle's samples, deg;
+    the paper's criterion), ``lambda_d_end`` (``lambda_d`` of ``joint`` at the cycle's last
+    sample, 1/s) and ``t_end_s`` (time the cycle ends, s). Cycle ``c`` holds the samples
+    ``k0 + c M .. k0 + (c+1) M - 1``, ``k0 = round(t_hold/dt)``, ``M = round(t_cycle/dt)``."""
+    import numpy as np
+
+    k0, M = int(round(t_hold / dt)), int(round(t_cycle / dt))
+    steps = 0 if xhat1 is None else len(xhat1)
+    out = []
+    for c in range(cycles):
+        a, b = k0 + c * M, k0 + (c + 1) * M
+        if b > steps:
+            break
+        ehat = np.rad2deg(np.abs(np.asarray(xhat1[a:b, joint]) - np.asarray(q_ref[a:b, joint])))
+        out.append({"index": c, "mean_abs_ehat_deg": float(np.mean(ehat)),
+                    "lambda_d_end": float(lambda_d[b - 1, joint]), "t_end_s": b * dt})
+    return out
 
 
 def phase_metrics(q, q_ref, dt: float, t_hold: float, final_hold_s: float) -> list[dict]:
@@ -160,4 +196,14 @@ def run_summary(result, scn, mode: str, recording: str | None = None, realtime: 
         for j, m in zip(summary["joints"], phase_metrics(result.q, result.q_ref, scn.dt, scn.t_hold,
                                                          mv["final_hold_s"])):
             j.update(m)
+        if scn.trajectory_kind == "cycles":
+            sc = scn.controller.get("shared_cost", "sum")
+            joint = sc if isinstance(sc, int) and not isinstance(sc, bool) and scn.controller.get(
+                "es_mode") == "shared" else CYCLE_JOINT_DEFAULT
+            joint = min(joint, scn.n_joints - 1)
+            summary["cycle_joint"] = joint + 1
+            summary["cycles"] = cycle_metrics(result.xhat1, result.q_ref, result.lambda_d, scn.dt, scn.t_hold,
+                                              mv["cycle_s"], scn.cycles, joint)
+            summary["lambda_d_final"] = (float(result.lambda_d[-1, joint]) if result.steps
+                                         else float("nan"))
     return summary

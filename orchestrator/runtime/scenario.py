@@ -19,8 +19,10 @@ A scenario file has these tables (every key optional unless said; see
                  our FMU: viscous, coulomb, armature, n_substeps
     [time]       dt (s, default 0.002), duration (s)
     [initial]    q0 (rad) or q0_deg; qd0 (rad/s). Default: the robot's q_initial, at rest
-    [trajectory] kind = "cubic" | "hold"; t_hold, t_move (s);
-                 goal: q_goal (rad) | q_goal_deg | goal_offset_deg (added to q0)
+    [trajectory] kind = "cubic" | "hold" | "cycles"; t_hold, t_move (s);
+                 goal: q_goal (rad) | q_goal_deg | goal_offset_deg (added to q0);
+                 cycles (kind "cycles": that many moves to the goal and back, each
+                 followed by a hold of t_hold, after the start-up hold)
     [controller] implementation = "python" (AdaptiveController, default) | "fmu" (the C
                  controller FMU through fmu.controller_fmu.FmuController),
                  fmu_path = "path/to/controller.fmu" (with "fmu": that controller FMU, FMI 2.0
@@ -280,9 +282,14 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     qd0 = ini.vector("qd0", n) if "qd0" in ini.d else (0.0,) * n
 
     tr = _Reader(where, raw, "trajectory")
-    traj_kind = tr.choice("kind", "cubic", ("cubic", "hold"))
+    traj_kind = tr.choice("kind", "cubic", ("cubic", "hold", "cycles"))
     t_hold = tr.number("t_hold", 1.0, minimum=0.0)
     t_move = tr.number("t_move", 5.0, positive=True)
+    cycles = tr.get("cycles", 1)
+    if "cycles" in tr.d and traj_kind != "cycles":
+        raise tr.err("cycles", f'applies to kind = "cycles" only (kind is {traj_kind!r})')
+    if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 1:
+        raise tr.err("cycles", f"must be an integer >= 1 (number of move-and-return cycles), got {cycles!r}")
     goals = [k for k in ("q_goal", "q_goal_deg", "goal_offset_deg") if k in tr.d]
     if len(goals) > 1:
         raise tr.err(goals[1], f"give only one of q_goal, q_goal_deg, goal_offset_deg (got {goals})")
@@ -348,6 +355,16 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         names = ident.get("identification", {}).get("joint_names")
         if names is not None and tuple(names) != joint_names:
             raise ct.err("identified", f"{ip} was identified for joints {names}, the plant has {list(joint_names)}")
+    if controller.get("es_update") == "cycle" and traj_kind == "cycles":
+        # the cycle-synchronous seeker's cycles are the reference's: one sample more or less
+        # and each cycle's cost would mix two phases of the task
+        for key, seconds in (("cycle_samples", 2.0 * (t_move + t_hold)), ("cycle_offset", t_hold)):
+            steps = round(seconds / dt)
+            if abs(steps * dt - seconds) > 1e-9 * max(1.0, seconds):
+                raise tr.err("t_hold" if key == "cycle_offset" else "t_move",
+                             f"es_update = \"cycle\" needs the cycle ({key}: {seconds} s) to be a whole "
+                             f"number of steps of dt = {dt} s")
+            controller.setdefault(key, int(steps))
     if "J" not in controller:
         raise ct.err("J", "is required (decoupled inertia per joint, kg m^2): give J and B or identified = FILE")
     controller.setdefault("tau_max", [float(x) for x in effort])
@@ -420,7 +437,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     return Scenario(
         name=name, description=str(desc), robot=robot, plant_kind=plant_kind, gravity=gravity,
         pybullet_options=pyb, fmu_options=fmu, dt=dt, duration=duration, q0=q0, qd0=qd0,
-        trajectory_kind=traj_kind, t_hold=t_hold, t_move=t_move, q_goal=q_goal,
+        trajectory_kind=traj_kind, t_hold=t_hold, t_move=t_move, q_goal=q_goal, cycles=int(cycles),
         controller=controller, identified_path=identified_path, step_deadline_s=deadline,
         startup_timeout_s=startup, actuation_delay_steps=int(delay), realtime=realtime, grant_window=window,
         report_every=report_every, pin_cpus=pin, controller_implementation=implementation,

@@ -68,7 +68,9 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "initial.q0": ("the robot's q_initial", "rad", "initial joint positions (or q0_deg)"),
     "initial.q0_deg": ("-", "deg", "initial joint positions in degrees"),
     "initial.qd0": (0.0, "rad/s", "initial joint velocities"),
-    "trajectory.kind": ("\"cubic\"", "", "`cubic` (hold, third-order move, hold) or `hold`"),
+    "trajectory.kind": ("\"cubic\"", "", "`cubic` (hold, third-order move, hold), `hold` or `cycles` "
+                        "(hold, then move, hold, return, hold, `cycles` times)"),
+    "trajectory.cycles": (1, "", "kind `cycles`: number of move-and-return cycles"),
     "trajectory.t_hold": (1.0, "s", "hold at q0 before the move (the start-up phase of the summary)"),
     "trajectory.t_move": (5.0, "s", "duration of the move"),
     "trajectory.q_goal": ("q0", "rad", "goal; \"robot\": the robot's default goal"),
@@ -102,6 +104,12 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "controller.t_start": (_FROM_CONFIG, "s", "length of the start-up gain schedule"),
     "controller.fade_start": (_FROM_CONFIG, "s", "dither fade: full dither until fade_start"),
     "controller.fade_end": (_FROM_CONFIG, "s", "dither fade: none from fade_end on, ES frozen (0 = no fade)"),
+    "controller.es_update": (_FROM_CONFIG, "", "`sample` (the paper's ES every step) or `cycle` (one ES step per "
+                             "pair of cycles of a `cycles` trajectory; gamma then in 1/s)"),
+    "controller.cycle_samples": ("from the trajectory", "samples", "es_update `cycle`: samples per cycle"),
+    "controller.cycle_offset": ("from the trajectory", "samples", "es_update `cycle`: first sample of cycle 0"),
+    "controller.cycle_target": (_FROM_CONFIG, "cost units", "es_update `cycle`: freeze once a cycle's mean cost "
+                                "is below it (0 = never)"),
     "controller.kernel": (_FROM_CONFIG, "", "`auto`, `native` (C), `modular` or `fused` (numpy)"),
     "runtime.step_deadline_s": (5.0, "s", "longest wait for the next message once running"),
     "runtime.startup_timeout_s": (60.0, "s", "longest wait for both participants to say hello"),

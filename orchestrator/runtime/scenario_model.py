@@ -55,7 +55,7 @@ SCHEMA: dict[str, Any] = {
                      + _FMU_MAPPING_KEYS},
     "time": ("dt", "duration"),
     "initial": ("q0", "q0_deg", "qd0"),
-    "trajectory": ("kind", "t_hold", "t_move", "q_goal", "q_goal_deg", "goal_offset_deg"),
+    "trajectory": ("kind", "t_hold", "t_move", "q_goal", "q_goal_deg", "goal_offset_deg", "cycles"),
     "controller": ("implementation", "fmu_path", "identified", "identified_table") + _CONTROLLER_KEYS,
     "runtime": ("step_deadline_s", "startup_timeout_s", "actuation_delay_steps", "realtime", "grant_window",
                 "report_every", "pin_cpus"),
@@ -112,6 +112,7 @@ class Scenario:
     imperfections: Any = None          # plant.imperfections.Imperfections, or None (off)
     faults: tuple = field(default=())  # orchestrator.runtime.faults.Fault, in list order
     security_dir: str | None = None   # [security] dir, resolved (secure mode), or None
+    cycles: int = 1                   # trajectory kind "cycles": number of move-and-return cycles
 
     @property
     def n_joints(self) -> int:
@@ -128,7 +129,8 @@ class Scenario:
             "robot": self.robot, "plant_kind": self.plant_kind, "gravity": self.gravity,
             "pybullet_options": self.pybullet_options, "fmu_options": self.fmu_options,
             "dt": self.dt, "duration": self.duration, "q0": self.q0, "qd0": self.qd0,
-            "trajectory": [self.trajectory_kind, self.t_hold, self.t_move, self.q_goal],
+            "trajectory": [self.trajectory_kind, self.t_hold, self.t_move, self.q_goal]
+            + ([self.cycles] if self.trajectory_kind == "cycles" else []),
             "controller": self.controller, "actuation_delay_steps": self.actuation_delay_steps,
             "joint_names": self.joint_names,
             **({"imperfections": self.imperfections.as_dict()} if self.imperfections is not None else {}),
@@ -210,9 +212,11 @@ class Scenario:
         if self.plant_kind == "fake":
             from orchestrator.runtime.fakes import FakeTrajectory
             return FakeTrajectory(self.n_joints)
-        from controller.trajectory import ConstantTrajectory, CubicTrajectory
+        from controller.trajectory import ConstantTrajectory, CubicTrajectory, CyclesTrajectory
         if self.trajectory_kind == "hold":
             return ConstantTrajectory(self.q0)
+        if self.trajectory_kind == "cycles":
+            return CyclesTrajectory(self.q0, self.q_goal, self.t_hold, self.t_move, self.cycles)
         return CubicTrajectory(self.q0, self.q_goal, self.t_hold, self.t_move)
 
     @property

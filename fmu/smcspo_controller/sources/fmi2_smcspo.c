@@ -116,6 +116,10 @@ static void set_start_values(smcspo_core_state *c) {
     p->t_start = SMCSPO_START_T_START;
     p->fade_start = SMCSPO_START_FADE_START;
     p->fade_end = SMCSPO_START_FADE_END;
+    p->es_update = SMCSPO_ES_UPDATE_SAMPLE;
+    p->cycle_samples = 0;
+    p->cycle_offset = 0;
+    p->cycle_target = SMCSPO_START_CYCLE_TARGET;
 }
 
 /* ---------- value references ---------- */
@@ -145,6 +149,7 @@ static double *real_ref(smcspo_core_state *c, fmi2ValueReference vr, var_kind *k
     case VR_T_START: return &p->t_start;
     case VR_FADE_START: return &p->fade_start;
     case VR_FADE_END: return &p->fade_end;
+    case VR_CYCLE_TARGET: return &p->cycle_target;
     default: break;
     }
 #define ARR(base, arr, k) if ((j = joint_of(vr, (base))) >= 0) { *kind = (k); return &(arr)[j]; }
@@ -188,6 +193,9 @@ static int *int_ref(smcspo_core_state *c, fmi2ValueReference vr, var_kind *kind)
     case VR_COST: return &p->cost;
     case VR_COST_UNIT: return &p->cost_unit;
     case VR_WINDOW_SAMPLES: return &p->window_samples;
+    case VR_ES_UPDATE: return &p->es_update;
+    case VR_CYCLE_SAMPLES: return &p->cycle_samples;
+    case VR_CYCLE_OFFSET: return &p->cycle_offset;
     case VR_ES_ENABLED: return &p->es_enabled; /* Boolean */
     default: break;
     }

@@ -86,6 +86,19 @@ int smcspo_validate(const smcspo_params *p, char *msg, unsigned long msg_size) {
         FAIL("lambda_start = %g 1/s must be finite and >= 0 (0 = no start-up schedule)", p->lambda_start);
     if (!(isfinite(p->t_start) && p->t_start > 0.0))
         FAIL("t_start = %g s must be finite and > 0 (length of the start-up schedule)", p->t_start);
+    if (p->es_update != SMCSPO_ES_UPDATE_SAMPLE && p->es_update != SMCSPO_ES_UPDATE_CYCLE)
+        FAIL("es_update = %d must be 1 (sample) or 2 (cycle)", p->es_update);
+    if (p->cycle_samples < 0 || p->cycle_offset < 0)
+        FAIL("cycle_samples = %d and cycle_offset = %d must be >= 0 (samples)", p->cycle_samples, p->cycle_offset);
+    if (!(isfinite(p->cycle_target) && p->cycle_target >= 0.0))
+        FAIL("cycle_target = %g must be finite and >= 0 (cost units; 0 = no freeze)", p->cycle_target);
+    if (p->es_update == SMCSPO_ES_UPDATE_CYCLE) {
+        if (p->cycle_samples < 2)
+            FAIL("es_update = cycle needs cycle_samples >= 2 (samples per cycle of the task), got %d",
+                 p->cycle_samples);
+        if (p->fade_end != 0.0)
+            FAIL("es_update = cycle has no dither fade (it freezes by cycle_target): set fade_end = 0");
+    }
     if (!(isfinite(p->fade_start) && isfinite(p->fade_end)) ||
         (p->fade_end != 0.0 && !(p->fade_start >= 0.0 && p->fade_start < p->fade_end)))
         FAIL("the dither fade needs 0 <= fade_start < fade_end (s; fade_end = 0: no fade), got %g, %g",
@@ -133,15 +146,54 @@ void smcspo_reset(const smcspo_params *p, smcspo_state *s, double *ring) {
         s->xhat1[j] = s->xhat2[j] = s->xhat3[j] = 0.0;
         s->zeta[j] = 0.0;      /* zeta(-1) = 0 */
         s->cost_prev[j] = 0.0; /* J(-1) = 0 */
+        s->cycle_sum[j] = s->cycle_minus[j] = s->cycle_frozen[j] = 0.0;
         s->lambda_hat[j] = (j < n) ? p->lambda_d_ini[j] : 0.0;  /* lambda_hat(0) */
-        /* lambda_d(0) = lambda_hat(0) + alpha cos(0), (26); ES off: lambda_d_ini */
-        s->lambda_d[j] = (j < n && p->es_enabled) ? s->lambda_hat[j] + p->alpha * cos(0.0) : s->lambda_hat[j];
+        /* lambda_d(0) = lambda_hat(0) + alpha cos(0), (26); ES off: lambda_d_ini;
+         * over cycles: - alpha in cycle 0, no dither before it */
+        if (j < n && p->es_enabled && p->es_update == SMCSPO_ES_UPDATE_CYCLE)
+            s->lambda_d[j] = s->lambda_hat[j] + (p->cycle_offset == 0 ? -p->alpha : 0.0);
+        else
+            s->lambda_d[j] = (j < n && p->es_enabled) ? s->lambda_hat[j] + p->alpha * cos(0.0) : s->lambda_hat[j];
         /* the start-up schedule's gain at t = 0 */
         if (j < n && p->lambda_start > 0.0 && p->lambda_start > s->lambda_d[j]) s->lambda_d[j] = p->lambda_start;
     }
     if (ring)
         for (j = 0; j < n; j++)
             for (i = 0; i < N; i++) ring[j * N + i] = 0.0;
+}
+
+/* ES over cycles at step kk for channel ch from its cost Jc (smcspo_params; the same
+ * operations as controller/es.py ExtremumSeeker.adapt_cycle). */
+static void cycle_update(const smcspo_params *p, const smcspo_state *s, smcspo_state *next, int ch,
+                         double Jc, long kk) {
+    const long M = p->cycle_samples, i = kk - p->cycle_offset, i1 = i + 1;
+    double lh = s->lambda_hat[ch], csum = s->cycle_sum[ch], minus = s->cycle_minus[ch];
+    double frozen = s->cycle_frozen[ch], d;
+    if (i >= 0) {
+        csum = csum + Jc;
+        if ((i + 1) % M == 0) {                /* the last sample of cycle c = i / M */
+            const double C = csum / (double)M; /* C_c, the cycle's mean cost */
+            csum = 0.0;
+            if (frozen == 0.0) {
+                if (p->cycle_target > 0.0 && C < p->cycle_target) { /* freeze at this cycle's gain */
+                    frozen = 1.0;
+                    lh = clip(s->lambda_d[ch], p->lambda_min[ch], p->lambda_max[ch]);
+                } else if ((i / M) % 2 == 0) {
+                    minus = C;
+                } else { /* a pair: C_- at -alpha, C_+ = C at +alpha */
+                    const double den = C + minus;
+                    const double r = den > 0.0 ? (C - minus) / den : 0.0;
+                    lh = clip(lh - p->gamma * r, p->lambda_min[ch], p->lambda_max[ch]);
+                }
+            }
+        }
+    }
+    d = (i1 < 0) ? 0.0 : (((i1 / M) % 2 == 0) ? -p->alpha : p->alpha);
+    next->cycle_sum[ch] = csum;
+    next->cycle_minus[ch] = minus;
+    next->cycle_frozen[ch] = frozen;
+    next->lambda_hat[ch] = lh;
+    next->lambda_d[ch] = lh + (frozen != 0.0 ? 0.0 : d);
 }
 
 /* Step k with the TISE time t_k (s) and the dither index dk = k given apart from s->k
@@ -281,7 +333,9 @@ static void sample_at(const smcspo_params *p, const smcspo_state *s, const doubl
             eta = zeta * -(1.0 + h) + Jc;                /* eta = J - (1+h) zeta: J high-passed by (z-1)/(z+h) */
             next->zeta[ch] = zeta;
             next->cost_prev[ch] = Jc;
-            if (p->es_enabled) {
+            if (p->es_enabled && p->es_update == SMCSPO_ES_UPDATE_CYCLE) {
+                cycle_update(p, s, next, ch, Jc, (long)dk);
+            } else if (p->es_enabled) {
                 /* (25), descending: lambda_hat(k+1) = P(lambda_hat(k) - gamma alpha cos(omega k) eta(k)) */
                 double lh = s->lambda_hat[ch] + eta * (-p->gamma * dither_at(p, dk) * cos(om * dk));
                 lh = clip(lh, p->lambda_min[ch], p->lambda_max[ch]);
@@ -296,6 +350,9 @@ static void sample_at(const smcspo_params *p, const smcspo_state *s, const doubl
                     next->cost_prev[j] = next->cost_prev[0];
                     next->lambda_hat[j] = next->lambda_hat[0];
                     next->lambda_d[j] = next->lambda_d[0];
+                    next->cycle_sum[j] = next->cycle_sum[0];
+                    next->cycle_minus[j] = next->cycle_minus[0];
+                    next->cycle_frozen[j] = next->cycle_frozen[0];
                 }
             } else {
                 y->cost_hp[ch] = eta;

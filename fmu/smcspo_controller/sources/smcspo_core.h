@@ -24,6 +24,7 @@ enum { SMCSPO_COST_ES = 1, SMCSPO_COST_IE = 2, SMCSPO_COST_ISE = 3, SMCSPO_COST_
 enum { SMCSPO_OMEGA_RAD_PER_SAMPLE = 1, SMCSPO_OMEGA_HZ = 2 };
 enum { SMCSPO_COST_UNIT_RAD = 1, SMCSPO_COST_UNIT_DEG = 2 };
 enum { SMCSPO_ES_PER_JOINT = 1, SMCSPO_ES_SHARED = 2 };
+enum { SMCSPO_ES_UPDATE_SAMPLE = 1, SMCSPO_ES_UPDATE_CYCLE = 2 };
 
 /* Parameters (fixed during a run). Per-joint arrays use entries [0, n). */
 typedef struct {
@@ -58,6 +59,14 @@ typedef struct {
      * alpha w(k dt), w = 1 up to fade_start, linear to 0 at fade_end (ES then stops). */
     double fade_start;             /* s, 0 <= fade_start < fade_end */
     double fade_end;               /* s; 0 = no fade */
+    /* ES over the cycles of a periodic task (not in the paper; controller/es.py, docs/controller.md):
+     * cycle c = samples cycle_offset + c M .. + M - 1 (M = cycle_samples); lambda_d = lambda_hat
+     * - alpha (-1)^c; after an odd cycle lambda_hat -= gamma (C_c - C_{c-1})/(C_c + C_{c-1}), C_c the
+     * cycle's mean cost, projected; frozen at a cycle's lambda_d once its C_c < cycle_target > 0. */
+    int es_update;                 /* SMCSPO_ES_UPDATE_SAMPLE (the paper's (24)-(26)) or _CYCLE */
+    int cycle_samples;             /* M >= 2 with es_update = cycle */
+    int cycle_offset;              /* first sample of cycle 0, >= 0 */
+    double cycle_target;           /* cost units, >= 0; 0 = no freeze */
 } smcspo_params;
 
 /* Explicit controller state at sample k (before step k). */
@@ -69,6 +78,9 @@ typedef struct {
     double lambda_d[SMCSPO_N];     /* lambda_d(k) in force at step k */
     double zeta[SMCSPO_N];         /* zeta(k-1) per ES channel, (24) */
     double cost_prev[SMCSPO_N];    /* J(k-1) per ES channel */
+    double cycle_sum[SMCSPO_N];    /* es_update = cycle: sum of J over the current cycle */
+    double cycle_minus[SMCSPO_N];  /* the mean cost of the last even (-alpha) cycle */
+    double cycle_frozen[SMCSPO_N]; /* 1.0 once frozen by cycle_target, else 0.0 */
 } smcspo_state;
 
 /* Inputs of one sample. */

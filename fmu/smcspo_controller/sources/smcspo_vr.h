@@ -10,7 +10,7 @@
 #define SMCSPO_VR_H
 
 /* printf format of the GUID, with SMCSPO_MAX_JOINTS; bump the prefix when the interface changes. */
-#define SMCSPO_GUID_FORMAT "{5e0c3a53-7d1b-4b8e-a1f4-c0de5a%06x}"
+#define SMCSPO_GUID_FORMAT "{5e0c3a53-7d1b-4b8e-a1f4-c0de5b%06x}"
 
 /* scalar parameters */
 #define VR_N_JOINTS 1          /* Integer */
@@ -33,6 +33,10 @@
 #define VR_T_START 18
 #define VR_FADE_START 19
 #define VR_FADE_END 20
+#define VR_ES_UPDATE 21        /* Integer, codes: 1 sample, 2 cycle */
+#define VR_CYCLE_SAMPLES 22    /* Integer */
+#define VR_CYCLE_OFFSET 23     /* Integer */
+#define VR_CYCLE_TARGET 24
 
 /* per-joint inputs (Real) */
 #define VR_Q 100
@@ -88,5 +92,6 @@
 #define SMCSPO_START_T_START 1.0
 #define SMCSPO_START_FADE_START 0.0
 #define SMCSPO_START_FADE_END 0.0 /* s: no dither fade (the paper) */
+#define SMCSPO_START_CYCLE_TARGET 0.0 /* no freeze */
 
 #endif

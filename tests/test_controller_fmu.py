@@ -151,6 +151,12 @@ CASES = {
     "7dof-startup-es-off": (dict(J=_J7, B=0.05, cost="tise", es_enabled=False, lambda_start=50.0,
                                  t_start=0.5), "start"),
     "7dof-tise-fade": (dict(J=_J7, B=0.05, cost="tise", fade_start=1.0, fade_end=2.5), "fade"),
+    "7dof-ie-cycle-shared-joint2": (dict(J=_J7, B=0.05, cost="ie", es_mode="shared", shared_cost=1,
+                                         weights=(0.0, 1.0, 0.0), cost_unit="deg", es_update="cycle",
+                                         cycle_samples=100, cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0,
+                                         lambda_start=40.0, t_start=0.1), "es"),
+    "1dof-tise-cycle-frozen": (dict(J=[0.5], B=[0.1], cost="tise", es_update="cycle", cycle_samples=80,
+                                    alpha=1.0, gamma=20.0, lambda_min=5.0, cycle_target=1e9), "frozen"),
 }
 
 
@@ -174,6 +180,8 @@ def test_fmu_matches_python_controller(case, controller_fmu):
         assert np.all(lam[-1] < config.lambda_start)
     elif exercises == "fade":
         assert np.all(lam[-1] == py["lambda_hat"][-1])
+    elif exercises == "frozen":   # ES over cycles, frozen by cycle_target after cycle 0
+        assert np.all(lam[80:] == config.lambda_d_ini - config.alpha)
     else:
         assert np.ptp(py["lambda_hat"], axis=0).min() > 1e-3, "ES did not adapt lambda_hat"
     if exercises == "sat":
@@ -584,11 +592,13 @@ def test_fmi3_controller_is_valid_and_declares_arrays(controller_fmu3):
     assert (info.variables["es_mode"].type, info.variables["es_mode"].size) == ("Int32", 1)
 
 
-@pytest.mark.parametrize("case", ["3dof-tise-shared", "7dof-ise-per-joint"])
+@pytest.mark.parametrize("case", ["3dof-tise-shared", "7dof-ise-per-joint", "3dof-ie-cycle"])
 def test_fmi3_controller_gives_the_fmi2_numbers_bit_for_bit(controller_fmu, controller_fmu3, case):
     """fmpy's FMI 3.0 path (FMU3Slave, arrays) and its FMI 2.0 path on the same closed loop."""
     kw = {"3dof-tise-shared": dict(J=[1.0, 0.5, 0.2], B=0.05, cost="tise", es_mode="shared", shared_cost=1),
-          "7dof-ise-per-joint": dict(J=_J7, B=0.05, cost="ise", window_samples=5, cost_unit="deg")}[case]
+          "7dof-ise-per-joint": dict(J=_J7, B=0.05, cost="ise", window_samples=5, cost_unit="deg"),
+          "3dof-ie-cycle": dict(J=[1.0, 0.5, 0.2], B=0.05, cost="ie", cost_unit="deg", es_update="cycle",
+                                cycle_samples=50, cycle_offset=10, alpha=2.0, gamma=30.0, lambda_min=5.0)}[case]
     config = ControllerConfig(**kw)
     _, h2 = _synthetic_loop(config, controller_fmu, 400)
     _, h3 = _synthetic_loop(config, controller_fmu3, 400)

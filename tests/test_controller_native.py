@@ -109,6 +109,16 @@ CASES = {
     "7dof-tise-fade": (dict(J=J7, B=0.05, cost="tise", fade_start=1.0, fade_end=2.5), "fade"),
     "7dof-ie-shared-startup-fade": (dict(J=J7, B=0.05, cost="ie", es_mode="shared", lambda_start=40.0,
                                          fade_start=0.5, fade_end=2.0), "fade"),
+    # ES over cycles: 0.2 s cycles after 0.1 s (7 pairs in the 3 s run); with a target every
+    # cycle meets, it freezes after cycle 0
+    "7dof-ie-cycle-per-joint": (dict(J=J7, B=0.05, cost="ie", cost_unit="deg", es_update="cycle",
+                                     cycle_samples=100, cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0), "cycle"),
+    "7dof-ie-cycle-shared-joint2-startup": (dict(J=J7, B=0.05, cost="ie", es_mode="shared", shared_cost=1,
+                                                 weights=(0.0, 1.0, 0.0), es_update="cycle", cycle_samples=100,
+                                                 cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0, lambda_start=40.0,
+                                                 t_start=0.1), "cycle"),
+    "7dof-tise-cycle-frozen": (dict(J=J7, B=0.05, cost="tise", es_update="cycle", cycle_samples=100,
+                                    cycle_offset=0, alpha=1.0, gamma=20.0, lambda_min=5.0, cycle_target=1e9), "cycle-frozen"),
 }
 
 
@@ -126,6 +136,23 @@ def _check_startup(r, cfg):
         assert np.all(np.abs(lam[late] - r["lambda_hat"][late]) <= cfg.alpha * (1 + 1e-12))  # (26) alone
 
 
+def _check_cycles(r, cfg, frozen=False):
+    """ES over cycles did what it says: lambda_hat moves only at the end of odd cycles; lambda_d is
+    lambda_hat -+ alpha by cycle (lambda_hat before cycle 0), or lambda_hat - alpha for good once frozen."""
+    lam, lh = r["lambda_d"], r["lambda_hat"]
+    k = np.arange(lam.shape[0])
+    i = k - cfg.cycle_offset
+    moved = np.flatnonzero((lh[1:] != lh[:-1]).any(axis=1)) + 1          # lambda_hat(k) differs from k-1
+    M = cfg.cycle_samples
+    if frozen:
+        assert np.all(lam[i >= 0] == cfg.lambda_d_ini - cfg.alpha) and moved.tolist() == [cfg.cycle_offset + M]
+        return
+    assert moved.size >= 3 and np.all((moved - cfg.cycle_offset) % (2 * M) == 0)
+    late = (i >= 0) & (k * cfg.dt >= cfg.t_start + cfg.dt)
+    sign = np.where((i // M) % 2 == 0, -1.0, 1.0)[:, None]
+    assert_array_equal(lam[late], lh[late] + sign[late] * cfg.alpha)
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_native_is_bit_identical_to_modular(case):
     kwargs, exercises = CASES[case]
@@ -139,6 +166,8 @@ def test_native_is_bit_identical_to_modular(case):
         assert np.all(ra["lambda_d"] == cfg.lambda_d_ini)
     elif exercises.startswith("start"):
         _check_startup(ra, cfg)
+    elif exercises.startswith("cycle"):
+        _check_cycles(ra, cfg, frozen=exercises == "cycle-frozen")
     elif exercises == "fade":
         t = np.arange(ra["lambda_d"].shape[0]) * cfg.dt
         assert np.ptp(ra["lambda_hat"][t < cfg.fade_start], axis=0).min() > 1e-3, "ES did not adapt"
@@ -179,8 +208,13 @@ def test_window_longer_than_one_sample_agrees_to_rounding(cost):
     assert np.ptp(ra["lambda_hat"], axis=0).min() > 1e-3
 
 
+CYCLE_KW = dict(cost="ie", cost_unit="deg", es_update="cycle", cycle_samples=100, cycle_offset=50, alpha=2.0,
+                gamma=30.0, lambda_min=5.0)
+
+
 @pytest.mark.parametrize("kw", [dict(cost="tise"), dict(cost="ise", es_mode="shared"),
-                                dict(cost="tise", window_samples=3)], ids=["tise", "ise-shared", "tise-window3"])
+                                dict(cost="tise", window_samples=3), CYCLE_KW],
+                         ids=["tise", "ise-shared", "tise-window3", "ie-cycle"])
 def test_state_restore_repeats_bit_for_bit(kw):
     """get_state after 300 steps -> set_state into a fresh native controller -> the next 300 steps
     are the bits the uninterrupted controller produces (plant state restored alike)."""
@@ -203,11 +237,15 @@ def test_state_restore_repeats_bit_for_bit(kw):
     assert other.get_state() == ctl.get_state()
 
 
+@pytest.mark.parametrize("law", ["sample", "cycle"])
 @pytest.mark.parametrize("direction", ["modular->native", "native->modular"])
-def test_state_moves_between_kernels(direction):
+def test_state_moves_between_kernels(direction, law):
     """A state taken from one kernel continues in the other with the same bits (TISE, N = 1:
-    the cost history is in the state) and the two kernels report equal states."""
+    the cost history is in the state; ES over cycles mid-cycle: the cycle sums are too) and the
+    two kernels report equal states."""
     kw = dict(J=J7, B=0.05, cost="tise", tau_max=SAT7)
+    if law == "cycle":
+        kw.update(es_update="cycle", cycle_samples=150, cycle_offset=20, alpha=1.0, gamma=20.0, lambda_min=5.0)
     cfg = ControllerConfig(**kw)
     src_kernel, dst_kernel = direction.split("->")
     ref = AdaptiveController(ControllerConfig(**kw, kernel="modular"))

@@ -52,6 +52,9 @@ def loop_from_scenario(scn):
     if "path" in opts:
         raise ScenarioError(f"{scn.source}: [plant.fmu] path = {opts['path']}: only our arm FMU can be packaged "
                             "(its parameters are mapped from the scenario); remove path to use it")
+    if scn.trajectory_kind == "cycles":
+        raise ScenarioError(f'{scn.source}: trajectory kind "cycles": the reference FMU plays one hold-move-hold '
+                            f'(kind "cubic" or "hold"); run this scenario with `smcspo run` instead')
     n = scn.n_joints
     if n > REF_MAX:
         raise ScenarioError(f"{scn.source}: {n} joints; the reference FMU has at most {REF_MAX}")

@@ -1,0 +1,137 @@
+"""ES over cycles (``update = "cycle"``): the law on analytic cycle costs, its freeze rule,
+the ``cycles`` trajectory, and ``smcspo run`` of the shipped scenario (its ``cycles`` summary)."""
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from common.errors import ParameterError
+from controller.es import CYC_FROZEN, ExtremumSeeker
+from controller.trajectory import CubicTrajectory, CyclesTrajectory
+
+M, K0 = 50, 20          # samples per cycle, start-up samples before cycle 0
+ALPHA, GAMMA = 2.0, 30.0
+
+
+def run_cycles(f, lambda_ini, cycles, **kw):
+    """Feed the seeker J(k) = f(lambda_d(k)) every sample; lambda_d and lambda_hat per cycle (at its end)."""
+    es = ExtremumSeeker([lambda_ini], alpha=ALPHA, gamma=GAMMA, lambda_min=5.0, lambda_max=80.0,
+                        update="cycle", cycle_samples=M, cycle_offset=K0, **kw)
+    lam_d, lam_hat = [], []
+    for k in range(K0 + cycles * M):
+        if k >= K0 and (k - K0) % M == M - 1:
+            lam_d.append(es.lambda_d[0])
+        es.update(k, f(es.lambda_d[0]))
+        if k >= K0 and (k - K0) % M == M - 1:
+            lam_hat.append(es.lambda_hat[0])
+    return np.array(lam_d), np.array(lam_hat), es
+
+
+def test_quadratic_cost_converges_to_its_minimum():
+    """C(lambda) = 1 + (lambda - 30)^2 / 100. Near the minimum the normalised step is
+    -gamma alpha C'/C = -1.2 (lambda_hat - 30) per pair: contraction 0.2 per pair, so after
+    10 pairs from lambda = 10 lambda_hat is within 0.05 of 30 (computed: the first pairs are
+    nonlinear, r is bounded by 1)."""
+    lam_d, lam_hat, es = run_cycles(lambda lam: 1.0 + (lam - 30.0) ** 2 / 100.0, 10.0, 20)
+    assert abs(lam_hat[-1] - 30.0) < 0.05, lam_hat
+    assert_array_equal(lam_d[0::2], lam_hat[0::2] - ALPHA)      # -alpha on even cycles
+    assert np.all(np.abs(np.diff(lam_hat)) <= GAMMA)             # |r| < 1: the step is bounded by gamma
+    assert np.all(lam_hat[0::2] == np.concatenate(([10.0], lam_hat[1:-1:2])))  # one step per pair
+    # the step of the first pair is the law's, computed by hand
+    c_minus, c_plus = 1.0 + (8.0 - 30.0) ** 2 / 100, 1.0 + (12.0 - 30.0) ** 2 / 100
+    assert lam_hat[1] == pytest.approx(10.0 - GAMMA * (c_plus - c_minus) / (c_plus + c_minus), rel=1e-14)
+
+
+def test_the_step_does_not_depend_on_cost_units():
+    f = lambda lam: 1.0 + (lam - 30.0) ** 2 / 100.0   # noqa: E731
+    _, a, _ = run_cycles(f, 12.0, 8)
+    _, b, _ = run_cycles(lambda lam: 1e-6 * f(lam), 12.0, 8)
+    np.testing.assert_allclose(b, a, rtol=1e-12)
+
+
+def test_monotone_cost_freezes_at_the_first_cycle_below_the_target():
+    """C = 1e4 / lambda^3 falls forever (the ideal arm): cycle_target stops ES, at the gain of
+    the cycle that met it, with no dither from then on."""
+    f = lambda lam: 1e4 / lam ** 3   # noqa: E731
+    lam_d, lam_hat, es = run_cycles(f, 10.0, 16, cycle_target=0.5)
+    first = int(np.argmax(f(lam_d) < 0.5))
+    assert f(lam_d[first]) < 0.5 and np.all(f(lam_d[:first]) >= 0.5)
+    assert np.all(lam_d[first:] == lam_d[first]) and np.all(lam_hat[first:] == lam_d[first])
+    assert es.cycle[CYC_FROZEN, 0] == 1.0 and es.lambda_d[0] == lam_d[first]
+    assert lam_d[first] < 80.0 - ALPHA                           # stopped by the target, not the bound
+    # without the target it keeps climbing
+    _, free, _ = run_cycles(f, 10.0, 16)
+    assert free[-1] > lam_d[first] + 5.0
+
+
+def test_before_cycle_zero_there_is_no_dither():
+    es = ExtremumSeeker([10.0], alpha=ALPHA, gamma=GAMMA, lambda_min=5.0, lambda_max=80.0, update="cycle",
+                        cycle_samples=M, cycle_offset=K0)
+    seen = []
+    for k in range(K0 + 2):
+        seen.append(es.lambda_d[0])
+        es.update(k, 1.0)
+    assert seen[:K0] == [10.0] * K0 and seen[K0:] == [10.0 - ALPHA] * 2
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(update="cycles"), "es_update"),
+    (dict(update="cycle", cycle_samples=1), "cycle_samples"),
+    (dict(update="cycle", cycle_samples=10, cycle_offset=-1), "cycle_offset"),
+    (dict(update="cycle", cycle_samples=10, cycle_target=-1.0), "cycle_target"),
+    (dict(update="cycle", cycle_samples=10, fade_start=0.1, fade_end=0.5), "fade"),
+])
+def test_bad_cycle_settings_are_named(kw, match):
+    with pytest.raises(ParameterError, match=match):
+        ExtremumSeeker([10.0], lambda_min=5.0, lambda_max=80.0, **kw)
+
+
+def test_cycles_trajectory_repeats_the_move_and_return():
+    q0, q1 = np.array([0.1, -0.4]), np.array([0.9, 0.3])
+    tr = CyclesTrajectory(q0, q1, t_hold=0.5, t_move=1.0, cycles=3)
+    go, back = CubicTrajectory(q0, q1, 0.0, 1.0), CubicTrajectory(q1, q0, 0.0, 1.0)
+    assert tr.period == 3.0
+    for c in range(3):
+        for u in (0.25, 0.7, 1.2):              # the move, and the hold at the goal
+            assert_allclose(np.stack(tr.sample(0.5 + 3.0 * c + u)), np.stack(go.sample(u)), rtol=1e-12, atol=1e-12)
+        for u in (1.75, 2.3, 2.9):              # the return, and the hold at the start
+            assert_allclose(np.stack(tr.sample(0.5 + 3.0 * c + u)), np.stack(back.sample(u - 1.5)), rtol=1e-12,
+                            atol=1e-12)
+    for t in (0.0, 0.5, 9.5, 12.0):            # start-up hold, after the last cycle
+        assert_array_equal(tr.sample(t)[0], q0)
+    t = np.arange(0, 5200) * 0.002
+    block = tr.sample_many(t)
+    for i in range(0, len(t), 7):
+        assert_array_equal(block[i], np.stack(tr.sample(float(t[i]))))
+    with pytest.raises(ParameterError, match="cycles"):
+        CyclesTrajectory(q0, q1, 0.5, 1.0, 0)
+
+
+def test_smcspo_run_paper_sim_cycles_summary(capsys):
+    """Two cycles of the shipped scenario (13 s simulated): the summary's per-cycle criterion."""
+    from orchestrator.commands.cli import main
+
+    rc = main(["run", "paper-sim-cycles", "--in-process", "--json", "--no-record",
+               "--set", "trajectory.cycles=2", "--duration", "13"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["status"] == "completed" and out["cycle_joint"] == 2
+    cyc = out["cycles"]
+    assert [c["index"] for c in cyc] == [0, 1]
+    assert set(cyc[0]) == {"index", "mean_abs_ehat_deg", "lambda_d_end", "t_end_s"}
+    assert [c["lambda_d_end"] for c in cyc] == [10.0 - 2.0, 10.0 + 2.0]   # lambda_d_ini -+ alpha
+    assert [c["t_end_s"] for c in cyc] == [7.0, 13.0]
+    assert cyc[0]["mean_abs_ehat_deg"] > cyc[1]["mean_abs_ehat_deg"] > 0.0   # the lower gain tracks worse
+    assert out["lambda_d_final"] == out["joints"][1]["lambda_d_final"]
+
+
+def test_cycle_update_needs_whole_cycles_of_steps():
+    from common.errors import ScenarioError
+    from orchestrator.runtime.scenario import load_scenario
+
+    with pytest.raises(ScenarioError, match="whole number of steps"):
+        load_scenario("paper-sim-cycles", ["trajectory.t_move=2.0003"])
+    with pytest.raises(ScenarioError, match="cycles"):
+        load_scenario("paper-sim", ["trajectory.cycles=3"])

@@ -45,7 +45,8 @@ def test_progress_bar_counts_every_part(quick_report):
 
 def test_files_exist_and_are_not_trivial(quick_report):
     names = ["fig3_lambda_d.png", "fig4_delta_lambda_d.png", "fig5_mean_error.png",
-             "fig6_joint2_tracking.png", "fig7_experiment_joint2.png", "fig_baselines_joint2.png"]
+             "fig6_joint2_tracking.png", "fig7_experiment_joint2.png", "fig_baselines_joint2.png",
+             "fig_es_cycles.png"]
     for n in names:
         data = (quick_report / n).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n", n
@@ -53,7 +54,8 @@ def test_files_exist_and_are_not_trivial(quick_report):
     md = (quick_report / "report.md").read_text()
     for n in names:
         assert f"]({n})" in md
-    for heading in ("## Table II", "## Baselines", "## Where and why", "## Going past the paper"):
+    for heading in ("## Table II", "## Baselines", "## Where and why", "## Going past the paper",
+                    "## ES that converges in one online run", "### With sensor noise: an interior optimum"):
         assert heading in md
     for c, v in PAPER_TABLE_II.items():          # the paper's numbers sit beside ours
         assert f"{v['lambda_star']:.4f}" in md
@@ -101,3 +103,16 @@ def test_array_sink_blocks_equal_steps():
     assert_array_equal(a.xtilde1, b.xtilde1)
     for f in ArraySink.FIELDS:
         assert_array_equal(a.arrays[f], b.arrays[f], err_msg=f)
+
+
+def test_es_over_cycles_part(quick_report):
+    """The one-run ES part: the ideal run's per-cycle criterion, the sweep with its minimum, the noisy ES run."""
+    r = json.loads((quick_report / "results.json").read_text())["es_cycles"]
+    cyc = r["ideal"]["cycles"]
+    assert [c["index"] for c in cyc] == [0, 1] and [c["lambda_d_end"] for c in cyc] == [8.0, 12.0]
+    pts = r["sweep"]["points"]
+    assert [p["lambda_d"] for p in pts] == [20.0, 40.0, 60.0] and all(p["ok"] for p in pts)
+    assert r["sweep"]["cost_min_deg"] == min(p["cost_deg"] for p in pts)
+    assert r["noise_es"]["lambda_hat_per_pair"] == [10.0]
+    md = (quick_report / "report.md").read_text()
+    assert f"{r['sweep']['cost_min_deg']:.4f}" in md and "| 2 | 13 | 12.000 |" in md

@@ -22,6 +22,8 @@ def register(subparsers) -> None:
     p.add_argument("--max-iterations", type=int, default=30, help="iteration limit per cost (default 30)")
     p.add_argument("--costs", nargs="+", choices=("es", "ie", "ise", "tise"), default=["es", "ie", "ise", "tise"],
                    help="Table II columns to run (default all four)")
+    p.add_argument("--robustness", type=Path, metavar="JSON",
+                   help="a robustness.json of `smcspo robustness`: the report shows its summary table and figure")
     from orchestrator.experiments.engine import add_engine_arguments
 
     add_engine_arguments(p, default="0")
@@ -55,7 +57,7 @@ def _handler(args) -> int:
         with engine_from_args(args, default_workers_=0) as engine:
             data = paper.generate(args.out, quick=args.quick, plant=args.plant, costs=args.costs,
                                   max_iterations=args.max_iterations, log=log, engine=engine,
-                                  progress=progress)
+                                  progress=progress, robustness=args.robustness)
     finally:
         bar.close()
     print(f"wrote {args.out / 'report.md'} and {len(data['figures'])} figures "

@@ -19,6 +19,7 @@ import numpy as np
 from orchestrator.experiments.paper_figures import (_fig_baselines, fig_delta_lambda, fig_experiment,
                                                     fig_lambda_iterations, fig_mean_error, fig_tracking)
 from orchestrator.experiments.paper_report import _best_index, render_report
+from orchestrator.experiments import es_cycles
 from orchestrator.experiments.engine import Engine
 from orchestrator.experiments.paper_runs import (COST_LABELS, COSTS, PAPER_TABLE_II, ArraySink, RunData,
                                                  _adaptive, armature_of, baseline_names, baseline_run,
@@ -50,7 +51,8 @@ def startup_comparison(scn) -> dict:
 def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = None,
              costs: Sequence[str] = COSTS, max_iterations: int = 30, identify: bool | None = None,
              log: Callable[[str], None] = lambda m: None, engine: Engine | None = None,
-             progress: Callable[[int, int, str], None] | None = None) -> dict:
+             progress: Callable[[int, int, str], None] | None = None,
+             robustness: str | Path | None = None) -> dict:
     """Regenerate the whole reproduction into ``out_dir``; return the results dict (also ``results.json``).
 
     Parameters
@@ -74,6 +76,9 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
         ``progress(done, total, what)`` as the work advances: ``total`` is the number of
         independent parts plus two (the baselines, then the figures and the report),
         ``what`` the part just finished.
+    robustness : path, optional
+        A ``robustness.json`` written by ``smcspo robustness``: the report shows its summary
+        table and figure (the study is its own command: it is not re-run here).
     """
     engine = engine if engine is not None else Engine.serial()
     t_start = time.perf_counter()
@@ -90,6 +95,16 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
         cmd += f" --max-iterations {int(max_iterations)}"
     if tuple(costs) != COSTS:
         cmd += " --costs " + " ".join(costs)
+    rob = None
+    if robustness is not None:
+        rob_path = Path(robustness)
+        try:
+            rob = json.loads(rob_path.read_text())
+        except (OSError, ValueError) as exc:
+            from common.errors import ScenarioError
+            raise ScenarioError(f"--robustness {rob_path}: cannot read a robustness.json of `smcspo robustness` "
+                                f"({exc})") from exc
+        cmd += f" --robustness {robustness}"
     data: dict = {"quick": quick, "plant": sim.plant_kind, "command": cmd, "scenarios": {},
                   "paper_table_ii": PAPER_TABLE_II}
     for scn in (sim, exp):
@@ -127,6 +142,8 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
             calls[f"{s.name}: re-identifying J, B"] = (reidentify, (s,))
     for s in (sim, exp):
         calls[f"{s.name}: start-up with and without the start-up gain schedule"] = (startup_comparison, (s,))
+    calls["paper-sim-cycles: ES over cycles in one run (ideal arm, noise sweep, noisy arm)"] = (
+        es_cycles.run_all, (quick, None, plant))
     labels = list(calls)
     log(f"{len(labels)} independent parts on {engine.description}")
     t_part = time.perf_counter()
@@ -148,6 +165,7 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     part = dict(zip(labels, values))
     data["startup"] = {s.name: part[f"{s.name}: start-up with and without the start-up gain schedule"]
                        for s in (sim, exp)}
+    data["es_cycles"] = part["paper-sim-cycles: ES over cycles in one run (ideal arm, noise sweep, noisy arm)"]
 
     # Table II: the paper's protocol for each cost
     results: dict[str, TuningResult] = {}
@@ -226,6 +244,21 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
                            f"auto-tuned (ES online, iteration {_best_index(exp_res) + 1})"))
     figs["baselines"] = out / "fig_baselines_joint2.png"
     _fig_baselines({k: v[1] for k, v in base_sim.items()}, jt, figs["baselines"])
+    figs["es_cycles"] = out / "fig_es_cycles.png"
+    ec = data["es_cycles"]
+    es_cycles.figure(ec["sweep"], ec["noise_es"], ec["ideal"], figs["es_cycles"])
+    if rob is not None:
+        import os
+        rob_fig = rob_path.parent / "robustness.png"
+        from orchestrator.experiments import robustness as rb
+        data["robustness"] = {"source": str(robustness), "setup": rob.get("setup", {}),
+                              "runs": len(rob.get("runs", [])), "wall_time_s": rob.get("wall_time_s"),
+                              "payloads_kg": sorted({r["condition"]["payload_kg"] for r in rob.get("runs", [])}),
+                              "friction_scales": sorted({r["condition"]["friction_scale"]
+                                                         for r in rob.get("runs", [])}),
+                              "summary_lines": rb.summary_lines(rob, setup_for(sim).tracked_joint),
+                              "figure": os.path.relpath(rob_fig, out) if rob_fig.is_file() else None,
+                              "report": os.path.relpath(rob_path.parent / "robustness.md", out)}
     data["figures"] = {k: p.name for k, p in figs.items()}
     data["wall_time_s"] = time.perf_counter() - t_start
     (out / "results.json").write_text(json.dumps(data, indent=1, default=_json_default))

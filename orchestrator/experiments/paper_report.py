@@ -308,6 +308,25 @@ def render_report(data: dict, results: dict, secant: TuningResult) -> str:
           "is why the iteration-domain secant is the option we keep.", ""]
 
     # --- differences
+    if "es_cycles" in data:
+        from orchestrator.experiments.es_cycles import render as render_cycles
+        L += render_cycles(data["es_cycles"], data.get("figures", {}).get("es_cycles"))
+    if "robustness" in data:
+        rb = data["robustness"]
+        s = rb["setup"]
+        L += ["## Robustness: payload, friction, sensor noise (beyond the paper)", "",
+              f"From `smcspo robustness` ({rb['source']}, {rb['runs']} runs; every condition and joint in "
+              f"[robustness.md]({rb['report']})): the {s.get('scenario', 'paper-sim')} arm with a payload of "
+              f"{', '.join(f'{x:g}' for x in rb['payloads_kg'])} kg picked up mid-move, friction "
+              f"{', '.join(f'x{x:g}' for x in rb['friction_scales'])} of a nominal one, sensor noise off and on "
+              f"({s.get('noise_std_rad', 0):g} rad); SMCSPO at "
+              f"the tuned gain ({s.get('lambda_tuned', 0):g} 1/s), SMCSPO+ES online (the paper's ES, one run from "
+              "lambda_d_ini), PD, and computed torque with the nominal model (it does not know the payload). "
+              "Errors on the true q over t >= t_hold. The paper reports no payload, friction or noise study, so "
+              "there are no numbers of its own to set beside these.", ""]
+        if rb.get("figure"):
+            L += [f"![robustness]({rb['figure']})", ""]
+        L += list(rb["summary_lines"]) + [""]
     L += ["## Where and why the numbers differ from the paper", "",
           "- **Different arm.** The paper's 7-DOF arm is unnamed; we use PyBullet's KUKA LBR iiwa with an "
           "assumed armature, and our own Indy-7 model for the experiment (not the real robot). Our "

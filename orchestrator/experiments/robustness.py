@@ -243,27 +243,7 @@ def render(data: dict, joint: int = 1, figure: str | None = None) -> str:
         "variation (N m). A failed run (diverged, or the runtime stopped it) shows `failed`.", ""]
     if figure:
         lines += [f"![robustness]({figure})", ""]
-    lines += ["## Per controller, over the grid", "",
-              f"Mean and worst of joint {joint + 1}'s RMSE and max |e| over every condition, the worst joint's "
-              "max |e|, its mean at the lightest and the heaviest payload, and the mean chattering with the "
-              "sensor noise off and on (deg, N m; only the runs that finished).", "",
-              "| controller | runs ok | RMSE j mean | RMSE j worst | max j worst | worst-joint max, lightest / "
-              "heaviest payload (mean) | chattering, noise off / on (mean) |", "|---|---|---|---|---|---|---|"]
-    pay = sorted({r["condition"]["payload_kg"] for r in data["runs"]})
-    for ctl in CONTROLLERS:
-        rs = [r for r in data["runs"] if r["controller"] == ctl]
-        if not rs:
-            continue
-        ok = [(r, _summary(r, joint)) for r in rs if _summary(r, joint).get("ok")]
-        if not ok:
-            lines.append(f"| {ctl} | 0 / {len(rs)} | | | | | |")
-            continue
-        mean = lambda xs: float(np.mean(xs)) if xs else float("nan")  # noqa: E731
-        wm = [mean([sm["worst_max"] for r, sm in ok if r["condition"]["payload_kg"] == p]) for p in (pay[0], pay[-1])]
-        ch = [mean([sm["chattering"] for r, sm in ok if r["condition"]["noise"] == nz]) for nz in (False, True)]
-        lines.append(f"| {ctl} | {len(ok)} / {len(rs)} | {_f(mean([sm['rmse_j'] for _, sm in ok]), 4)} | "
-                     f"{_f(max(sm['rmse_j'] for _, sm in ok), 4)} | {_f(max(sm['max_j'] for _, sm in ok), 4)} | "
-                     f"{_f(wm[0])} / {_f(wm[1])} | {_f(ch[0], 0)} / {_f(ch[1], 0)} |")
+    lines += ["## Per controller, over the grid", ""] + summary_lines(data, joint)
     lines += ["", "## Every condition", "",
               "| payload (kg) | friction | noise | controller | RMSE j (deg) | max j (deg) | worst max (deg) | "
               "torque RMS (N m) | chattering (N m) |", "|---|---|---|---|---|---|---|---|---|"]
@@ -284,6 +264,32 @@ def render(data: dict, joint: int = 1, figure: str | None = None) -> str:
         lines.append(f"| {c['payload_kg']:g} | x{c['friction_scale']:g} | {'on' if c['noise'] else 'off'} | "
                      f"{r['controller']}{'' if r['ok'] else ' (failed)'} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def summary_lines(data: dict, joint: int = 1) -> list[str]:
+    """The per-controller summary table over the grid (markdown lines), as :func:`render` and
+    ``smcspo paper``'s report show it."""
+    lines = [f"Mean and worst of joint {joint + 1}'s RMSE and max |e| over every condition, the worst joint's "
+             "max |e|, its mean at the lightest and the heaviest payload, and the mean chattering with the "
+             "sensor noise off and on (deg, N m; only the runs that finished).", "",
+             "| controller | runs ok | RMSE j mean | RMSE j worst | max j worst | worst-joint max, lightest / "
+             "heaviest payload (mean) | chattering, noise off / on (mean) |", "|---|---|---|---|---|---|---|"]
+    pay = sorted({r["condition"]["payload_kg"] for r in data["runs"]})
+    for ctl in CONTROLLERS:
+        rs = [r for r in data["runs"] if r["controller"] == ctl]
+        if not rs:
+            continue
+        ok = [(r, _summary(r, joint)) for r in rs if _summary(r, joint).get("ok")]
+        if not ok:
+            lines.append(f"| {ctl} | 0 / {len(rs)} | | | | | |")
+            continue
+        mean = lambda xs: float(np.mean(xs)) if xs else float("nan")  # noqa: E731
+        wm = [mean([sm["worst_max"] for r, sm in ok if r["condition"]["payload_kg"] == p]) for p in (pay[0], pay[-1])]
+        ch = [mean([sm["chattering"] for r, sm in ok if r["condition"]["noise"] == nz]) for nz in (False, True)]
+        lines.append(f"| {ctl} | {len(ok)} / {len(rs)} | {_f(mean([sm['rmse_j'] for _, sm in ok]), 4)} | "
+                     f"{_f(max(sm['rmse_j'] for _, sm in ok), 4)} | {_f(max(sm['max_j'] for _, sm in ok), 4)} | "
+                     f"{_f(wm[0])} / {_f(wm[1])} | {_f(ch[0], 0)} / {_f(ch[1], 0)} |")
+    return lines
 
 
 def figure(data: dict, path: Path, joint: int = 1) -> None:

@@ -8,6 +8,7 @@ is asserted.
 
 import dataclasses
 import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -161,10 +162,45 @@ def test_pacer_releases_no_step_before_its_slot_and_realtime_setup_never_raises(
     t = [p.wait(k) for k in range(20)]
     assert all(t[k] >= p.t_start + k * 0.001 for k in range(20))
     assert all(x >= 0 for x in p.lateness_s) and jitter_summary(p.lateness_s)["count"] == 20
-    notes = enter_realtime(RealtimeSettings(policy="none", lock_memory=False, cpu=None, timer_slack_ns=None))
+    notes = enter_realtime(RealtimeSettings(policy="none", lock_memory=False, cpu=None, timer_slack_ns=None,
+                                            freeze_heap=False))
     assert notes == []
-    notes = enter_realtime(RealtimeSettings(policy="bogus", lock_memory=False, timer_slack_ns=None))
+    notes = enter_realtime(RealtimeSettings(policy="bogus", lock_memory=False, timer_slack_ns=None,
+                                            freeze_heap=False))
     assert len(notes) == 1 and "unknown" in notes[0]
+
+
+_RT_CHILD = """
+import os, threading, gc
+from orchestrator.runtime.pacer import RealtimeSettings, enter_realtime, leave_realtime
+ev = threading.Event()
+before = threading.Thread(target=ev.wait); before.start()
+notes = enter_realtime(RealtimeSettings(policy="fifo", priority=5, lock_memory=False, timer_slack_ns=None))
+if not notes[0].endswith(": applied"):
+    print("SKIP", notes[0]); ev.set(); raise SystemExit(0)
+after = threading.Thread(target=ev.wait); after.start()
+pol = {t: os.sched_getscheduler(int(t)) for t in os.listdir("/proc/self/task")}
+print("FROZEN", gc.get_freeze_count() > 0)
+leave_realtime()
+print("BACK", all(os.sched_getscheduler(int(t)) == os.SCHED_OTHER for t in os.listdir("/proc/self/task")),
+      gc.get_freeze_count() == 0)
+ev.set()
+print("FIFO", len(pol) >= 3 and all(p == os.SCHED_FIFO for p in pol.values()))
+"""
+
+
+def test_realtime_reaches_every_thread_those_before_and_after_and_leaving_undoes_it():
+    # Zenoh's rx/tx threads carry every lock-step message: left at SCHED_OTHER they queue behind the
+    # machine's other work (SCHED_RESET_ON_FORK would also reset threads started later)
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _RT_CHILD], capture_output=True, text=True, timeout=60,
+                         cwd=str(Path(__file__).resolve().parents[1]))
+    assert out.returncode == 0, out.stderr[-2000:]
+    if out.stdout.startswith("SKIP"):
+        pytest.skip(out.stdout.strip())
+    assert "FIFO True" in out.stdout and "FROZEN True" in out.stdout and "BACK True True" in out.stdout, out.stdout
 
 
 def test_a_plant_wrapper_with_faults_is_stepped_through_its_own_step(tmp_path):

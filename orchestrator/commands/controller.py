@@ -41,6 +41,9 @@ def handle(args) -> int:
         transport = ZenohTransport(settings)
         try:
             part = ControllerParticipant(transport, cfg, controller, trajectory)
+            if scn.realtime:
+                from orchestrator.runtime.pacer import freeze_heap
+                freeze_heap()
             code = part.run()
         finally:
             transport.close()

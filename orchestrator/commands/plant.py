@@ -67,6 +67,9 @@ def handle(args) -> int:
         transport = ZenohTransport(settings)
         try:
             part = PlantParticipant(transport, cfg, plant, scn.q0, scn.qd0, scn.actuation_delay_steps)
+            if scn.realtime:
+                from orchestrator.runtime.pacer import freeze_heap
+                freeze_heap()
             code = part.run()
         finally:
             transport.close()

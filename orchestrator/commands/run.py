@@ -393,6 +393,9 @@ def distributed_result(scn, args, run_id, rec_path, progress, realtime, *, parti
         orch = Orchestrator(transport, orchestrator_config(scn, run_id, realtime), sink=sink,
                             progress=progress, log=log, startup_check=startup_check,
                             pacer=Pacer(scn.dt) if realtime else None)
+        if realtime:
+            from orchestrator.runtime.pacer import freeze_heap
+            freeze_heap()
         result = orch.run()
         sink = None  # closed by the orchestrator
     finally:

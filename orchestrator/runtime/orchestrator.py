@@ -261,8 +261,12 @@ class RunResult:
             return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),
                     "max": float(np.max(x))}
 
+        missed = np.flatnonzero(late > 0.0)
         return {"step_time_s": pct(step_s), "grant_jitter_s": pct(grant_late),
-                "deadline_misses": int(np.count_nonzero(late > 0.0))}
+                "deadline_misses": int(missed.size),
+                # where they were (the first 20 steps), and by how much each overran its slot
+                "deadline_miss_steps": [int(k) for k in missed[:20]],
+                "deadline_miss_overrun_s": [float(late[k]) for k in missed[:20]]}
 
     def summary(self, recording: str | None = None, extra: dict | None = None) -> dict:
         sim_time = self.steps * self.config.dt

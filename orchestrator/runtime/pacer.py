@@ -9,11 +9,12 @@ step took, and the spin absorbs the kernel's wake-up latency. Without libc's
 call it falls back to :func:`time.sleep` of the remaining time (relative, so
 it is less exact) and the same spin.
 
-:func:`enter_realtime` applies what Linux offers to the calling thread, each
+:func:`enter_realtime` applies what Linux offers to every thread of the process, each
 optional: ``SCHED_FIFO`` (or ``SCHED_RR``) at a given priority, ``mlockall``
 (no page faults mid-run), CPU affinity, and a 1 ns timer slack
 (``prctl(PR_SET_TIMERSLACK)``: the default 50 us slack delays every timed
-wake-up of a normal thread). It never fails: it returns one line per setting
+wake-up of a normal thread), and a frozen heap (``gc.freeze``: the garbage
+collector's full passes skip the objects set-up made). It never fails: it returns one line per setting
 saying what was applied, or why not and what to do (e.g. run as root, or
 grant ``CAP_SYS_NICE`` / raise ``ulimit -r``).
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import os
 import time
 from dataclasses import dataclass
@@ -128,6 +130,7 @@ class RealtimeSettings:
     lock_memory: bool = True      # mlockall(MCL_CURRENT | MCL_FUTURE)
     cpu: int | None = None        # pin the calling thread to this CPU (None: leave it)
     timer_slack_ns: int | None = 1
+    freeze_heap: bool = True      # gc.collect() then gc.freeze(): no full collection of the set-up's objects mid-run
 
 
 def enter_realtime(settings: RealtimeSettings = RealtimeSettings()) -> list[str]:
@@ -137,8 +140,18 @@ def enter_realtime(settings: RealtimeSettings = RealtimeSettings()) -> list[str]
     if pol in ("fifo", "rr"):
         policy = os.SCHED_FIFO if pol == "fifo" else os.SCHED_RR
         name = "SCHED_FIFO" if pol == "fifo" else "SCHED_RR"
-        try:  # children (subprocesses) start with the normal scheduler and ask for their own
-            os.sched_setscheduler(0, policy | getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_param(settings.priority))
+        try:
+            # every thread of the process, those that exist (BLAS, PyBullet) and those started later
+            # (Zenoh's rx/tx/net threads carry every message of the lock-step: left at SCHED_OTHER
+            # they queue behind any other work on the machine); so no SCHED_RESET_ON_FORK, which
+            # would also reset new threads. Subprocesses inherit it and ask for their own anyway.
+            param = os.sched_param(settings.priority)
+            os.sched_setscheduler(0, policy, param)
+            for tid in _thread_ids():
+                try:
+                    os.sched_setscheduler(tid, policy, param)
+                except OSError:  # a thread that ended meanwhile
+                    pass
             notes.append(f"{name} priority {settings.priority}: applied")
         except (OSError, AttributeError) as exc:
             notes.append(f"{name} priority {settings.priority}: not permitted ({exc}); run as root or grant "
@@ -167,18 +180,41 @@ def enter_realtime(settings: RealtimeSettings = RealtimeSettings()) -> list[str]
             notes.append("timer slack: not changed (prctl unavailable)")
         else:
             notes.append(f"timer slack {settings.timer_slack_ns} ns: applied")
+    if settings.freeze_heap:
+        # A full (generation 2) collection walks every tracked object: 2-5 ms with the imports of a
+        # participant, longer than a step's slot. Frozen, the set-up's objects are never walked again;
+        # what the run allocates is still collected.
+        freeze_heap()
+        notes.append(f"gc.freeze() of {gc.get_freeze_count()} set-up objects: applied")
     return notes
+
+
+def freeze_heap() -> None:
+    """Collect, then freeze every object made so far (``gc.freeze``): call it right before a
+    real-time loop, after set-up (plant, controller, transport) made its objects."""
+    gc.collect()
+    gc.freeze()
+
+
+def _thread_ids() -> list[int]:
+    """Thread ids of this process (Linux ``/proc/self/task``; empty elsewhere)."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except (OSError, ValueError):
+        return []
 
 
 def leave_realtime() -> None:
     """Back to the normal scheduler and unlocked memory (best effort)."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (OSError, AttributeError):
-        pass
+    for tid in [0, *_thread_ids()]:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except (OSError, AttributeError):
+            pass
     fn = getattr(_LIBC, "munlockall", None) if _LIBC is not None else None
     if fn is not None:
         fn()
+    gc.unfreeze()
 
 
 def jitter_summary(lateness_s) -> dict:

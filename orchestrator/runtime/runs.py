@@ -60,6 +60,9 @@ def run_in_process_scenario(scn, run_id: str, sink=None, progress=None, realtime
         try:
             controller = scn.build_controller()
             try:
+                if ocfg.realtime:
+                    from orchestrator.runtime.pacer import freeze_heap
+                    freeze_heap()
                 return run_fast(ocfg, plant, scn.q0, scn.qd0, controller, scn.build_trajectory(), sink=sink,
                                 progress=progress, actuation_delay_steps=scn.actuation_delay_steps,
                                 plant_hooks=plant_hooks, pacer=pacer if ocfg.realtime else None)

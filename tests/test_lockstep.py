@@ -456,3 +456,46 @@ def test_a_repeated_grant_from_the_orchestrator_is_ignored_and_any_other_is_reje
         p.on_input(key, codec.grant(3, 0.006), sender="intruder")
     with pytest.raises(ProtocolError, match="unexpected GRANT"):
         p.on_input(key, codec.grant(2, 0.004), sender="orch")
+
+
+def test_a_plant_waiting_for_its_grant_steps_ahead_and_publishes_the_sample_only_when_granted():
+    """Granted one step at a time (real-time runs), the plant steps as soon as COMMAND k is in and
+    step k is reported, and holds sample k+1 until GRANT k+1: the same plant.step calls, once each."""
+    from orchestrator.runtime.participants import PlantParticipant
+    from orchestrator.runtime.protocol import COMMAND_FIELDS
+
+    bus = InProcessBus()
+    cfg = ParticipantConfig("lockstep", b"\0" * 32, JOINTS, 0.002, n_steps=3, grant_window=1, report_every=1)
+    plant = FakePlant(len(JOINTS), 0.002)
+    watch = bus.endpoint()
+    p = PlantParticipant(bus.endpoint(), cfg, plant, np.zeros(len(JOINTS)), np.zeros(len(JOINTS)))
+    watch.subscribe(p.keys.sample)
+    watch.subscribe(p.keys.observation)
+    p.on_start()
+    codec = Codec("lockstep", len(JOINTS))
+
+    def delivered():
+        out = []
+        while (ev := watch.recv(0.0)) is not None:
+            out.append(ev.key.rsplit("/", 1)[1])
+        return out
+
+    def command(k, value):
+        arrays = [np.zeros(len(JOINTS)) for _ in COMMAND_FIELDS]
+        arrays[0][:] = value  # tau
+        return codec.command(k, k * 0.002, arrays)
+
+    p.on_input(p.keys.grant, codec.grant(0, 0.0), sender="orch")
+    assert delivered() == ["sample"] and plant.taus == []
+    p.on_input(p.keys.command, command(0, 1.5), sender="ctrl")
+    # step 0 reported, the plant already stepped with tau_0, sample 1 held back
+    assert delivered() == ["observation"] and len(plant.taus) == 1 and p.next_k == 1
+    assert_array_equal(plant.taus[0], [1.5, 1.5])
+    p.on_input(p.keys.grant, codec.grant(1, 0.002), sender="orch")
+    assert delivered() == ["sample"] and len(plant.taus) == 1 and p.next_k == 2
+    p.on_input(p.keys.command, command(1, -2.0), sender="ctrl")
+    p.on_input(p.keys.grant, codec.grant(2, 0.004), sender="orch")
+    assert delivered() == ["observation", "sample"] and len(plant.taus) == 2
+    p.on_input(p.keys.command, command(2, 3.0), sender="ctrl")
+    # the last step: reported, and no step past the run's end
+    assert delivered() == ["observation"] and len(plant.taus) == 2

@@ -338,6 +338,9 @@ class PlantParticipant(Participant):
     grant, when it has been idle ``report_idle_s``, and on END/ABORT/own
     failure (the partial batch). State: the plant itself, the next step ``k``
     to produce, the highest grant, the torques received, the open batch.
+    Waiting for a grant with COMMAND ``k-1`` in, it steps the plant at once
+    and holds sample ``k`` until the grant (real-time runs grant each step at
+    its slot: the step is then off the slot's critical path).
 
     With ``actuation_delay_steps = 1`` the plant applies ``tau_{k-1}`` over
     ``[t_k, t_{k+1}]`` (``tau_{-1} = 0``) but still waits for ``tau_k``, so
@@ -366,6 +369,7 @@ class PlantParticipant(Participant):
         self.cmd_k = -1          # step of the latest command
         self._tau_prev = np.zeros(config.n_joints)
         self._sample0 = None
+        self._ahead = None       # the plant's state next_k, stepped before its grant came
         self.idle_s = config.report_idle_s
         n = config.n_joints
         # the open OBSERVATION batch: rows[:m] are steps k0 .. k0+m-1 (guarded by _blk, not the
@@ -452,21 +456,37 @@ class PlantParticipant(Participant):
         self._advance()  # sample k+1
         if self._m >= self._rows.shape[0] or self.granted < self.next_k:
             self._flush()
+            if self.granted < self.next_k:
+                # waiting for GRANT k+1 (real-time runs grant one step at a time, at its slot): step
+                # the plant now, after step k is reported, and publish sample k+1 when the grant comes;
+                # the same plant.step calls in the same order, off the next slot's critical path
+                self._step_ahead()
+
+    def _step_ahead(self):
+        """The plant's state ``next_k`` (its step with the torque of COMMAND ``next_k - 1``), computed
+        once, or None while that command is missing (``next_k = 0``: the reset state)."""
+        k = self.next_k
+        if self._ahead is not None:
+            return self._ahead
+        if k == 0:
+            return self._sample0
+        if self.cmd_k != k - 1 or (self._n_steps and k >= self._n_steps):
+            return None
+        if self.delay:
+            tau, self._tau_prev = self._tau_prev, self.tau_k
+        else:
+            tau = self.tau_k
+        self._ahead = s = self.plant.step(tau)
+        return s
 
     def _advance(self) -> None:
         k = self.next_k
         if self.granted < k:
             return
-        if k == 0:
-            s = self._sample0
-        else:
-            if self.cmd_k != k - 1:
-                return
-            if self.delay:
-                tau, self._tau_prev = self._tau_prev, self.tau_k
-            else:
-                tau = self.tau_k
-            s = self.plant.step(tau)
+        s = self._step_ahead()
+        if s is None:
+            return
+        self._ahead = None
         msg = self._encode(k, k * self._dt, s.q, s.qd, s.tau_applied)
         self._put(msg)
         self._s_wall = time.perf_counter()

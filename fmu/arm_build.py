@@ -286,18 +286,26 @@ def _build_locked(tools, source_dir, build_dir, model_identifier, defs, md_bytes
 # --------------------------------------------------------------------------- our arm FMU
 
 def arm_model_identifier(robot: str) -> str:
-    """The model identifier of our arm FMU for ``robot`` (``kuka_iiwa`` -> ``kuka_iiwa_arm``)."""
-    return f"{robot}_arm"
+    """The model identifier of our arm FMU for ``robot``: ``<key>_arm`` (``kuka_iiwa`` ->
+    ``kuka_iiwa_arm``; a URDF arm's key carries its content hash, ``panda_9c27cf8463_arm``,
+    so an edited URDF gets its own FMU and build tree)."""
+    return f"{_robot(robot).key}_arm"
 
 
 def arm_urdf_path(robot: str) -> Path:
     """The URDF the arm FMU of ``robot`` is generated from: the robot registry's
     (:func:`plant.robots.get_robot`), the same file the PyBullet plant loads."""
-    from plant.robots import KNOWN_ROBOTS, get_robot
+    return Path(_robot(robot).urdf_path)
 
-    if robot not in KNOWN_ROBOTS:
-        raise FmuError(f"unknown robot {robot!r} for the arm FMU; known: {', '.join(KNOWN_ROBOTS)}")
-    return Path(get_robot(robot).urdf_path)
+
+def _robot(robot: str):
+    from common.errors import PlantError
+    from plant.robots import get_robot
+
+    try:
+        return get_robot(robot)
+    except PlantError as exc:
+        raise FmuError(f"arm FMU: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -325,7 +333,8 @@ def build_arm_fmu(robot: str, out_dir: str | Path | None = None, *, fmi_version:
     Parameters
     ----------
     robot : str
-        ``"kuka_iiwa"`` or ``"indy7"``.
+        A registry name (``"kuka_iiwa"``, ``"indy7"``) or a URDF path
+        (:func:`plant.robots.get_robot`).
     out_dir : path, optional
         Where the ``.fmu`` goes (default ``<build>/fmu``).
     fmi_version : "2.0" or "3.0"

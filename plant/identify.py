@@ -485,5 +485,67 @@ def load_identified(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
 
 def identified_path(robot: str, plant: str = "pybullet") -> Path:
-    """Where the committed identification of ``robot`` on ``plant`` lives."""
+    """Where the identification of ``robot`` on ``plant`` (``"pybullet"``, ``"pybullet-geared"``) lives.
+
+    A registry robot's is committed (``plant/robots/identified/<robot>-<plant>.toml``);
+    a URDF arm's is cached beside its normalised URDF,
+    ``<build>/robots/<key>/identified-<plant>.toml`` (the key carries the
+    file's content hash, so an edited URDF is identified again).
+    """
+    from plant.robots import get_robot, is_urdf_spec, robot_cache_dir
+
+    if is_urdf_spec(robot):
+        return robot_cache_dir(get_robot(robot)) / f"identified-{plant}.toml"
     return Path(__file__).resolve().parent / "robots" / "identified" / f"{robot}-{plant}.toml"
+
+
+def ensure_identified(robot: str, geared: bool = False,
+                      log: Callable[[str], None] | None = None) -> Path:
+    """The identification file of ``robot`` on PyBullet (its geared model with ``geared``),
+    identified now if it is a URDF arm's and not cached yet.
+
+    A URDF arm is identified on first use, exactly as ``smcspo identify
+    --robot PATH.urdf [--geared] --out default`` would (at ``q_initial``,
+    default :class:`IdentifyConfig`, through the plant interface only), and
+    written to :func:`identified_path`; a file lock makes a second process
+    wait for the first one's result instead of identifying again. ``log``
+    receives one line before a (slow, ~10 s) identification starts.
+    """
+    import dataclasses
+    import os
+
+    from common.buildcache import file_lock
+    from plant.robots import get_robot
+
+    kind = "pybullet-geared" if geared else "pybullet"
+    path = identified_path(robot, kind)
+    info = get_robot(robot)
+    if not info.from_urdf or path.is_file():
+        return path
+    with file_lock(path.with_suffix(".lock")):
+        if path.is_file():
+            return path
+        from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+
+        options = (PyBulletOptions(armature=info.armature.tolist(), viscous=info.viscous.tolist())
+                   if geared else PyBulletOptions())
+        if log is not None:
+            log(f"identifying J, B of {info.urdf_path.name} ({kind}, first use; cached in {path})")
+        plant = PyBulletPlant(info, options=options)
+        try:
+            q0 = np.asarray(info.q_initial, dtype=float)
+            result = identify(plant, q0)
+            M_jj = np.diag(plant.mass_matrix(q0))
+        finally:
+            plant.close()
+        opts = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                for k, v in dataclasses.asdict(options).items()}
+        opts["urdf"] = str(info.urdf_path)
+        opts["urdf_sha256"] = info.urdf_sha256
+        check = {"note": "plant model's mass-matrix diagonal at q0, for comparison only",
+                 "M_jj": M_jj.tolist(), "J_over_M_jj_minus_1": (result.J / M_jj - 1.0).tolist()}
+        text = to_toml(result, robot=info.name, plant="pybullet", plant_options=opts, model_check=check)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return path

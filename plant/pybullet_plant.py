@@ -12,7 +12,11 @@ What the plant does, and why (the "torque control done right" list):
   process do not interfere.
 - **Inertias from the file.** The URDF is loaded with
   ``URDF_USE_INERTIA_FROM_FILE``; without it PyBullet recomputes inertias
-  from the collision shapes. Fixed base (``useFixedBase=True``).
+  from the collision shapes. Fixed base (``useFixedBase=True``). A URDF arm
+  (``get_robot("arm.urdf")``) is loaded from its normalised copy
+  (:meth:`plant.robots.RobotInfo.pybullet_urdf`): locked gripper joints made
+  fixed, and links without ``<inertial>`` given an explicit zero one, which
+  is the URDF spec's default (PyBullet alone would give them 1 kg).
 - **Velocity motors off.** PyBullet creates a velocity motor on every joint
   that holds it still; the plant disables them once after loading and again
   at every reset with ``VELOCITY_CONTROL`` and force 0.
@@ -324,7 +328,7 @@ class PyBulletPlant(Plant):
         if with_payload:
             body = self._load_with_payload_link()
         else:
-            body = self._call("loadURDF", str(self.robot.urdf_path), useFixedBase=True,
+            body = self._call("loadURDF", str(self.robot.pybullet_urdf()), useFixedBase=True,
                               flags=pb.URDF_USE_INERTIA_FROM_FILE)
         # map the registry's joint names to PyBullet joint indices
         index = {}
@@ -411,7 +415,7 @@ class PyBulletPlant(Plant):
         import tempfile
         import xml.etree.ElementTree as ET
 
-        src = Path(self.robot.urdf_path)
+        src = Path(self.robot.pybullet_urdf())
         try:
             tree = ET.parse(src)
         except (OSError, ET.ParseError) as exc:

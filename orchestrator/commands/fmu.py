@@ -4,10 +4,12 @@
 SMCSPO+ES controller FMU from ``fmu/smcspo_controller`` (``--fmi3``: also its
 FMI 3.0 variant); ``smcspo fmu build --reference`` the joint-reference FMU
 from ``fmu/reference``.
-``smcspo fmu build [--robot NAME | --all] [--out DIR] [--force] [--fmi3]``
+``smcspo fmu build [--robot NAME|PATH.urdf | --all] [--out DIR] [--force] [--fmi3]``
 generates the robot's parameters from its URDF and compiles ``fmu/arm`` with
 cmake + gcc into ``<DIR>/<robot>_arm.fmu`` (FMI 2.0; with ``--fmi3`` also
-``<robot>_arm_fmi3.fmu``; default DIR ``build/fmu``), skipping the build when
+``<robot>_arm_fmi3.fmu``; default DIR ``build/fmu``; a URDF arm's FMU is
+``<name>_<hash>_arm.fmu``, its name and the first 10 hex digits of the file's
+SHA-256), skipping the build when
 nothing changed. ``smcspo fmu check FILE`` reads an FMU the way the FMU
 plant does and prints fmpy's validation findings.
 """
@@ -31,7 +33,9 @@ def register(subparsers) -> None:
                        description="Generate the robot's parameters from its URDF and build the FMU "
                                    "(cached: rebuilt only when the sources or the URDF change).")
     g = b.add_mutually_exclusive_group()
-    g.add_argument("--robot", choices=ROBOTS, default=None, help="robot (default kuka_iiwa)")
+    g.add_argument("--robot", default=None, metavar="NAME|PATH.urdf",
+                   help="robot: kuka_iiwa (default), indy7, or the path of any serial revolute arm's URDF "
+                        "(pybullet_data:REL for a file shipped with PyBullet)")
     g.add_argument("--all", action="store_true", help="build the FMUs of all robots")
     g.add_argument("--controller", action="store_true",
                    help="build the SMCSPO+ES controller FMU (smcspo_controller.fmu) from fmu/smcspo_controller "
@@ -68,6 +72,17 @@ def _build(args: argparse.Namespace) -> int:
 
     robots = ROBOTS if args.all else (args.robot or "kuka_iiwa",)
     for robot in robots:
+        if robot not in ROBOTS:
+            from plant.robots import get_robot, is_urdf_spec
+
+            if not is_urdf_spec(robot):
+                raise FmuError(f"--robot: unknown robot {robot!r}; known robots: {', '.join(ROBOTS)}, "
+                               "or the path of a URDF file (ending in .urdf)")
+            from common.errors import PlantError
+            try:
+                get_robot(robot)
+            except PlantError as exc:
+                raise FmuError(f"--robot: {exc}") from None
         for version in ("2.0", "3.0") if args.fmi3 else ("2.0",):
             result = build_arm_fmu(robot, args.out, fmi_version=version, force=args.force)
             print(result.fmu)

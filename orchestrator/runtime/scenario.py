@@ -61,12 +61,13 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import sys
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
-from common.errors import ParameterError, ScenarioError, SmcspoError
+from common.errors import ParameterError, PlantError, ScenarioError, SmcspoError
 from orchestrator.runtime.scenario_model import (_FMU_MAPPING_KEYS, REPO_ROOT, SCENARIO_DIR, SCHEMA, Scenario,
                                                  scenario_path)
 
@@ -107,7 +108,14 @@ def apply_override(raw: dict, assignment: str, where: str) -> None:
         node = node.setdefault(t, {})
         if not isinstance(node, dict):
             raise ScenarioError(f"{where}: override {assignment!r}: {t!r} is not a table")
+    if tables == ["robot"] and key in _ROBOT_KEYS:  # robot.name and robot.urdf replace each other
+        for other in _ROBOT_KEYS:
+            node.pop(other, None)
     node[key] = _parse_value(value.strip())
+
+
+#: The two ways of naming the robot ([robot] name = registry name, urdf = file); exclusive.
+_ROBOT_KEYS = ("name", "urdf")
 
 
 class _Reader:
@@ -206,11 +214,34 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     # (plant.robots.RobotInfo.armature / .viscous), so one scenario serves every robot.
     geared = False
 
+    robot_sha = ""
+    if "urdf" in rb.d:
+        # any serial revolute arm from its URDF (plant.robots.get_robot): the scenario's
+        # robot is the file's absolute path, its content hash part of the scenario's hash
+        if "name" in rb.d:
+            raise rb.err("urdf", "give [robot] name (a registry robot) or urdf (a file), not both")
+        if plant_kind == "fake":
+            raise rb.err("urdf", 'a fake plant takes robot.name = "fakeN", not a URDF')
+        spec = rb.d["urdf"]
+        if not isinstance(spec, str) or not spec:
+            raise rb.err("urdf", f"must be the path of a URDF file (a string), got {spec!r}")
+        from plant.robots import PYBULLET_DATA_PREFIX, get_robot, resolve_urdf
+        try:
+            path = resolve_urdf(spec, base)
+            urdf_info = get_robot(str(path))
+        except PlantError as exc:
+            raise rb.err("urdf", str(exc)) from None
+        # pybullet_data:REL stays as written: each host finds its own PyBullet's copy
+        robot_key = spec if spec.startswith(PYBULLET_DATA_PREFIX) else str(path)
+        robot_sha = urdf_info.urdf_sha256
+    elif plant_kind != "fake":
+        robot_key = rb.choice("name", "kuka_iiwa", ("kuka_iiwa", "indy7"))
+
     def _geared(key: str):
         if plant_kind == "fake":
-            raise pl.err(key, '"robot" needs a registry robot (kuka_iiwa, indy7), not a fake plant')
+            raise pl.err(key, '"robot" needs a real robot (kuka_iiwa, indy7 or a URDF), not a fake plant')
         from plant.robots import get_robot as _get
-        return [float(x) for x in getattr(_get(rb.choice("name", "kuka_iiwa", ("kuka_iiwa", "indy7"))), key)]
+        return [float(x) for x in getattr(_get(robot_key), key)]
 
     if "armature" in raw.get("plant", {}):
         for sub, table in (("pybullet", pyb), ("fmu", fmu)):
@@ -246,7 +277,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         robot_goal = None
     else:
         from plant.robots import get_robot  # pure: no PyBullet
-        robot = rb.choice("name", "kuka_iiwa", ("kuka_iiwa", "indy7"))
+        robot = robot_key
         info = get_robot(robot)
         joint_names = tuple(info.joint_names)
         q_initial = np.asarray(info.q_initial, dtype=float)
@@ -292,7 +323,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         # the robot's default move (plant.robots.RobotInfo.q_goal), so one
         # scenario serves every robot: `--robot indy7` is a flag, not a file
         if robot_goal is None:
-            raise tr.err("q_goal", '"robot" needs a registry robot (kuka_iiwa, indy7), not a fake plant')
+            raise tr.err("q_goal", '"robot" needs a real robot (kuka_iiwa, indy7 or a URDF), not a fake plant')
         q_goal = robot_goal
     elif goals[0] == "q_goal":
         q_goal = tr.vector("q_goal", n)
@@ -324,8 +355,12 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         if ct.d["identified"] == "auto":
             # the committed identification of this robot on PyBullet (our arm FMU is
             # the same rigid-body model: plant/robots/identified/)
-            from plant.identify import identified_path as _committed
-            ip = _committed(robot, "pybullet-geared" if geared else "pybullet")
+            # (a URDF arm's: identified on first use and cached, plant.identify.ensure_identified)
+            from plant.identify import ensure_identified
+            try:
+                ip = ensure_identified(robot, geared, log=lambda line: print(line, file=sys.stderr))
+            except SmcspoError as exc:
+                raise ct.err("identified", f"identifying {robot}: {exc}") from None
         else:
             ip = _resolve_path(str(ct.d["identified"]), base)
         identified_path = str(ip)
@@ -427,7 +462,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         launcher_template=template, launcher_hosts=hosts, recording_enabled=rec_enabled,
         recording_path=rec_path, joint_names=joint_names, source=where, text=text,
         overrides=tuple(overrides), controller_fmu_path=controller_fmu_path,
-        imperfections=imperfections, faults=faults, security_dir=security_dir)
+        imperfections=imperfections, faults=faults, security_dir=security_dir, robot_sha256=robot_sha)
 
 
 def _parse_imperfections(where: str, raw: dict, n: int):
@@ -532,7 +567,12 @@ def scenario_overrides_from_args(args) -> list[str]:
     if getattr(args, "plant", None):
         out.append(f'plant.kind="{args.plant}"')
     if getattr(args, "robot", None):
-        out.append(f'robot.name="{args.robot}"')
+        from plant.robots import PYBULLET_DATA_PREFIX, is_urdf_spec  # pure, light
+        if is_urdf_spec(args.robot):
+            spec = args.robot if args.robot.startswith(PYBULLET_DATA_PREFIX) else str(Path(args.robot).resolve())
+            out.append(f"robot.urdf={_toml_string(spec)}")
+        else:
+            out.append(f'robot.name="{args.robot}"')
     if getattr(args, "duration", None) is not None:
         out.append(f"time.duration={args.duration!r}")
     if getattr(args, "dt", None) is not None:
@@ -549,6 +589,10 @@ def scenario_overrides_from_args(args) -> list[str]:
     return out
 
 
+def _toml_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def add_scenario_arguments(parser, positional: bool = True) -> None:
     """The scenario argument and override flags shared by run/controller/plant/orchestrate."""
     if positional:
@@ -557,7 +601,9 @@ def add_scenario_arguments(parser, positional: bool = True) -> None:
     else:
         parser.add_argument("--scenario", default="default", help="scenario name or TOML file")
     parser.add_argument("--plant", choices=("pybullet", "fmu", "fake"), help="override plant.kind")
-    parser.add_argument("--robot", help="override robot.name (kuka_iiwa, indy7)")
+    parser.add_argument("--robot", metavar="NAME|PATH.urdf",
+                        help="override the robot: a registry name (robot.name: kuka_iiwa, indy7) or any serial "
+                             "revolute arm's URDF (robot.urdf: a path ending in .urdf, or pybullet_data:REL)")
     parser.add_argument("--duration", type=float, help="override time.duration, s")
     parser.add_argument("--dt", type=float, help="override time.dt, s")
     parser.add_argument("--delay", type=int, choices=(0, 1), help="override runtime.actuation_delay_steps")

@@ -19,6 +19,8 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "scenario.name": ("the file name", "", "a word used in run ids and recording names"),
     "scenario.description": ("\"\"", "", "one line for `smcspo scenarios`"),
     "robot.name": ("\"kuka_iiwa\"", "", "`kuka_iiwa` or `indy7` (plant.robots); `fakeN` with plant.kind = \"fake\""),
+    "robot.urdf": ("none", "", "any serial revolute arm: path of its URDF (relative to the scenario file) or "
+                   "`pybullet_data:REL`; instead of robot.name (plant/robots/README.md, Your own arm)"),
     "plant.kind": ("\"pybullet\"", "", "`pybullet`, `fmu` (our arm FMU or plant.fmu.path) or `fake` (tests)"),
     "plant.gravity": (9.81, "m/s^2", "gravity along -z"),
     "plant.armature": (0.0, "kg m^2", "reflected rotor inertia per joint, both plants; \"robot\": the robot's geared model"),

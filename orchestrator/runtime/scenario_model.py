@@ -43,7 +43,7 @@ _FMU_MAPPING_KEYS = ("torque_inputs", "position_outputs", "velocity_outputs", "a
 #: table -> allowed keys (a nested table is a key whose value is a dict of its own schema)
 SCHEMA: dict[str, Any] = {
     "scenario": ("name", "description"),
-    "robot": ("name",),
+    "robot": ("name", "urdf"),
     "plant": {"kind": None, "gravity": None, "armature": None, "viscous": None, "coulomb": None,
               "coulomb_velocity_scale": None, "payload_mass": None, "payload_offset": None,
               "payload_t_attach": None, "enforce_limits": None,
@@ -112,6 +112,7 @@ class Scenario:
     imperfections: Any = None          # plant.imperfections.Imperfections, or None (off)
     faults: tuple = field(default=())  # orchestrator.runtime.faults.Fault, in list order
     security_dir: str | None = None   # [security] dir, resolved (secure mode), or None
+    robot_sha256: str = ""            # [robot] urdf: SHA-256 (hex) of the file; "" for a registry robot
 
     @property
     def n_joints(self) -> int:
@@ -131,6 +132,7 @@ class Scenario:
             "trajectory": [self.trajectory_kind, self.t_hold, self.t_move, self.q_goal],
             "controller": self.controller, "actuation_delay_steps": self.actuation_delay_steps,
             "joint_names": self.joint_names,
+            **({"urdf_sha256": self.robot_sha256} if self.robot_sha256 else {}),
             **({"imperfections": self.imperfections.as_dict()} if self.imperfections is not None else {}),
             **({"faults": [f.as_dict() for f in self.faults]} if self.faults else {}),
         }

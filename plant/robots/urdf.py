@@ -43,6 +43,10 @@ from common.errors import PlantError
 #: Joint types that move (one degree of freedom each). ``continuous`` is a
 #: revolute joint without position limits.
 MOVABLE_TYPES = ("revolute", "continuous", "prismatic")
+#: The joint types of the arm itself (base to the last revolute joint).
+REVOLUTE_TYPES = ("revolute", "continuous")
+#: Every joint type :func:`serial_chain` accepts anywhere in the file.
+KNOWN_TYPES = MOVABLE_TYPES + ("fixed",)
 
 
 # --------------------------------------------------------------------------- #
@@ -129,6 +133,32 @@ def check_inertia(inertia: np.ndarray, rtol: float = 1e-9) -> InertiaCheck:
         triangle=bool(margin >= -rtol * abs(total)),
         triangle_margin=margin,
     )
+
+
+#: Relative margin by which :func:`physical_inertia` clears the triangle inequality.
+TRIANGLE_SLACK = 1e-6
+
+
+def physical_inertia(inertia: np.ndarray) -> tuple[np.ndarray, bool]:
+    """``(tensor, changed)``: ``inertia`` (kg m^2, about the COM) made physically consistent.
+
+    A tensor whose principal moments ``I1 <= I2 <= I3`` break the triangle
+    inequality ``I1 + I2 >= I3`` is no rigid body's. PyBullet replaces such a
+    tensor by zero (its "Bad inertia tensor properties" warning), which would
+    make the PyBullet plant and the arm FMU disagree; instead both get the
+    nearest consistent tensor with the same principal axes: ``I1`` and
+    ``I2`` raised by half the deficit each (plus a relative
+    ``TRIANGLE_SLACK``), ``I3`` unchanged. A consistent tensor is returned
+    unchanged (``changed`` False).
+    """
+    inertia = np.asarray(inertia, dtype=float)
+    if check_inertia(inertia).triangle:
+        return inertia, False
+    ev, vec = np.linalg.eigh(inertia)
+    deficit = ev[2] * (1.0 + TRIANGLE_SLACK) - ev[0] - ev[1]
+    ev = ev + np.array([0.5 * deficit, 0.5 * deficit, 0.0])
+    out = vec @ np.diag(ev) @ vec.T
+    return 0.5 * (out + out.T), True
 
 
 # --------------------------------------------------------------------------- #
@@ -338,6 +368,12 @@ class SerialChain:
     tip_xyz, tip_R : ndarray (3,), (3, 3)
         Pose of the last fixed-attached frame (e.g. a TCP) in the last body's
         frame; identity when there is none.
+    locked_joints : tuple of str
+        Prismatic joints beyond the last revolute joint, held at 0 and
+        treated as fixed (their links are merged into the last body).
+    repaired_inertias : tuple of str
+        Links whose inertia tensor broke the triangle inequality and was
+        replaced by the nearest consistent one (:func:`physical_inertia`).
     """
 
     name: str
@@ -360,6 +396,8 @@ class SerialChain:
     friction: np.ndarray
     tip_xyz: np.ndarray
     tip_R: np.ndarray
+    locked_joints: tuple[str, ...] = ()
+    repaired_inertias: tuple[str, ...] = ()
 
     @property
     def n(self) -> int:
@@ -383,14 +421,29 @@ def _merge_inertial(acc: tuple[float, np.ndarray, np.ndarray],
 
 
 def serial_chain(model: UrdfModel | str | Path) -> SerialChain:
-    """Reduce a URDF to its serial chain of movable joints (pure).
+    """Reduce a URDF to its serial chain of revolute joints (pure).
 
-    Raises :class:`PlantError` if the tree branches into more than one
-    movable sub-chain (a gripper with two fingers would), since the decoupled
-    joint model and the FMU assume a serial arm.
+    The arm is the path of joints from the base to the deepest revolute
+    (or continuous) joint. Prismatic joints beyond it (a gripper's fingers,
+    Franka Panda's ``panda_finger_joint1/2``) are **locked** at position 0:
+    treated as fixed, so the hand and fingers are one rigid body merged into
+    the last link (:attr:`SerialChain.locked_joints`; the PyBullet plant
+    loads a copy of the file with those joints made fixed, see
+    :func:`normalized_urdf_text`, so both plants see the same body).
+
+    Raises :class:`PlantError`, naming the joint or link, for: a joint type
+    other than revolute, continuous, prismatic or fixed; a prismatic joint
+    between the base and the last revolute joint; revolute joints on two
+    branches of the tree, or a movable joint on a side branch off the arm
+    (not a serial arm); a moving body of zero mass (a link moved by a joint,
+    with the links fixed to it, must have a mass > 0).
     """
     if not isinstance(model, UrdfModel):
         model = parse_urdf(model)
+    locked = locked_joints(model)
+    if locked:
+        model = UrdfModel(name=model.name, path=model.path, links=model.links,
+                          joints=tuple(_as_fixed(j) if j.name in locked else j for j in model.joints))
     by_parent: dict[str, list[UrdfJoint]] = {}
     for j in model.joints:
         by_parent.setdefault(j.parent, []).append(j)
@@ -400,6 +453,7 @@ def serial_chain(model: UrdfModel | str | Path) -> SerialChain:
     o_xyz, o_R, o_rpy, axes = [], [], [], []
     bodies = []  # (mass, com, inertia) per movable joint
     lims = []
+    repaired = []  # links whose inertia physical_inertia changed
     # Walk the tree; each frontier entry is (link, body it rides on (-1 = base),
     # pose of the link's frame in that body's frame).
     frontier = [(base, -1, np.zeros(3), np.eye(3))]
@@ -412,13 +466,17 @@ def serial_chain(model: UrdfModel | str | Path) -> SerialChain:
         # merge this link's inertial into the body it rides on (the base's is dropped)
         if body >= 0:
             ine = model.link(link_name).inertial
+            fixed_inertia, changed = physical_inertia(ine.inertia)
+            if changed:
+                repaired.append(link_name)
+                ine = UrdfInertial(ine.mass, ine.com_xyz, ine.com_rpy, fixed_inertia)
             com_b = p + R @ ine.com_xyz
             I_b = R @ ine.inertia_in_link_frame() @ R.T
             bodies[body] = _merge_inertial(bodies[body], ine.mass, com_b, I_b)
         for j in by_parent.get(link_name, []):
             pj = p + R @ j.origin_xyz
             Rj = R @ rpy_to_matrix(j.origin_rpy)
-            if j.movable:
+            if j.movable:  # after locking: revolute or continuous
                 names.append(j.name)
                 types.append(j.type)
                 links.append(j.child)
@@ -448,6 +506,12 @@ def serial_chain(model: UrdfModel | str | Path) -> SerialChain:
         R = R @ rpy_to_matrix(j.origin_rpy)
         last = j.child
         tip_p, tip_R = p, R
+    for i, (mass, _, _) in enumerate(bodies):
+        if not mass > 0.0:
+            raise PlantError(
+                f"{model.path}: link {links[i]!r} (moved by joint {names[i]!r}) has zero mass, with the links "
+                "fixed to it; every moving body needs a mass > 0 and an inertia (give the link an <inertial> "
+                "with its mass, or merge it into its neighbour)")
     lims_a = np.array(lims, dtype=float).reshape(-1, 6)
     o_R_a = np.array(o_R)
     return SerialChain(
@@ -460,7 +524,8 @@ def serial_chain(model: UrdfModel | str | Path) -> SerialChain:
         lower=lims_a[:, 0].copy(), upper=lims_a[:, 1].copy(),
         velocity_limit=lims_a[:, 2].copy(), effort_limit=lims_a[:, 3].copy(),
         damping=lims_a[:, 4].copy(), friction=lims_a[:, 5].copy(),
-        tip_xyz=tip_p, tip_R=tip_R,
+        tip_xyz=tip_p, tip_R=tip_R, locked_joints=tuple(sorted(locked)),
+        repaired_inertias=tuple(repaired),
     )
 
 
@@ -469,3 +534,128 @@ def _has_movable_below(link: str, by_parent: dict[str, list[UrdfJoint]]) -> bool
         if j.movable or _has_movable_below(j.child, by_parent):
             return True
     return False
+
+
+def _as_fixed(j: UrdfJoint) -> UrdfJoint:
+    """``j`` as a fixed joint at position 0 (same origin, parent and child)."""
+    return UrdfJoint(name=j.name, type="fixed", parent=j.parent, child=j.child,
+                     origin_xyz=j.origin_xyz, origin_rpy=j.origin_rpy, axis=j.axis,
+                     lower=0.0, upper=0.0, velocity_limit=math.inf, effort_limit=math.inf,
+                     damping=0.0, friction=0.0)
+
+
+def locked_joints(model: UrdfModel) -> frozenset[str]:
+    """The prismatic joints :func:`serial_chain` locks (those beyond the last revolute joint).
+
+    Checks the tree first and raises :class:`PlantError` naming the joint
+    for every case :func:`serial_chain` refuses (see there).
+    """
+    parent_of: dict[str, UrdfJoint] = {}
+    for j in model.joints:
+        if j.type not in KNOWN_TYPES:
+            raise PlantError(f"{model.path}: joint {j.name!r} has type {j.type!r}; a serial arm takes "
+                             f"{', '.join(REVOLUTE_TYPES)} joints (and fixed; prismatic only beyond the "
+                             "last revolute joint, where it is locked)")
+        if j.child in parent_of:
+            raise PlantError(f"{model.path}: link {j.child!r} is the child of two joints "
+                             f"({parent_of[j.child].name!r}, {j.name!r}); a URDF must be a tree")
+        parent_of[j.child] = j
+    model.root_link  # exactly one root (raises otherwise)
+
+    def path(j: UrdfJoint) -> list[UrdfJoint]:  # joints from the base to j, j last
+        out, seen = [j], {j.name}
+        while j.parent in parent_of:
+            j = parent_of[j.parent]
+            if j.name in seen:
+                raise PlantError(f"{model.path}: joint {j.name!r} is in a loop; a URDF must be a tree")
+            seen.add(j.name)
+            out.append(j)
+        return out[::-1]
+
+    revolute = [j for j in model.joints if j.type in REVOLUTE_TYPES]
+    if not revolute:
+        raise PlantError(f"{model.path}: no revolute joints; a serial arm needs at least one")
+    paths = {j.name: path(j) for j in revolute}
+    last = max(revolute, key=lambda j: len(paths[j.name]))
+    arm = paths[last.name]
+    arm_names = {j.name for j in arm}
+    for j in revolute:
+        if j.name not in arm_names:
+            fork = next(a.parent for a, b in zip(arm, paths[j.name]) if a.name != b.name)
+            raise PlantError(f"{model.path}: not a serial arm: revolute joints {j.name!r} and {last.name!r} "
+                             f"are on different branches of the tree (they part at link {fork!r}); "
+                             "only serial arms are supported")
+    for j in arm:
+        if j.type not in REVOLUTE_TYPES + ("fixed",):
+            raise PlantError(f"{model.path}: joint {j.name!r} is {j.type}, between the base and the last "
+                             f"revolute joint {last.name!r}; the arm may have revolute and continuous joints "
+                             "only (and fixed ones)")
+    locked = set()
+    for j in model.joints:
+        if j.type != "prismatic":
+            continue
+        if last in path(j):
+            locked.add(j.name)
+        else:
+            raise PlantError(f"{model.path}: not a serial arm: prismatic joint {j.name!r} branches off the arm "
+                             f"at link {j.parent!r}, before its last revolute joint {last.name!r}; only movable "
+                             "joints beyond the last revolute joint (a gripper) are supported, and they are locked")
+    return frozenset(locked)
+
+
+def normalized_urdf_text(path: str | Path, locked: frozenset[str] | tuple[str, ...] = ()) -> str:
+    """The URDF at ``path`` as the PyBullet plant loads it for a user's arm.
+
+    Four changes, none of which alters the model :func:`serial_chain` reads:
+
+    - every joint in ``locked`` becomes ``type="fixed"`` (its limit and dynamics removed);
+    - an inertia tensor that breaks the triangle inequality is replaced by
+      :func:`physical_inertia`'s, as :func:`serial_chain` does (PyBullet
+      would set it to zero);
+    - a link without ``<inertial>`` gets an explicit zero one (the URDF spec's
+      default; PyBullet would otherwise give it 1 kg and a unit inertia);
+    - relative and ``package://`` mesh file names become absolute (found
+      relative to the file's directory), since the copy lives elsewhere.
+    """
+    import os
+
+    src = Path(path)
+    try:
+        tree = ET.parse(src)
+    except (OSError, ET.ParseError) as exc:
+        raise PlantError(f"cannot read URDF {src}: {exc}") from None
+    root = tree.getroot()
+    for el in root.iter():
+        fn = el.get("filename")
+        if not fn or el.tag != "mesh":
+            continue
+        rel = fn[len("package://"):] if fn.startswith("package://") else fn
+        if "://" in rel or os.path.isabs(rel):
+            continue
+        parts = Path(rel).parts  # package://<name>/x: x beside the file, or <name>/x
+        for cand in (src.parent / rel, *([src.parent.joinpath(*parts[1:])] if len(parts) > 1 else [])):
+            if cand.is_file():
+                el.set("filename", str(cand.resolve()))
+                break
+    for je in root.findall("joint"):
+        if je.get("name") in locked:
+            je.set("type", "fixed")
+            for tag in ("limit", "dynamics", "axis", "mimic", "safety_controller", "calibration"):
+                for sub in je.findall(tag):
+                    je.remove(sub)
+    for le in root.findall("link"):
+        te = le.find("inertial/inertia")
+        if te is not None:
+            vals = {k: _attr_float(te, k, 0.0, f"{src}: link {le.get('name')!r} inertia")
+                    for k in ("ixx", "iyy", "izz", "ixy", "iyz", "ixz")}
+            fixed, changed = physical_inertia(inertia_matrix(**vals))
+            if changed:
+                for k, (a, b) in {"ixx": (0, 0), "iyy": (1, 1), "izz": (2, 2), "ixy": (0, 1),
+                                  "iyz": (1, 2), "ixz": (0, 2)}.items():
+                    te.set(k, repr(float(fixed[a, b])))
+        if le.find("inertial") is None:
+            ine = ET.SubElement(le, "inertial")
+            ET.SubElement(ine, "origin", xyz="0 0 0", rpy="0 0 0")
+            ET.SubElement(ine, "mass", value="0")
+            ET.SubElement(ine, "inertia", ixx="0", ixy="0", ixz="0", iyy="0", iyz="0", izz="0")
+    return ET.tostring(root, encoding="unicode")

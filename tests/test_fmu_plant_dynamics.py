@@ -23,7 +23,8 @@ from fmu.arm_plant import arm_fmu_plant
 from fmu.arm_build import build_arm_fmu
 from plant.robots import get_robot
 
-ROBOTS = ("kuka_iiwa", "indy7")
+#: the registry's two and two URDF arms of pybullet_data (Panda with its fingers locked, xArm6)
+ROBOTS = ("kuka_iiwa", "indy7", "pybullet_data:franka_panda/panda.urdf", "pybullet_data:xarm/xarm6_robot.urdf")
 GRAVITY = np.array([0.0, 0.0, -9.81])
 RTOL = 1e-9
 N_STATES = 20
@@ -44,6 +45,11 @@ def arm(request):
     lib.arm_forward_dynamics_flat.restype = ctypes.c_int
     info = get_robot(robot)
     model = pin.buildModelFromUrdf(str(info.urdf_path))
+    if info.chain().locked_joints:  # Panda: its fingers held at 0, as both plants hold them
+        model = pin.buildReducedModel(model, [model.getJointId(j) for j in info.chain().locked_joints],
+                                      pin.neutral(model))
+    if info.chain().repaired_inertias:  # xArm6: the tensors both plants use (plant.robots.urdf.physical_inertia)
+        model = pin.buildModelFromUrdf(str(info.pybullet_urdf()))
     model.gravity.linear = GRAVITY
     return robot, info, lib, pin, model, model.createData()
 

@@ -53,7 +53,7 @@ def _dynamics(robot):
     return lib
 
 
-def _torques(lib, q0, seed):
+def _torques(lib, q0, seed, n_steps=N_STEPS):
     n = q0.size
     g = np.zeros(n)
     lib.arm_rnea(q0, np.zeros(n), np.zeros(n), GRAVITY, g)
@@ -61,7 +61,7 @@ def _torques(lib, q0, seed):
     lib.arm_mass_matrix(q0, M)
     rng = np.random.default_rng(seed)
     f, phi = rng.uniform(0.5, 2.0, n), rng.uniform(0, 2 * np.pi, n)
-    t = np.arange(N_STEPS)[:, None] * DT
+    t = np.arange(n_steps)[:, None] * DT
     return g + 0.2 * np.diag(M) * np.sin(2 * np.pi * f * t + phi)
 
 
@@ -92,14 +92,20 @@ def _run(plant, q0, taus):
     return np.array(Q), np.array(V)
 
 
-@pytest.mark.parametrize("robot", ["kuka_iiwa", "indy7"])
+#: URDF arms of pybullet_data (plant.robots.get_robot reads any serial revolute arm):
+#: Franka Panda (its two finger joints locked) and UFACTORY xArm6.
+URDF_ARMS = ("pybullet_data:franka_panda/panda.urdf", "pybullet_data:xarm/xarm6_robot.urdf")
+
+
+@pytest.mark.parametrize("robot", ["kuka_iiwa", "indy7", *URDF_ARMS])
 def test_pybullet_and_fmu_agree_within_the_integration_error(robot):
     from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 
     info = get_robot(robot)
     q0 = np.array(info.q_initial)
     lib = _dynamics(robot)
-    taus = _torques(lib, q0, seed=11)
+    # the URDF arms start mid-range, where they fall faster: 0.5 s stays inside their limits
+    taus = _torques(lib, q0, seed=11, n_steps=N_STEPS if robot in ("kuka_iiwa", "indy7") else N_STEPS // 2)
     with arm_fmu_plant(robot, dt=DT, viscous=0.0, coulomb=0.0, armature=0.0) as fmu:
         q_f, qd_f = _run(fmu, q0, taus)
     with PyBulletPlant(robot, dt=DT, options=PyBulletOptions(link_damping=0.0, joint_damping="none")) as pb:

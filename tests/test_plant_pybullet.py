@@ -252,7 +252,8 @@ def test_indy7_as_pybullet_loads_it():
         assert_allclose(masses, get_robot("indy7").chain().mass, rtol=1e-15)
 
 
-@pytest.mark.parametrize("name", KNOWN_ROBOTS)
+@pytest.mark.parametrize("name", KNOWN_ROBOTS + ("pybullet_data:franka_panda/panda.urdf",
+                                                  "pybullet_data:xarm/xarm6_robot.urdf"))
 def test_mass_matrix_and_gravity_match_pinocchio(name):
     """URDF_USE_INERTIA_FROM_FILE in effect: PyBullet's M(q), g(q) equal pinocchio's from the same URDF.
 
@@ -264,6 +265,11 @@ def test_mass_matrix_and_gravity_match_pinocchio(name):
     pin = pytest.importorskip("pinocchio")
     robot = get_robot(name)
     model = pin.buildModelFromUrdf(str(robot.urdf_path))
+    if robot.chain().locked_joints:  # a URDF arm's gripper joints, held at 0 by both plants
+        model = pin.buildReducedModel(model, [model.getJointId(j) for j in robot.chain().locked_joints],
+                                      pin.neutral(model))
+    if robot.chain().repaired_inertias:  # the consistent tensors PyBullet is given (physical_inertia)
+        model = pin.buildModelFromUrdf(str(robot.pybullet_urdf()))
     data = model.createData()
     rng = np.random.default_rng(11)
     with PyBulletPlant(name) as p:

@@ -717,6 +717,8 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
     meta = {"protocol_version": PROTOCOL_VERSION, "run_id": run_id, "mode": mode, "plant": scn.plant_kind,
             "robot": scn.robot, "dt": scn.dt, "n_steps": scn.n_steps, "overrides": list(scn.overrides),
             "scenario_source": scn.source, **(extra_metadata or {})}
+    if scn.robot_sha256:  # a URDF arm: replay and rerun check the file is the one that ran
+        meta["robot_urdf_sha256"] = scn.robot_sha256
     if scn.imperfections is not None:
         meta["imperfections"] = scn.imperfections.as_dict()
     if scn.faults:

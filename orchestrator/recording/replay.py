@@ -196,12 +196,41 @@ class PlantDivergence:
         }
 
 
+def check_recorded_urdf(run: RecordedRun) -> None:
+    """For a run of a URDF arm (``metadata["robot_urdf_sha256"]``): its URDF must still be there, unchanged.
+
+    Raises RecordingError naming the file and both hashes otherwise (a changed
+    arm would replay another robot).
+    """
+    sha = run.metadata.get("robot_urdf_sha256")
+    if not sha:
+        return
+    import hashlib
+
+    from common.errors import PlantError
+    from plant.robots import resolve_urdf
+
+    named = str(run.metadata.get("robot", ""))
+    try:
+        path = resolve_urdf(named)
+    except PlantError:
+        raise RecordingError(f"{run.path}: the recorded robot's URDF {named} is missing on this machine; "
+                             f"restore it (sha256 {sha}) to replay or re-run this recording") from None
+    now = hashlib.sha256(path.read_bytes()).hexdigest()
+    if now != sha:
+        raise RecordingError(f"{run.path}: the recorded robot's URDF {path} has changed since the run "
+                             f"(recorded sha256 {sha}, now {now}); restore the recorded file to replay or "
+                             "re-run this recording")
+
+
 def robot_of(run: RecordedRun) -> str:
-    """The registry robot of a recording: ``metadata["robot"]``, else the one whose joints match."""
+    """The robot of a recording: ``metadata["robot"]`` (a registry name, or a URDF arm's path,
+    checked by :func:`check_recorded_urdf`), else the registry robot whose joints match."""
     from plant.robots import KNOWN_ROBOTS, get_robot
 
     named = run.metadata.get("robot")
     if isinstance(named, str) and named:
+        check_recorded_urdf(run)
         return named
     for name in KNOWN_ROBOTS:
         if tuple(get_robot(name).joint_names) == tuple(run.joint_names):
@@ -347,13 +376,16 @@ def recorded_scenario(run: RecordedRun):
     The recorded scenario text, with the recorded command-line overrides
     (``metadata["overrides"]``) applied, parsed by the runtime's
     :func:`orchestrator.runtime.scenario.parse_scenario` relative to the recorded
-    scenario file's folder. Raises :class:`ScenarioError` when that fails.
+    scenario file's folder. Raises :class:`ScenarioError` when that fails, and
+    :class:`RecordingError` when the run's URDF arm is missing or changed
+    (:func:`check_recorded_urdf`).
     """
     import copy
 
     from orchestrator.runtime import scenario as scenario_mod
 
     where = f"{run.path} (recorded scenario {run.scenario_name!r})"
+    check_recorded_urdf(run)
     if not run.scenario_text.strip():
         raise ScenarioError(f"{where}: the recording holds no scenario text")
     try:

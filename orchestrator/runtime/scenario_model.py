@@ -222,7 +222,9 @@ class Scenario:
         if self.plant_kind == "fake":
             return None
         from plant.robots import get_robot
-        return str(get_robot(self.robot).urdf_path)
+        info = get_robot(self.robot)
+        # a URDF arm: the normalised copy (mesh paths absolute, locked joints fixed)
+        return str(info.pybullet_urdf() if info.from_urdf else info.urdf_path)
 
 
 def _jsonable(x):

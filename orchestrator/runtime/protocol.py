@@ -268,7 +268,8 @@ def scenario_difference(theirs: bytes, ours: bytes, limit: int = 3) -> list[str]
 
     ``["controller.lambda_d_ini: participant 30.0, orchestrator 10.0", ...]``, at most
     ``limit`` entries (then ``"... and N more"``); ``[]`` if either is missing or not a
-    JSON object (the description is diagnostic: a bad one only loses the detail).
+    JSON object (the description is diagnostic: a bad one only loses the detail). ``robot``
+    and ``urdf_sha256`` (a URDF arm's content hash) come first when they differ.
     """
     import json
 
@@ -295,6 +296,8 @@ def scenario_difference(theirs: bytes, ours: bytes, limit: int = 3) -> list[str]
             out.append(f"{path}: participant {show(x)}, orchestrator {show(y)}")
 
     walk(a, b, "")
+    # the arm first: another robot or URDF explains the values derived from it (J, armature, ...)
+    out.sort(key=lambda line: not line.startswith(("robot:", "urdf_sha256:")))
     if len(out) > limit:
         out = out[:limit] + [f"... and {len(out) - limit} more"]
     return out

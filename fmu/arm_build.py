@@ -300,8 +300,11 @@ def arm_urdf_path(robot: str) -> Path:
 
 def _robot(robot: str):
     from common.errors import PlantError
-    from plant.robots import get_robot
+    from plant.robots import KNOWN_ROBOTS, get_robot, is_urdf_spec
 
+    if robot not in KNOWN_ROBOTS and not is_urdf_spec(robot):
+        raise FmuError(f"unknown robot {robot!r} for the arm FMU; known: {', '.join(KNOWN_ROBOTS)} "
+                       "(or the path of a URDF file, ending in .urdf)")
     try:
         return get_robot(robot)
     except PlantError as exc:

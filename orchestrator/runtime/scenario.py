@@ -239,7 +239,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
 
     def _geared(key: str):
         if plant_kind == "fake":
-            raise pl.err(key, '"robot" needs a real robot (kuka_iiwa, indy7 or a URDF), not a fake plant')
+            raise pl.err(key, '"robot" needs a registry robot (kuka_iiwa, indy7) or a URDF arm, not a fake plant')
         from plant.robots import get_robot as _get
         return [float(x) for x in getattr(_get(robot_key), key)]
 
@@ -323,7 +323,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         # the robot's default move (plant.robots.RobotInfo.q_goal), so one
         # scenario serves every robot: `--robot indy7` is a flag, not a file
         if robot_goal is None:
-            raise tr.err("q_goal", '"robot" needs a real robot (kuka_iiwa, indy7 or a URDF), not a fake plant')
+            raise tr.err("q_goal", '"robot" needs a registry robot (kuka_iiwa, indy7) or a URDF arm, not a fake plant')
         q_goal = robot_goal
     elif goals[0] == "q_goal":
         q_goal = tr.vector("q_goal", n)

@@ -225,7 +225,9 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         spec = rb.d["urdf"]
         if not isinstance(spec, str) or not spec:
             raise rb.err("urdf", f"must be the path of a URDF file (a string), got {spec!r}")
-        from plant.robots import PYBULLET_DATA_PREFIX, get_robot, resolve_urdf
+        from plant.robots import PYBULLET_DATA_PREFIX, get_robot, is_urdf_spec, resolve_urdf
+        if not is_urdf_spec(spec):
+            raise rb.err("urdf", f"must name a .urdf file (or pybullet_data:REL.urdf), got {spec!r}")
         try:
             path = resolve_urdf(spec, base)
             urdf_info = get_robot(str(path))

@@ -508,7 +508,9 @@ def ensure_identified(robot: str, geared: bool = False,
     --robot PATH.urdf [--geared] --out default`` would (at ``q_initial``,
     default :class:`IdentifyConfig`, through the plant interface only), and
     written to :func:`identified_path`; a file lock makes a second process
-    wait for the first one's result instead of identifying again. ``log``
+    wait for the first one's result instead of identifying again. A cached
+    file made for another file content or another geared model (the rule
+    changed) is identified again. ``log``
     receives one line before a (slow, ~10 s) identification starts.
     """
     import dataclasses
@@ -520,15 +522,27 @@ def ensure_identified(robot: str, geared: bool = False,
     kind = "pybullet-geared" if geared else "pybullet"
     path = identified_path(robot, kind)
     info = get_robot(robot)
-    if not info.from_urdf or path.is_file():
+    if not info.from_urdf:
+        return path
+    options = {"armature": info.armature.tolist(), "viscous": info.viscous.tolist()} if geared else {}
+
+    def current() -> bool:  # cached, and for this file and this geared model
+        import tomllib
+        try:
+            opts = tomllib.loads(path.read_text())["identification"]["plant_options"]
+        except (OSError, KeyError, tomllib.TOMLDecodeError):
+            return False
+        return opts.get("urdf_sha256") == info.urdf_sha256 and all(
+            np.allclose(opts.get(k, 0.0), v, rtol=1e-12, atol=0) for k, v in options.items())
+
+    if current():
         return path
     with file_lock(path.with_suffix(".lock")):
-        if path.is_file():
+        if current():
             return path
         from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 
-        options = (PyBulletOptions(armature=info.armature.tolist(), viscous=info.viscous.tolist())
-                   if geared else PyBulletOptions())
+        options = PyBulletOptions(**options)
         if log is not None:
             log(f"identifying J, B of {info.urdf_path.name} ({kind}, first use; cached in {path})")
         plant = PyBulletPlant(info, options=options)

@@ -16,11 +16,12 @@ Known robots:
 Any other serial revolute arm: ``get_robot("path/to/arm.urdf")`` (or
 ``"pybullet_data:franka_panda/panda.urdf"`` for a file shipped with
 PyBullet) reads the URDF and derives what the registry states by hand for
-the two above (:func:`urdf_robot`; the rules are in ``README.md`` here,
-"Your own arm").
+the two above (the rules are in ``README.md`` here, "Your own arm").
 
 Everything here is pure (no PyBullet); the limits and the kinematic chain are
-parsed with :mod:`plant.robots.urdf`.
+parsed with :mod:`plant.robots.urdf`. The one side effect is
+:meth:`RobotInfo.pybullet_urdf`, which writes a URDF arm's normalised copy
+into the build cache.
 """
 
 from __future__ import annotations
@@ -132,11 +133,11 @@ class RobotInfo:
         A registry robot's own URDF. A URDF arm's normalised copy
         (:func:`plant.robots.urdf.normalized_urdf_text`: locked joints made
         fixed, explicit zero inertials, absolute mesh paths), written once to
-        ``<build>/robots/<key>/pybullet.urdf``.
+        ``<build>/robots/<key>/pybullet-v<NORMALIZED_VERSION>.urdf``.
         """
         if not self.from_urdf:
             return self.urdf_path
-        out = robot_cache_dir(self) / "pybullet.urdf"
+        out = robot_cache_dir(self) / f"pybullet-v{NORMALIZED_VERSION}.urdf"
         if not out.is_file():
             text = normalized_urdf_text(self.urdf_path, self._chain.locked_joints)
             with file_lock(out.with_suffix(".lock")):
@@ -252,6 +253,8 @@ def _registry_robot(name: str) -> RobotInfo:
 # --------------------------------------------------------------------------- #
 #: Prefix of a URDF shipped with PyBullet: ``pybullet_data:franka_panda/panda.urdf``.
 PYBULLET_DATA_PREFIX = "pybullet_data:"
+#: Bump when plant.robots.urdf.normalized_urdf_text changes, so cached copies are rewritten.
+NORMALIZED_VERSION = 1
 
 #: The default move of a URDF arm: ``q_goal = q_initial + min(GOAL_FRACTION * range, GOAL_MAX)``.
 GOAL_FRACTION = 0.1

@@ -29,7 +29,8 @@ def register(subparsers) -> None:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", metavar="FILE", help="an smcspo .rrd recording")
     p.add_argument("--plant", choices=("pybullet", "fmu", "fake"), help="change plant.kind")
-    p.add_argument("--robot", help="change robot.name (kuka_iiwa, indy7)")
+    p.add_argument("--robot", metavar="NAME|PATH.urdf",
+                   help="change the robot: robot.name (kuka_iiwa, indy7) or robot.urdf (a path ending in .urdf)")
     p.add_argument("--controller", choices=("python", "fmu"),
                    help="change controller.implementation (python: AdaptiveController, fmu: the C FMU)")
     p.add_argument("--duration", type=float, help="change time.duration, s")

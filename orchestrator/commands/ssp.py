@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from pathlib import Path
 
 from common.errors import ScenarioError
@@ -121,6 +122,10 @@ def scenario_toml_from_ssp(loop, where: str) -> str:
     pl, ct, rf = (loop.components[r] for r in (PLANT, CONTROLLER, REFERENCE))
     ident = model_identifier(pl.fmu)
     robot = ident.removesuffix("_arm")
+    if ident.endswith("_arm") and robot not in ROBOTS and re.fullmatch(r".+_[0-9a-f]{10}", robot):
+        raise ScenarioError(f"{where}: the plant FMU {ident!r} is the arm FMU of a URDF arm; the package does "
+                            "not carry the URDF, so smcspo run --ssp runs packages of kuka_iiwa and indy7 only: "
+                            "run the scenario with --robot PATH.urdf instead")
     if not ident.endswith("_arm") or robot not in ROBOTS:
         raise ScenarioError(f"{where}: the plant FMU {ident!r} is not our arm FMU of a known robot "
                             f"({', '.join(f'{r}_arm' for r in ROBOTS)}); smcspo run --ssp runs packages written "

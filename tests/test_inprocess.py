@@ -163,10 +163,10 @@ def test_pacer_releases_no_step_before_its_slot_and_realtime_setup_never_raises(
     assert all(t[k] >= p.t_start + k * 0.001 for k in range(20))
     assert all(x >= 0 for x in p.lateness_s) and jitter_summary(p.lateness_s)["count"] == 20
     notes = enter_realtime(RealtimeSettings(policy="none", lock_memory=False, cpu=None, timer_slack_ns=None,
-                                            freeze_heap=False))
+                                            freeze_heap=False, switch_interval_s=None))
     assert notes == []
     notes = enter_realtime(RealtimeSettings(policy="bogus", lock_memory=False, timer_slack_ns=None,
-                                            freeze_heap=False))
+                                            freeze_heap=False, switch_interval_s=None))
     assert len(notes) == 1 and "unknown" in notes[0]
 
 
@@ -180,10 +180,11 @@ if not notes[0].endswith(": applied"):
     print("SKIP", notes[0]); ev.set(); raise SystemExit(0)
 after = threading.Thread(target=ev.wait); after.start()
 pol = {t: os.sched_getscheduler(int(t)) for t in os.listdir("/proc/self/task")}
-print("FROZEN", gc.get_freeze_count() > 0)
+import sys
+print("FROZEN", gc.get_freeze_count() > 0, sys.getswitchinterval() < 1e-3)
 leave_realtime()
 print("BACK", all(os.sched_getscheduler(int(t)) == os.SCHED_OTHER for t in os.listdir("/proc/self/task")),
-      gc.get_freeze_count() == 0)
+      gc.get_freeze_count() == 0, sys.getswitchinterval() == 0.005)
 ev.set()
 print("FIFO", len(pol) >= 3 and all(p == os.SCHED_FIFO for p in pol.values()))
 """
@@ -200,7 +201,7 @@ def test_realtime_reaches_every_thread_those_before_and_after_and_leaving_undoes
     assert out.returncode == 0, out.stderr[-2000:]
     if out.stdout.startswith("SKIP"):
         pytest.skip(out.stdout.strip())
-    assert "FIFO True" in out.stdout and "FROZEN True" in out.stdout and "BACK True True" in out.stdout, out.stdout
+    assert "FIFO True" in out.stdout and "FROZEN True True" in out.stdout and "BACK True True True" in out.stdout, out.stdout
 
 
 def test_a_plant_wrapper_with_faults_is_stepped_through_its_own_step(tmp_path):

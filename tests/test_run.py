@@ -213,6 +213,19 @@ def test_launcher_template_and_realtime_report(procs):
     assert s["wall_time_s"] >= 199 * 0.002
 
 
+@pytest.mark.parametrize("where", [[], ["--in-process"]])
+def test_a_realtime_run_records_every_step_through_the_recorder_process(procs, tmp_path, where):
+    # in real time the recorder runs in a child process (it would hold the GIL against the pacing loop)
+    from orchestrator.recording import read_recording
+
+    path = tmp_path / "rt.rrd"
+    s = run_json(procs, ["fake", "--duration", "0.4", "--realtime", "--record", str(path), *where])
+    assert s["steps"] == 200 and s["recording"] == str(path)
+    run = read_recording(path)
+    assert run.status == "completed" and run.has_footer and run.n_steps == 200
+    assert list(run.k) == list(range(200))
+
+
 def test_recording_is_wired_and_complete(procs, tmp_path):
     rec = tmp_path / "run.rrd"
     s = run_json(procs, ["default", "--duration", "0.2", "--record", str(rec)])

@@ -51,10 +51,20 @@ def handle(args) -> int:
     transport = ZenohTransport(settings, default_listen=("tcp/127.0.0.1:7447",))
     try:
         rec_path = recording_path(scn, args, run_id)
-        sink = open_sink(scn, rec_path, run_id, "orchestrate")
+        sink = open_sink(scn, rec_path, run_id, "orchestrate", realtime=realtime)
         log = (lambda m: print(m, file=sys.stderr)) if not args.json else None
+        pacer = None
+        if realtime:  # as smcspo run --realtime: SCHED_FIFO etc. where permitted, an absolute-deadline pacer
+            from orchestrator.commands.run import enter_realtime_mode
+            from orchestrator.runtime.pacer import Pacer, freeze_heap
+            enter_realtime_mode(args.json)
+            pacer = Pacer(scn.dt)
+            freeze_heap()
         result = Orchestrator(transport, orchestrator_config(scn, run_id, realtime), sink=sink,
-                              progress=Progress(wanted(args), scn.dt), log=log).run()
+                              progress=Progress(wanted(args), scn.dt), log=log, pacer=pacer).run()
     finally:
         transport.close()
+        if realtime:
+            from orchestrator.runtime.pacer import leave_realtime
+            leave_realtime()
     return finish(result, scn, rec_path, args, "orchestrate", realtime)

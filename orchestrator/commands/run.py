@@ -116,11 +116,16 @@ def recording_path(scn, args, run_id: str) -> str | None:
     return os.path.join("recordings", f"{run_id}-{stamp}.rrd")
 
 
-def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dict | None = None):
-    """The recorder of this run behind a BackgroundSink, or None (orchestrator.recording.recorder.open_sink)."""
+def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dict | None = None,
+              realtime: bool = False):
+    """The recorder of this run behind a BackgroundSink, or None (orchestrator.recording.recorder.open_sink).
+
+    ``realtime``: the recorder runs in a child process at the normal scheduler
+    (orchestrator.recording.process_sink: in this process it would hold the GIL
+    against the loop that keeps the slots)."""
     from orchestrator.recording.recorder import open_sink as _open_sink
 
-    return _open_sink(scn, path, run_id, mode, extra_metadata)
+    return _open_sink(scn, path, run_id, mode, extra_metadata, own_process=realtime)
 
 
 def Progress(enabled: bool, dt: float):
@@ -286,7 +291,7 @@ def _handle(args) -> int:
     notes = enter_realtime_mode(args.json) if realtime else None
     try:
         if args.in_process:
-            sink = open_sink(scn, rec_path, run_id, "in-process")
+            sink = open_sink(scn, rec_path, run_id, "in-process", realtime=realtime)
             result = run_in_process_scenario(scn, run_id, sink, progress, realtime)
             return finish(result, scn, rec_path, args, "in-process", realtime,
                           {"realtime_notes": notes} if realtime else None)
@@ -356,7 +361,8 @@ def distributed_result(scn, args, run_id, rec_path, progress, realtime, *, parti
     procs: list[tuple[str, subprocess.Popen]] = []
     sink = None
     try:
-        sink = open_sink(scn, rec_path, run_id, "join" if args.join else "distributed", extra_metadata)
+        sink = open_sink(scn, rec_path, run_id, "join" if args.join else "distributed", extra_metadata,
+                         realtime=realtime)
         from orchestrator.runtime.cpus import participant_cpus
 
         pins = {} if args.join else participant_cpus(scn, realtime)

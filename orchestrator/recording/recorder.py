@@ -702,16 +702,18 @@ class Recorder:
         self.close(status=status)
 
 
-def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dict | None = None):
+def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dict | None = None,
+              own_process: bool = False):
     """A :class:`Recorder` of a run of ``scn`` to ``path`` behind a BackgroundSink (None when ``path`` is None).
 
     ``mode`` ("in-process", "distributed", ...) goes into the recording's run
     metadata, and so does ``extra_metadata`` (``smcspo rerun`` names its source
     recording and the changes there), the scenario's imperfections and faults.
+    ``own_process`` (real-time runs): the recorder runs in a child process
+    (:class:`~orchestrator.recording.process_sink.ProcessSink`), the same file.
     """
     if path is None:
         return None
-    from orchestrator.runtime.orchestrator import BackgroundSink
     from orchestrator.runtime.protocol import PROTOCOL_VERSION
 
     meta = {"protocol_version": PROTOCOL_VERSION, "run_id": run_id, "mode": mode, "plant": scn.plant_kind,
@@ -723,9 +725,24 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
         meta["imperfections"] = scn.imperfections.as_dict()
     if scn.faults:
         meta["faults"] = [f.as_dict() for f in scn.faults]
-    rec = Recorder(path, scenario_name=scn.name, scenario_text=scn.text, joint_names=scn.joint_names,
-                   dt=scn.dt, metadata=meta, urdf_path=scn.urdf_path, exclusive=True)
+    kwargs = dict(scenario_name=scn.name, scenario_text=scn.text, joint_names=tuple(scn.joint_names),
+                  dt=scn.dt, metadata=meta, urdf_path=scn.urdf_path, exclusive=True)
+    faults = None
     if scn.faults:
         from orchestrator.runtime.faults import fault_summary
-        rec.log_faults(fault_summary(scn.faults, scn.dt, scn.n_steps))
-    return BackgroundSink(rec)
+        faults = fault_summary(scn.faults, scn.dt, scn.n_steps)
+    if own_process:
+        import functools
+
+        from orchestrator.recording.process_sink import ProcessSink
+        return ProcessSink(functools.partial(build_recorder, path, kwargs, faults), path)
+    from orchestrator.runtime.orchestrator import BackgroundSink
+    return BackgroundSink(build_recorder(path, kwargs, faults))
+
+
+def build_recorder(path, kwargs: dict, faults=None, handle_signals: bool = True) -> "Recorder":
+    """``Recorder(path, **kwargs)``, with the run's faults logged (``open_sink``'s recorder)."""
+    rec = Recorder(path, handle_signals=handle_signals, **kwargs)
+    if faults:
+        rec.log_faults(faults)
+    return rec

@@ -25,6 +25,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -131,6 +132,7 @@ class RealtimeSettings:
     cpu: int | None = None        # pin the calling thread to this CPU (None: leave it)
     timer_slack_ns: int | None = 1
     freeze_heap: bool = True      # gc.collect() then gc.freeze(): no full collection of the set-up's objects mid-run
+    switch_interval_s: float | None = 2e-4  # sys.setswitchinterval: how long a thread waits for the GIL
 
 
 def enter_realtime(settings: RealtimeSettings = RealtimeSettings()) -> list[str]:
@@ -180,6 +182,11 @@ def enter_realtime(settings: RealtimeSettings = RealtimeSettings()) -> list[str]
             notes.append("timer slack: not changed (prctl unavailable)")
         else:
             notes.append(f"timer slack {settings.timer_slack_ns} ns: applied")
+    if settings.switch_interval_s is not None:
+        # The GIL knows no priorities: a real-time thread that wants it waits for the holder (the
+        # recorder's writer, say) to let go, 5 ms by default, more than a slot. 0.2 ms bounds that.
+        sys.setswitchinterval(settings.switch_interval_s)
+        notes.append(f"GIL switch interval {settings.switch_interval_s * 1e6:.0f} us: applied")
     if settings.freeze_heap:
         # A full (generation 2) collection walks every tracked object: 2-5 ms with the imports of a
         # participant, longer than a step's slot. Frozen, the set-up's objects are never walked again;
@@ -215,6 +222,7 @@ def leave_realtime() -> None:
     if fn is not None:
         fn()
     gc.unfreeze()
+    sys.setswitchinterval(0.005)
 
 
 def jitter_summary(lateness_s) -> dict:

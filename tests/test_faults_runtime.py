@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
+from common.errors import RecordingError
 from orchestrator.runtime.protocol import Codec, EndCode, Keys, MessageKind, Role
 from orchestrator.recording import read_recording
 from orchestrator.runtime.scenario import load_scenario
@@ -203,7 +204,10 @@ def test_kill9_of_a_participant_names_it_at_its_step(spawn, tmp_path, reference,
     assert_prefix_of_reference(run.rec, k, reference)
 
 
-def test_kill9_of_the_orchestrator_leaves_a_recoverable_recording(spawn, tmp_path, reference):
+def test_kill9_of_the_orchestrator_leaves_a_complete_recording(spawn, tmp_path, reference):
+    """A real-time run records through a recorder process (orchestrator.recording.process_sink): when
+    the orchestrator is killed the recorder reads the end of its pipe and closes the file itself, with
+    every step it was given and an error status, so nothing needs `smcspo recover`."""
     rng = random.Random(f"{SEED}-kill-orchestrator")
     at = rng.randint(300, N_STEPS - 300)
     run = Run(spawn, tmp_path, "kill-orchestrator")
@@ -216,13 +220,24 @@ def test_kill9_of_the_orchestrator_leaves_a_recoverable_recording(spawn, tmp_pat
     finally:
         tap.close()
     wait_gone(pids.values())  # both participants notice and exit: no orphans
-    before = read_recording(run.rec)
-    assert not before.has_footer
-    # every step up to the last flush (250 steps) is there; the grant window is 1 (realtime)
-    assert g - 1 - 250 <= before.n_steps <= g
+    deadline = time.monotonic() + 60
+    while True:  # the orphaned recorder process finishes the file on its own
+        try:
+            after = read_recording(run.rec)
+            if after.has_footer:
+                break
+        except RecordingError:
+            pass
+        assert time.monotonic() < deadline, "the recorder process did not close the file"
+        time.sleep(0.2)
+    assert after.status.startswith("error: the orchestrator's process ended")
+    # every step the orchestrator checked before it died: the grant window is 1 (realtime), and GRANT g
+    # went out once step g-1 was checked (and was handed to the recorder before); a few more may have
+    # completed between the grant and the kill (2 ms a step)
+    assert g <= after.n_steps <= g + 50, (g, after.n_steps)
     proc = subprocess.run(SMCSPO + ["recover", str(run.rec)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert_prefix_of_reference(run.rec, before.n_steps, reference)
+    assert proc.returncode == 0 and "nothing to recover" in proc.stdout + proc.stderr, proc.stdout + proc.stderr
+    assert_prefix_of_reference(run.rec, after.n_steps, reference)
 
 
 # --------------------------------------------------------------------------- SIGSTOP

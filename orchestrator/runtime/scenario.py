@@ -239,7 +239,11 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         robot_key = spec if spec.startswith(PYBULLET_DATA_PREFIX) else str(path)
         robot_sha = urdf_info.urdf_sha256
     elif plant_kind != "fake":
-        robot_key = rb.choice("name", "kuka_iiwa", ("kuka_iiwa", "indy7"))
+        try:
+            robot_key = rb.choice("name", "kuka_iiwa", ("kuka_iiwa", "indy7"))
+        except ScenarioError as exc:
+            raise ScenarioError(f"{exc} (or any serial arm's URDF: robot.urdf = \"PATH.urdf\", "
+                                f"--robot PATH.urdf)") from None
 
     def _geared(key: str):
         if plant_kind == "fake":

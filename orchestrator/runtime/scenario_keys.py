@@ -128,7 +128,7 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "launcher.template": ("\"{command}\"", "", "how to start a participant, e.g. \"ssh {host} {command}\""),
     "launcher.hosts.plant": ("-", "", "host of the plant for {host}"),
     "launcher.hosts.controller": ("-", "", "host of the controller for {host}"),
-    "recording.enabled": ("true", "", "write recordings/<scenario>-<UTC>.rrd"),
+    "recording.enabled": ("true", "", "write recordings/<run id>-<UTC>.rrd (run id: <scenario>-<12 hex>)"),
     "recording.path": ("-", "", "record to this file instead"),
     "security.dir": ("-", "", "secure mode, as --secure DIR: the directory `smcspo secure init` made "
                      "(relative to the scenario's folder, else the working directory; docs/security.md)"),

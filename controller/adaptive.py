@@ -20,7 +20,7 @@ import numpy as np
 
 from controller.costs import COST_NAMES, DEFAULT_WEIGHTS, WindowedCost, unit_scale
 from common.errors import ParameterError, SmcspoError
-from controller.es import ES_UPDATES, EsState, ExtremumSeeker, omega_rad_per_sample
+from controller.es import EsState, ExtremumSeeker, omega_rad_per_sample
 from controller.kernel import JPREV, OUTPUT_ROWS, ZETA, FusedStep
 from controller.smcspo import Smcspo, SmcspoState, startup_transfer
 
@@ -184,13 +184,6 @@ class ControllerConfig:
         if not isinstance(self.es_enabled, (bool, np.bool_)):
             raise ParameterError(f"es_enabled must be true or false, got {self.es_enabled!r}")
         self.es_enabled = bool(self.es_enabled)
-        if self.es_update not in ES_UPDATES:
-            raise ParameterError(f"es_update must be one of {ES_UPDATES}, got {self.es_update!r}")
-        for name in ("cycle_samples", "cycle_offset"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                raise ParameterError(f"{name} must be an integer >= 0 (samples), got {v!r}")
-            setattr(self, name, int(v))
         if self.es_mode not in ("per_joint", "shared"):
             raise ParameterError(f"es_mode must be 'per_joint' or 'shared', got {self.es_mode!r}")
         sc = self.shared_cost
@@ -224,6 +217,7 @@ class ControllerConfig:
                                          f"got {arr.tolist()}")
         # ES settings are checked by the seeker itself (one place for the rules).
         self.seeker()
+        self.cycle_samples, self.cycle_offset = int(self.cycle_samples), int(self.cycle_offset)
 
     def seeker(self) -> ExtremumSeeker:
         """The :class:`~controller.es.ExtremumSeeker` of these settings (it checks them)."""

@@ -121,6 +121,11 @@ class CubicTrajectory:
         return out
 
 
+def cycle_period(t_move: float, t_hold: float) -> float:
+    """Length of one cycle of :class:`CyclesTrajectory`, s: move, hold, move back, hold."""
+    return 2.0 * (t_move + t_hold)
+
+
 class CyclesTrajectory:
     """A hold, then the same move and return ``cycles`` times: a periodic task.
 
@@ -157,7 +162,7 @@ class CyclesTrajectory:
         self.t_hold = float(t_hold)
         self.t_move = self.go.t_move
         self.cycles = int(cycles)
-        self.period = 2.0 * (self.t_move + self.t_hold)
+        self.period = cycle_period(self.t_move, self.t_hold)
         self.t_end = self.t_hold + self.cycles * self.period
         self._zero = np.zeros(self.n)
 

@@ -97,10 +97,13 @@ def move_summary(scn) -> dict:
     """The ``move`` object of the run summary: what the reference did (deg, s)."""
     import math
 
+    from controller.trajectory import cycle_period
+
     kind = scn.trajectory_kind
     moves = kind in ("cubic", "cycles")
     if kind == "cycles":
-        t_end = scn.t_hold + scn.cycles * 2.0 * (scn.t_move + scn.t_hold)
+        t_cycle = cycle_period(scn.t_move, scn.t_hold)
+        t_end = scn.t_hold + scn.cycles * t_cycle
     else:
         t_end = scn.t_hold + scn.t_move if moves else 0.0
     out = {
@@ -113,7 +116,7 @@ def move_summary(scn) -> dict:
     }
     if kind == "cycles":
         out["cycles"] = scn.cycles
-        out["cycle_s"] = 2.0 * (scn.t_move + scn.t_hold)
+        out["cycle_s"] = t_cycle
     return out
 
 

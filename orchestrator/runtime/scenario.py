@@ -399,7 +399,8 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     if controller.get("es_update") == "cycle" and traj_kind == "cycles":
         # the cycle-synchronous seeker's cycles are the reference's: one sample more or less
         # and each cycle's cost would mix two phases of the task
-        for key, seconds in (("cycle_samples", 2.0 * (t_move + t_hold)), ("cycle_offset", t_hold)):
+        from controller.trajectory import cycle_period
+        for key, seconds in (("cycle_samples", cycle_period(t_move, t_hold)), ("cycle_offset", t_hold)):
             steps = round(seconds / dt)
             if abs(steps * dt - seconds) > 1e-9 * max(1.0, seconds):
                 raise tr.err("t_hold" if key == "cycle_offset" else "t_move",

@@ -5,7 +5,7 @@ import argparse
 import json
 import sys
 
-from orchestrator.bench.controller import measure
+from smcspo.orchestrator.bench.controller import measure
 
 
 def main(argv=None) -> int:

@@ -5,8 +5,8 @@ import argparse
 import json
 import sys
 
-from orchestrator.bench.lockstep import measure
-from orchestrator.commands.bench import format_report
+from smcspo.orchestrator.bench.lockstep import measure
+from smcspo.orchestrator.commands.bench import format_report
 
 
 def main(argv=None) -> int:

@@ -13,9 +13,9 @@ import argparse
 import json
 import sys
 
-from orchestrator.bench.floor import floor_steps_per_s
-from orchestrator.runtime.cpus import bench_cpus
-from orchestrator.runtime.scenario import load_scenario
+from smcspo.orchestrator.bench.floor import floor_steps_per_s
+from smcspo.orchestrator.runtime.cpus import bench_cpus
+from smcspo.orchestrator.runtime.scenario import load_scenario
 
 
 def main(argv=None) -> int:

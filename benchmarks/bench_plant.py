@@ -5,9 +5,9 @@ import argparse
 import json
 import sys
 
-from orchestrator.bench.plant import format_table, measure
-from orchestrator.runtime.plants import PLANT_KINDS
-from plant.robots import KNOWN_ROBOTS
+from smcspo.orchestrator.bench.plant import format_table, measure
+from smcspo.orchestrator.runtime.plants import PLANT_KINDS
+from smcspo.plant.robots import KNOWN_ROBOTS
 
 
 def main(argv=None) -> int:

@@ -6,7 +6,7 @@
 import argparse
 import json
 
-from orchestrator.bench.recording import measure_recorder
+from smcspo.orchestrator.bench.recording import measure_recorder
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)

@@ -30,7 +30,7 @@ import pyarrow.parquet as pq
 
 def run_sweep(spec: Path, out: Path, workers: int) -> tuple[float, dict]:
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "orchestrator", "sweep", str(spec), "--workers", str(workers),
+    p = subprocess.run([sys.executable, "-P", "-m", "smcspo", "sweep", str(spec), "--workers", str(workers),
                         "--out", str(out), "--json"], capture_output=True, text=True, timeout=3600)
     wall = time.perf_counter() - t0
     if p.returncode != 0:
@@ -52,7 +52,7 @@ def bench_paper(workers: int) -> dict:
         for w in (0, workers):
             out = Path(tmp) / f"w{w}"
             t0 = time.perf_counter()
-            p = subprocess.run([sys.executable, "-m", "orchestrator", "paper", "--out", str(out), "--workers", str(w)],
+            p = subprocess.run([sys.executable, "-P", "-m", "smcspo", "paper", "--out", str(out), "--workers", str(w)],
                                capture_output=True, text=True, timeout=7200)
             walls[w] = time.perf_counter() - t0
             if p.returncode != 0:

@@ -40,11 +40,11 @@ import tomllib
 
 import numpy as np
 
-from controller.adaptive import AdaptiveController, ControllerConfig
-from controller.trajectory import CubicTrajectory
-from plant.identify import free_inertia_along, identified_path, load_identified
-from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
-from plant.robots import get_robot
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
+from smcspo.controller.trajectory import CubicTrajectory
+from smcspo.plant.identify import free_inertia_along, identified_path, load_identified
+from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+from smcspo.plant.robots import get_robot
 
 DIVERGED_DEG = 90.0
 

@@ -18,11 +18,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from controller.costs import COST_NAMES, DEFAULT_WEIGHTS, WindowedCost, unit_scale
-from common.errors import ParameterError, SmcspoError
-from controller.es import EsState, ExtremumSeeker, omega_rad_per_sample
-from controller.kernel import JPREV, OUTPUT_ROWS, ZETA, FusedStep
-from controller.smcspo import Smcspo, SmcspoState, startup_transfer
+from smcspo.controller.costs import COST_NAMES, DEFAULT_WEIGHTS, WindowedCost, unit_scale
+from smcspo.common.errors import ParameterError, SmcspoError
+from smcspo.controller.es import EsState, ExtremumSeeker, omega_rad_per_sample
+from smcspo.controller.kernel import JPREV, OUTPUT_ROWS, ZETA, FusedStep
+from smcspo.controller.smcspo import Smcspo, SmcspoState, startup_transfer
 
 #: Values of ``ControllerConfig.kernel``.
 KERNELS = ("auto", "native", "modular", "fused")
@@ -324,7 +324,7 @@ _not_equal = np.not_equal
 def _native_kernel(config: ControllerConfig):
     """A :class:`controller.native.NativeStep` for ``config``, or None when ``kernel = "auto"``
     and it cannot be built here (warned); ``kernel = "native"`` raises instead."""
-    from controller.native import NativeStep
+    from smcspo.controller.native import NativeStep
 
     try:
         return NativeStep(config)

@@ -52,8 +52,8 @@ from typing import Callable
 
 import numpy as np
 
-from controller.adaptive import ControlOutput
-from common.errors import ParameterError
+from smcspo.controller.adaptive import ControlOutput
+from smcspo.common.errors import ParameterError
 
 #: Model callables of :class:`ComputedTorqueController`.
 MassMatrixFn = Callable[[np.ndarray], np.ndarray]

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from common.errors import ParameterError
+from smcspo.common.errors import ParameterError
 
 COST_NAMES = ("es", "ie", "ise", "tise")
 DEFAULT_WEIGHTS = (0.1, 0.8, 0.1)

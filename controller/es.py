@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.errors import ParameterError
+from smcspo.common.errors import ParameterError
 
 #: Values of ``ExtremumSeeker(update=...)``: the paper's per-sample law, or one step per cycle.
 ES_UPDATES = ("sample", "cycle")

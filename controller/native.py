@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.buildcache import REPO_ROOT, build_root, compiler, file_lock
-from common.errors import SmcspoError
+from smcspo.common.buildcache import REPO_ROOT, build_root, compiler, file_lock
+from smcspo.common.errors import SmcspoError
 
 #: Bump when the build recipe changes, so cached libraries are rebuilt.
 NATIVE_VERSION = "1"

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from common.errors import ParameterError
+from smcspo.common.errors import ParameterError
 
 
 def _vector(name: str, value, n: int | None = None) -> np.ndarray:

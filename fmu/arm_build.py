@@ -53,8 +53,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.errors import FmuError
-from common.buildcache import build_root, file_lock
+from smcspo.common.errors import FmuError
+from smcspo.common.buildcache import build_root, file_lock
 
 #: Bump when the build recipe changes, so cached FMUs are rebuilt.
 BUILDER_VERSION = "1"
@@ -299,8 +299,8 @@ def arm_urdf_path(robot: str) -> Path:
 
 
 def _robot(robot: str):
-    from common.errors import PlantError
-    from plant.robots import KNOWN_ROBOTS, get_robot, is_urdf_spec
+    from smcspo.common.errors import PlantError
+    from smcspo.plant.robots import KNOWN_ROBOTS, get_robot, is_urdf_spec
 
     if robot not in KNOWN_ROBOTS and not is_urdf_spec(robot):
         raise FmuError(f"unknown robot {robot!r} for the arm FMU; known: {', '.join(KNOWN_ROBOTS)} "
@@ -348,7 +348,7 @@ def build_arm_fmu(robot: str, out_dir: str | Path | None = None, *, fmi_version:
     Returns the ``.fmu`` path and the test-only dynamics library. Cached like
     :func:`build_fmu`.
     """
-    from fmu.arm_model import generate_arm_sources, load_chain
+    from smcspo.fmu.arm_model import generate_arm_sources, load_chain
 
     if fmi_version not in ("2.0", "3.0"):
         raise FmuError(f"fmi_version must be '2.0' or '3.0', got {fmi_version!r}")

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import FmuError
+from smcspo.common.errors import FmuError
 
 _MOVABLE = {"revolute", "continuous"}
 
@@ -96,7 +96,7 @@ def load_chain(urdf_path: str | Path) -> ArmChain:
     which merges links attached by ``fixed`` joints into their body); raises
     :class:`FmuError` for joints other than revolute/continuous.
     """
-    from plant.robots.urdf import serial_chain
+    from smcspo.plant.robots.urdf import serial_chain
 
     urdf_path = Path(urdf_path)
     try:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import FmuError, PlantError
-from plant.fmu_plant import FmuMapping, FmuPlant
+from smcspo.common.errors import FmuError, PlantError
+from smcspo.plant.fmu_plant import FmuMapping, FmuPlant
 
 
 def arm_fmu_plant(robot: str = "kuka_iiwa", dt: float = 0.002, *,
@@ -57,8 +57,8 @@ def arm_fmu_plant(robot: str = "kuka_iiwa", dt: float = 0.002, *,
     fmi_version : "2.0" or "3.0"
         Which interface of our arm FMU to run (same model and results).
     """
-    from fmu.arm_build import arm_model_identifier, build_arm_fmu, DEFAULT_OUT_DIR
-    from plant.robots import get_robot
+    from smcspo.fmu.arm_build import arm_model_identifier, build_arm_fmu, DEFAULT_OUT_DIR
+    from smcspo.plant.robots import get_robot
 
     info = get_robot(robot)
     n = info.n_joints

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import FmuError, ParameterError
-from fmu.controller_model import (CONTROLLER_SOURCE_DIR, HEADER_FILES, HEADER_FILES_FMI3, MAX_JOINTS, MODEL_IDENTIFIER,
+from smcspo.common.errors import FmuError, ParameterError
+from smcspo.fmu.controller_model import (CONTROLLER_SOURCE_DIR, HEADER_FILES, HEADER_FILES_FMI3, MAX_JOINTS, MODEL_IDENTIFIER,
                                   MODEL_IDENTIFIER_FMI3, SOURCE_FILES, SOURCE_FILES_FMI3, code_of,
                                   write_model_description)
 
@@ -57,7 +57,7 @@ def build_controller_fmu(out_dir: str | Path | None = None, *, force: bool = Fal
     FmuError
         cmake or gcc missing, the build failing (with the compiler's output), or a bad ``fmi_version``.
     """
-    from fmu.arm_build import DEFAULT_BUILD_ROOT, build_fmu
+    from smcspo.fmu.arm_build import DEFAULT_BUILD_ROOT, build_fmu
 
     if fmi_version not in ("2.0", "3.0"):
         raise FmuError(f"fmi_version must be '2.0' or '3.0', got {fmi_version!r}")
@@ -147,7 +147,7 @@ def controller_config_fields(params) -> dict:
     FmuError
         A code out of range, or a per-joint value missing for a used joint.
     """
-    from fmu.controller_model import CODES, VARIABLES, _start_literal, read_vr_header
+    from smcspo.fmu.controller_model import CODES, VARIABLES, _start_literal, read_vr_header
 
     defs = read_vr_header()
     start = {v.name: _start_literal(v, defs) for v in VARIABLES if v.causality == "parameter"}
@@ -246,8 +246,8 @@ class FmuController:
     """
 
     def __init__(self, config, fmu_path: str | Path | None = None, *, instance_name: str = "smcspo_controller"):
-        from controller.adaptive import ControllerConfig
-        from plant.fmi import FmuInstance, ValueAccess, read_fmu
+        from smcspo.controller.adaptive import ControllerConfig
+        from smcspo.plant.fmi import FmuInstance, ValueAccess, read_fmu
 
         if not isinstance(config, ControllerConfig):
             raise ParameterError(f"config must be a ControllerConfig, got {type(config).__name__}")
@@ -310,7 +310,7 @@ class FmuController:
         FmuError
             The FMU failed the step (its log message is in the error).
         """
-        from controller.adaptive import ControlOutput
+        from smcspo.controller.adaptive import ControlOutput
 
         n = self.n
         if k != self._k:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import escape
 
-from common.errors import FmuError
+from smcspo.common.errors import FmuError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 #: The C sources of the controller FMU.

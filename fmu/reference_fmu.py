@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from common.buildcache import REPO_ROOT
+from smcspo.common.buildcache import REPO_ROOT
 
 #: The C sources of the reference FMU.
 REFERENCE_SOURCE_DIR = REPO_ROOT / "fmu" / "reference"
@@ -87,7 +87,7 @@ def model_description_xml() -> str:
 
 def build_reference_fmu(out_dir: str | Path | None = None, *, force: bool = False) -> Path:
     """Build ``smcspo_reference.fmu`` from ``fmu/reference`` (cached); return its path."""
-    from fmu.arm_build import DEFAULT_BUILD_ROOT, build_fmu
+    from smcspo.fmu.arm_build import DEFAULT_BUILD_ROOT, build_fmu
 
     build_dir = DEFAULT_BUILD_ROOT / MODEL_IDENTIFIER
     md = build_dir / "generated" / "modelDescription.xml"

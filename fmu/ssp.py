@@ -33,7 +33,7 @@ from pathlib import Path
 from xml.etree import ElementTree
 from xml.sax.saxutils import quoteattr
 
-from common.errors import FmuError
+from smcspo.common.errors import FmuError
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.errors import PlantError
+from smcspo.common.errors import PlantError
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import FmuError
+from smcspo.common.errors import FmuError
 
 _log = logging.getLogger(__name__)
 

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import FmuError, PlantError
-from plant.base import JointSpec, Plant, PlantSample
-from plant.fmi import (BOOLEAN_TYPES, INTEGER_TYPES, REAL_TYPES, FmuInfo, FmuInstance, FmuVariable, ValueAccess,
+from smcspo.common.errors import FmuError, PlantError
+from smcspo.plant.base import JointSpec, Plant, PlantSample
+from smcspo.plant.fmi import (BOOLEAN_TYPES, INTEGER_TYPES, REAL_TYPES, FmuInfo, FmuInstance, FmuVariable, ValueAccess,
                        read_fmu)
 
 log = logging.getLogger(__name__)

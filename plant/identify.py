@@ -63,8 +63,8 @@ from typing import Callable
 
 import numpy as np
 
-from common.errors import ParameterError, PlantError
-from plant.base import Plant
+from smcspo.common.errors import ParameterError, PlantError
+from smcspo.plant.base import Plant
 
 
 @dataclass(frozen=True)
@@ -492,7 +492,7 @@ def identified_path(robot: str, plant: str = "pybullet") -> Path:
     ``<build>/robots/<key>/identified-<plant>.toml`` (the key carries the
     file's content hash, so an edited URDF is identified again).
     """
-    from plant.robots import get_robot, is_urdf_spec, robot_cache_dir
+    from smcspo.plant.robots import get_robot, is_urdf_spec, robot_cache_dir
 
     if is_urdf_spec(robot):
         return robot_cache_dir(get_robot(robot)) / f"identified-{plant}.toml"
@@ -516,8 +516,8 @@ def ensure_identified(robot: str, geared: bool = False,
     import dataclasses
     import os
 
-    from common.buildcache import file_lock
-    from plant.robots import get_robot
+    from smcspo.common.buildcache import file_lock
+    from smcspo.plant.robots import get_robot
 
     kind = "pybullet-geared" if geared else "pybullet"
     path = identified_path(robot, kind)
@@ -540,7 +540,7 @@ def ensure_identified(robot: str, geared: bool = False,
     with file_lock(path.with_suffix(".lock")):
         if current():
             return path
-        from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+        from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 
         options = PyBulletOptions(**options)
         if log is not None:

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.errors import PlantError
-from plant.base import Plant, PlantSample
+from smcspo.common.errors import PlantError
+from smcspo.plant.base import Plant, PlantSample
 
 
 @dataclass(frozen=True)

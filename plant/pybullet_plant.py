@@ -72,9 +72,9 @@ from typing import Sequence, Union
 
 import numpy as np
 
-from common.errors import PlantError
-from plant.base import Plant, PlantSample
-from plant.robots import RobotInfo, get_robot
+from smcspo.common.errors import PlantError
+from smcspo.plant.base import Plant, PlantSample
+from smcspo.plant.robots import RobotInfo, get_robot
 
 #: PyBullet's default link damping (btMultiBody), for reference.
 PYBULLET_DEFAULT_LINK_DAMPING = 0.04

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from controller.baselines import (ComputedTorqueController, PDController, PlainSMC,
+from smcspo.controller.baselines import (ComputedTorqueController, PDController, PlainSMC,
                                   pd_gains_from_model)
-from common.errors import ParameterError
+from smcspo.common.errors import ParameterError
 
 
 def _simulate_1dof(ctrl, J, B, psi, q0, qd0, dt, n_steps, ref=lambda t: (0.0, 0.0, 0.0)):

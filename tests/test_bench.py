@@ -17,7 +17,7 @@ SPREAD_FIGURES = ("pingpong_steps_per_s", "pingpong_round_trip_us", "pingpong_co
 
 
 def test_bench_json_has_every_figure_and_consistent_ratios():
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", "bench", "--json", "--duration", "0.4",
+    proc = subprocess.run([sys.executable, "-P", "-m", "smcspo", "bench", "--json", "--duration", "0.4",
                            "--round-trips", "100", "--repeats", "2", "--peers-duration", "0.4", "--profile"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -66,7 +66,7 @@ def test_bench_json_has_every_figure_and_consistent_ratios():
     pairs = sorted(s / i for s, i in zip(r["secure_runs_steps_per_s"], r["insecure_runs_steps_per_s"]))
     assert len(pairs) == 3 and math.isclose(r["ratio_secure_to_insecure"], pairs[1], rel_tol=1e-12)
     # both ends of the ping-pong sit where `smcspo run` puts the plant and the controller
-    from orchestrator.runtime.cpus import bench_cpus
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.cpus import bench_cpus
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     assert r["pingpong_cpus"] == bench_cpus(load_scenario("default"))

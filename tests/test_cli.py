@@ -3,8 +3,8 @@
 import subprocess
 import sys
 
-from orchestrator import __version__
-from orchestrator.commands.cli import main
+from smcspo.orchestrator import __version__
+from smcspo.orchestrator.commands.cli import main
 
 
 def test_version(capsys):
@@ -26,7 +26,7 @@ def test_help_lists_subcommands(capsys):
 
 def test_console_script_runs():
     # The installed entry point, not just the function.
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", "--version"],
+    proc = subprocess.run([sys.executable, "-P", "-m", "smcspo", "--version"],
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == f"smcspo {__version__}"
@@ -49,7 +49,7 @@ def test_a_closed_stdout_pipe_ends_quietly():
     r, w = os.pipe()
     os.close(r)                                  # the reader is gone before the first write
     try:
-        p = subprocess.run([sys.executable, "-m", "orchestrator", "scenarios", "--keys"], stdout=w,
+        p = subprocess.run([sys.executable, "-P", "-m", "smcspo", "scenarios", "--keys"], stdout=w,
                            stderr=subprocess.PIPE, text=True, timeout=60)
     finally:
         os.close(w)
@@ -58,7 +58,7 @@ def test_a_closed_stdout_pipe_ends_quietly():
 
 
 def test_a_run_that_does_not_record_says_why(capsys):
-    from orchestrator.commands.cli import main
+    from smcspo.orchestrator.commands.cli import main
 
     assert main(["run", "fake", "--in-process", "--duration", "0.05", "--quiet"]) == 0
     out = capsys.readouterr().out
@@ -69,7 +69,7 @@ def test_progress_bars_are_off_with_quiet_json_or_without_a_terminal(monkeypatch
     import argparse
     import sys
 
-    from orchestrator.commands import progress
+    from smcspo.orchestrator.commands import progress
 
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
     assert progress.wanted(argparse.Namespace(quiet=False))
@@ -77,7 +77,7 @@ def test_progress_bars_are_off_with_quiet_json_or_without_a_terminal(monkeypatch
     assert not progress.wanted(argparse.Namespace(quiet=False, json=True))
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
     assert not progress.wanted(argparse.Namespace(quiet=False))
-    from orchestrator.commands.cli import build_parser
+    from smcspo.orchestrator.commands.cli import build_parser
 
     for argv in (["paper", "--out", "x"], ["identify"], ["tune", "paper-sim"], ["run"]):
         assert build_parser().parse_args(argv + ["--quiet"]).quiet, argv

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from controller.adaptive import AdaptiveController, ControllerConfig, ControlOutput
-from common.errors import ParameterError
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig, ControlOutput
+from smcspo.common.errors import ParameterError
 
 
 def clip1(y):
@@ -302,7 +302,7 @@ def test_kernels_agree_to_rounding_over_a_long_closed_loop():
 def test_replaced_seeker_is_rebound_by_reset(kernel):
     """A subclass may swap ``self.es`` (e.g. another demodulation) and call reset(): the cost
     must then feed the new seeker, for both kernels."""
-    from controller.es import ExtremumSeeker
+    from smcspo.controller.es import ExtremumSeeker
 
     cfg = ControllerConfig(J=[1.0, 0.5], gamma=1e4, cost="es", kernel=kernel)
     ref = AdaptiveController(cfg)
@@ -332,7 +332,7 @@ def test_lists_are_accepted_as_inputs(kernel):
 # --------------------------------------------------------------------------- start-up schedule
 
 def test_startup_transfer_keeps_psi_hat_and_sets_the_floor():
-    from controller.smcspo import startup_transfer
+    from smcspo.controller.smcspo import startup_transfer
 
     lam_old = np.array([80.0, 30.0])
     xhat = np.array([[0.1, 0.2], [0.3, -0.4], [5.0, -2.0]])

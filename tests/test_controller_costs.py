@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from controller.costs import WindowedCost, cost_signal, unit_scale
-from common.errors import ParameterError
+from smcspo.controller.costs import WindowedCost, cost_signal, unit_scale
+from smcspo.common.errors import ParameterError
 
 G = [1.0, 2.0, -3.0, 4.0]   # g(k), k = 0..3
 DT = 0.5                    # t_k = 0, 0.5, 1.0, 1.5

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.errors import ParameterError
-from controller.es import (TABLE_I, ExtremumSeeker, averaged_rate, hpf_response,
+from smcspo.common.errors import ParameterError
+from smcspo.controller.es import (TABLE_I, ExtremumSeeker, averaged_rate, hpf_response,
                            omega_rad_per_sample)
 
 H, OMEGA, ALPHA, GAMMA = TABLE_I["h"], TABLE_I["omega"], TABLE_I["alpha"], TABLE_I["gamma"]

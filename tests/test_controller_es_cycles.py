@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from common.errors import ParameterError
-from controller.es import CYC_FROZEN, ExtremumSeeker
-from controller.trajectory import CubicTrajectory, CyclesTrajectory
+from smcspo.common.errors import ParameterError
+from smcspo.controller.es import CYC_FROZEN, ExtremumSeeker
+from smcspo.controller.trajectory import CubicTrajectory, CyclesTrajectory
 
 M, K0 = 50, 20          # samples per cycle, start-up samples before cycle 0
 ALPHA, GAMMA = 2.0, 30.0
@@ -111,7 +111,7 @@ def test_cycles_trajectory_repeats_the_move_and_return():
 
 def test_smcspo_run_paper_sim_cycles_summary(capsys):
     """Two cycles of the shipped scenario (13 s simulated): the summary's per-cycle criterion."""
-    from orchestrator.commands.cli import main
+    from smcspo.orchestrator.commands.cli import main
 
     rc = main(["run", "paper-sim-cycles", "--in-process", "--json", "--no-record",
                "--set", "trajectory.cycles=2", "--duration", "13"])
@@ -128,8 +128,8 @@ def test_smcspo_run_paper_sim_cycles_summary(capsys):
 
 
 def test_cycle_update_needs_whole_cycles_of_steps():
-    from common.errors import ScenarioError
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.common.errors import ScenarioError
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     with pytest.raises(ScenarioError, match="whole number of steps"):
         load_scenario("paper-sim-cycles", ["trajectory.t_move=2.0003"])

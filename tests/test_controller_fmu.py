@@ -35,11 +35,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from controller.adaptive import AdaptiveController, ControllerConfig
-from common.errors import FmuError, ParameterError
-from fmu.controller_fmu import FmuController, build_controller_fmu, fmu_parameters
-from fmu.controller_model import MAX_JOINTS, read_vr_header, scalar_variables
-from plant.fmi import FmuInstance, read_fmu, validate_fmu
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
+from smcspo.common.errors import FmuError, ParameterError
+from smcspo.fmu.controller_fmu import FmuController, build_controller_fmu, fmu_parameters
+from smcspo.fmu.controller_model import MAX_JOINTS, read_vr_header, scalar_variables
+from smcspo.plant.fmi import FmuInstance, read_fmu, validate_fmu
 
 FIELDS = ("tau", "tau_cmd", "lambda_d", "lambda_hat", "cost", "cost_hp",
           "xhat1", "xhat2", "xhat3", "psi_hat", "s_hat")
@@ -359,7 +359,7 @@ def test_adapter_rejects_more_joints_than_the_fmu_has(controller_fmu):
 def test_fmu_state_save_restore_and_serialize(controller_fmu):
     """fmi2GetFMUstate / SetFMUstate / (De)SerializeFMUstate return to a step bit for bit."""
     from fmpy.fmi2 import FMU2Slave
-    from plant.fmi import extract
+    from smcspo.plant.fmi import extract
 
     info = read_fmu(controller_fmu, validate=False)
     d = extract(info)
@@ -445,7 +445,7 @@ def test_runs_in_a_stock_master_fmpy_simulate_fmu(controller_fmu):
 
 def test_cli_fmu_build_controller(controller_fmu, capsys):
     """``smcspo fmu build --controller`` builds (or finds up to date) the same FMU."""
-    from orchestrator.commands.cli import build_parser, main
+    from smcspo.orchestrator.commands.cli import build_parser, main
 
     try:
         build_parser().parse_args(["fmu", "build", "--controller"])
@@ -530,8 +530,8 @@ def test_a_c_master_without_python_runs_it(controller_fmu, tmp_path):
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         pytest.skip("no C compiler")
-    from fmu.controller_model import VR_HEADER, guid
-    from fmu.arm_build import fmi_headers_dir
+    from smcspo.fmu.controller_model import VR_HEADER, guid
+    from smcspo.fmu.arm_build import fmi_headers_dir
 
     with zipfile.ZipFile(controller_fmu) as zf:
         zf.extract("binaries/linux64/smcspo_controller.so", tmp_path)
@@ -562,7 +562,7 @@ def test_coded_parameters_are_integers_with_their_codes(controller_fmu):
     they are Integers with min/max and the codes in the description; no Enumeration is left."""
     import zipfile
 
-    from fmu.controller_model import CODES, code_of
+    from smcspo.fmu.controller_model import CODES, code_of
 
     info = read_fmu(controller_fmu, validate=False)
     for name, items in CODES.items():
@@ -581,7 +581,7 @@ def controller_fmu3():
 
 
 def test_fmi3_controller_is_valid_and_declares_arrays(controller_fmu3):
-    from plant.fmi import validate_fmu
+    from smcspo.plant.fmi import validate_fmu
 
     assert validate_fmu(controller_fmu3) == []
     info = read_fmu(controller_fmu3, validate=False)
@@ -609,8 +609,8 @@ def test_fmi3_controller_gives_the_fmi2_numbers_bit_for_bit(controller_fmu, cont
 
 def test_fmi3_controller_in_our_runtime_gives_the_fmi2_trajectory(controller_fmu3):
     """``[controller] fmu_path`` = the FMI 3.0 controller: the same run, bit for bit."""
-    from orchestrator.runtime.runs import run_in_process_scenario
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     base = ['plant.kind="fmu"', 'controller.implementation="fmu"', "time.duration=0.6"]
     a = run_in_process_scenario(load_scenario("paper-sim", base), "fmi2-controller")

@@ -28,10 +28,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from controller.adaptive import AdaptiveController, ControllerConfig
-from controller.trajectory import CubicTrajectory
-from fmu.controller_fmu import build_controller_fmu, fmu_parameters
-from plant.fmi import FmuInstance, read_fmu
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
+from smcspo.controller.trajectory import CubicTrajectory
+from smcspo.fmu.controller_fmu import build_controller_fmu, fmu_parameters
+from smcspo.plant.fmi import FmuInstance, read_fmu
 
 DT = 0.002
 T_HOLD, T_MOVE = 0.5, 2.0
@@ -41,15 +41,15 @@ ARMATURE = 0.5  # kg m^2 per joint
 
 @pytest.fixture(scope="module")
 def fmus():
-    from fmu.arm_build import build_arm_fmu
+    from smcspo.fmu.arm_build import build_arm_fmu
 
     return build_controller_fmu(), build_arm_fmu("kuka_iiwa").fmu
 
 
 @pytest.fixture(scope="module")
 def setup():
-    from plant.identify import identified_path, load_identified
-    from plant.robots import get_robot
+    from smcspo.plant.identify import identified_path, load_identified
+    from smcspo.plant.robots import get_robot
 
     robot = get_robot("kuka_iiwa")
     J, B, _ = load_identified(identified_path("kuka_iiwa", "pybullet"))

@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from controller import native
-from controller.adaptive import AdaptiveController, ControllerConfig
-from common.errors import ParameterError, SmcspoError
+from smcspo.controller import native
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
+from smcspo.common.errors import ParameterError, SmcspoError
 
 FIELDS = ("tau", "tau_cmd", "saturated", "lambda_d", "lambda_hat", "cost", "cost_hp",
           "xhat1", "xhat2", "xhat3", "psi_hat", "s_hat")
@@ -293,7 +293,7 @@ def test_outputs_are_fresh_arrays():
 def test_phase_compensated_seeker_subclass_runs_its_own_law():
     """A seeker subclass overriding adapt_rows (orchestrator.experiments.paper_es) is honoured: (25)-(26)
     then run in Python on the C state, bit-identical to the modular kernel with that seeker."""
-    from orchestrator.experiments.paper_es import PhaseCompensatedController
+    from smcspo.orchestrator.experiments.paper_es import PhaseCompensatedController
 
     kw = dict(J=J7, B=0.05, cost="ise", gamma=50.0)
     cfg = ControllerConfig(**kw)
@@ -412,8 +412,8 @@ def test_concurrent_builds_share_one_library(tmp_path):
 
 def test_fmu_and_native_kernel_give_the_same_bits():
     """One implementation: the controller FMU (fmpy) and kernel="native" on the same samples."""
-    from common.errors import FmuError
-    from fmu.controller_fmu import FmuController, build_controller_fmu
+    from smcspo.common.errors import FmuError
+    from smcspo.fmu.controller_fmu import FmuController, build_controller_fmu
 
     try:
         fmu = build_controller_fmu()
@@ -463,7 +463,7 @@ def test_step_into_writes_the_bits_of_step(kernel, case):
 
 
 def test_step_into_phase_compensated_subclass_and_errors():
-    from orchestrator.experiments.paper_es import PhaseCompensatedController
+    from smcspo.orchestrator.experiments.paper_es import PhaseCompensatedController
 
     kw = dict(J=J7, B=0.05, cost="ise", gamma=50.0)
     cfg = ControllerConfig(**kw)

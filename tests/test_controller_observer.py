@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from controller.adaptive import AdaptiveController, ControllerConfig
-from controller.smcspo import gains_from_lambda, stability_margins
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
+from smcspo.controller.smcspo import gains_from_lambda, stability_margins
 
 LAMBDAS = [3.0, 10.0, 24.0, 80.0]
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from common.errors import ParameterError
-from controller.trajectory import ConstantTrajectory, CubicTrajectory
+from smcspo.common.errors import ParameterError
+from smcspo.controller.trajectory import ConstantTrajectory, CubicTrajectory
 
 Q0 = np.radians([45.0, -45.0, -45.0, 0.0, 90.0, 0.0])   # the paper's Indy-7 experiment
 Q1 = np.zeros(6)
@@ -81,8 +81,8 @@ def test_sample_many_is_bit_identical_to_sample_per_time(traj):
 
 
 def test_controller_participant_reference_blocks_match_the_trajectory():
-    from orchestrator.runtime.participants import REF_BLOCK, ControllerParticipant, ParticipantConfig
-    from orchestrator.runtime.transport import InProcessBus
+    from smcspo.orchestrator.runtime.participants import REF_BLOCK, ControllerParticipant, ParticipantConfig
+    from smcspo.orchestrator.runtime.transport import InProcessBus
 
     traj = CubicTrajectory(np.array([0.1, -0.4]), np.array([0.9, 0.3]), 0.2, 1.0)
     cfg = ParticipantConfig("ref-blocks", bytes(32), ("a", "b"), 0.002)

@@ -14,8 +14,8 @@ import sys
 
 import pytest
 
-from orchestrator.runtime.runs import move_summary, phase_metrics, run_in_process_scenario
-from orchestrator.runtime.scenario import load_scenario
+from smcspo.orchestrator.runtime.runs import move_summary, phase_metrics, run_in_process_scenario
+from smcspo.orchestrator.runtime.scenario import load_scenario
 
 TARGETS = {"rmse_deg": 0.1, "startup_max_abs_err_deg": 1.0, "max_abs_err_after_startup_deg": 0.3,
            "final_hold_pp_deg": 0.02}
@@ -47,7 +47,7 @@ def test_default_scenario_meets_the_targets(config):
 
 
 def test_run_json_reports_the_phases_and_the_move():
-    p = subprocess.run([sys.executable, "-m", "orchestrator", "run", "default", "--json", "--no-record"],
+    p = subprocess.run([sys.executable, "-P", "-m", "smcspo", "run", "default", "--json", "--no-record"],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
     s = json.loads(p.stdout)

@@ -5,9 +5,9 @@ import csv
 import numpy as np
 import pyarrow.parquet as pq
 
-from orchestrator.commands.cli import main
-from orchestrator.recording import read_recording
-from orchestrator.recording.export import read_table, recording_columns
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.recording import read_recording
+from smcspo.orchestrator.recording.export import read_table, recording_columns
 
 
 def _csv_value(text: str, like):

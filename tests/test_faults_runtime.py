@@ -25,14 +25,14 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from common.errors import RecordingError
-from orchestrator.runtime.protocol import Codec, EndCode, Keys, MessageKind, Role
-from orchestrator.recording import read_recording
-from orchestrator.runtime.scenario import load_scenario
-from orchestrator.runtime.transport import Delivery
-from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+from smcspo.common.errors import RecordingError
+from smcspo.orchestrator.runtime.protocol import Codec, EndCode, Keys, MessageKind, Role
+from smcspo.orchestrator.recording import read_recording
+from smcspo.orchestrator.runtime.scenario import load_scenario
+from smcspo.orchestrator.runtime.transport import Delivery
+from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
-SMCSPO = [sys.executable, "-m", "orchestrator"]
+SMCSPO = [sys.executable, "-P", "-m", "smcspo"]
 DURATION = 3.0           # s simulated: 1500 steps, 3 s of wall time at --realtime
 DEADLINE = 1.0           # runtime.step_deadline_s of the faulty runs, s
 N_STEPS = int(round(DURATION / 0.002))
@@ -43,7 +43,7 @@ SEED = int(os.environ.get("SMCSPO_FAULT_SEED", "18"))
 @pytest.fixture(scope="module")
 def reference():
     """The undisturbed run (in-process; the same trajectory bit for bit as a distributed one)."""
-    from orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
 
     res = run_in_process_scenario(load_scenario("fake", OVERRIDES), "reference")
     assert res.ok and res.steps == N_STEPS
@@ -102,7 +102,7 @@ class Tap:
             self.tr.subscribe(getattr(run.keys, k))
 
     def pump(self, timeout: float) -> None:
-        from common.errors import ProtocolError
+        from smcspo.common.errors import ProtocolError
 
         ev = self.tr.recv(timeout)
         while ev is not None:
@@ -302,7 +302,7 @@ def session_config(run: Run):
     the same moment, which Zenoh's low-latency transport does not survive (zenoh_transport.py)."""
     import uuid
 
-    from orchestrator.runtime.zenoh_transport import zenoh_config
+    from smcspo.orchestrator.runtime.zenoh_transport import zenoh_config
 
     conf = zenoh_config(ZenohSettings(connect=(run.ep,)))
     conf.insert_json5("listen/endpoints", "[]")
@@ -435,7 +435,7 @@ def test_a_slow_extra_subscriber_does_not_stall_the_run(spawn, tmp_path):
     every publisher). See docs/protocol.md, Congestion and loss."""
     import zenoh
 
-    from orchestrator.runtime.zenoh_transport import zenoh_config
+    from smcspo.orchestrator.runtime.zenoh_transport import zenoh_config
 
     conf_file = tmp_path / "queued.json5"
     conf_file.write_text(QUEUED_ZENOH)
@@ -462,7 +462,7 @@ def test_a_slow_extra_subscriber_does_not_stall_the_run(spawn, tmp_path):
         session.close()
     assert proc.returncode == 0, err[-3000:]
     s = json.loads(out)
-    from orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
 
     ref = run_in_process_scenario(load_scenario("fake", overrides), "ref-slow")
     assert s["status"] == "completed" and s["steps"] == 5000
@@ -482,7 +482,7 @@ def test_eight_runs_at_once_all_complete_with_the_same_trajectory(spawn):
         s = json.loads(out)
         assert s["status"] == "completed" and s["steps"] == 1000
         shas.append(s["trajectory_sha256"])
-    from orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
 
     ref = run_in_process_scenario(load_scenario("fake", ["time.duration=2"]), "ref8").trajectory_sha256()
     assert shas == [ref] * 8

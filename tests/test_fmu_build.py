@@ -11,15 +11,16 @@ import shutil
 import subprocess
 import sys
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from fmu.arm_plant import arm_fmu_plant
-from common.errors import FmuError
-from fmu import arm_build as fmu_build
-from fmu.arm_build import ARM_SOURCE_DIR, build_arm_fmu, build_fmu, fmi_headers_dir
+from smcspo.fmu.arm_plant import arm_fmu_plant
+from smcspo.common.errors import FmuError
+from smcspo.fmu import arm_build as fmu_build
+from smcspo.fmu.arm_build import ARM_SOURCE_DIR, build_arm_fmu, build_fmu, fmi_headers_dir
 
 ROBOTS = ("kuka_iiwa", "indy7")
 
@@ -150,7 +151,7 @@ def test_fmpy_simulate_runs_the_arm_fmu_as_master(arm_builds, arm_builds3, versi
     keeps the arm at rest, so q stays at q0 to integration round-off (1e-9 rad)."""
     from fmpy import simulate_fmu
 
-    from plant.robots import get_robot
+    from smcspo.plant.robots import get_robot
     r = get_robot("kuka_iiwa")
     lib = _dyn(arm_builds["kuka_iiwa"].dynamics_lib)
     q0 = np.array(r.q_initial)
@@ -189,7 +190,7 @@ def test_plain_c_master_runs_the_fmu_outside_fmpy(arm_builds, tmp_path):
     if shutil.which("gcc") is None:
         pytest.skip("gcc not available")
     exe = tmp_path / "master"
-    subprocess.run(["gcc", "-O1", "-I", str(fmi_headers_dir()), str(ARM_SOURCE_DIR / "tests" / "fmi2_master.c"),
+    subprocess.run(["gcc", "-O1", "-I", str(fmi_headers_dir()), str(Path(__file__).parent / "data" / "fmi2_master.c"),
                     "-o", str(exe), "-ldl"], check=True, capture_output=True)
     fmu = arm_builds["indy7"].fmu
     unz = tmp_path / "unz"
@@ -228,7 +229,7 @@ def test_plain_c_master_runs_the_fmu_outside_fmpy(arm_builds, tmp_path):
 
 
 def test_cli_fmu_build_and_check(arm_builds, capsys):
-    from orchestrator.commands.cli import main
+    from smcspo.orchestrator.commands.cli import main
 
     assert main(["fmu", "build", "--robot", "indy7"]) == 0
     assert capsys.readouterr().out.strip() == str(arm_builds["indy7"].fmu)
@@ -241,7 +242,7 @@ def test_arm_fmu_initial_unknowns_are_consistent_in_initialization_mode(arm_buil
     """A master may read the InitialUnknowns (q, qd, qdd, tau_applied) in Initialization Mode:
     they are the start values there, equal to what the FMU reports after leaving it; a
     life-cycle call in a wrong state fails with the FMU's message."""
-    from plant.fmi import FmuInstance, ValueAccess, read_fmu
+    from smcspo.plant.fmi import FmuInstance, ValueAccess, read_fmu
 
     fmu = (arm_builds if version == "2.0" else arm_builds3)["indy7"].fmu
     info = read_fmu(fmu, validate=False)

@@ -31,7 +31,7 @@ import sys
 import numpy as np
 import pytest
 
-from common.errors import FmuError
+from smcspo.common.errors import FmuError
 
 DURATION = 3.0   # s: 1 s hold + 2 s of the 5 s move (the reference moves, lambda_d adapts)
 TOL_DEG = 1e-9
@@ -68,7 +68,7 @@ def _ecospy():
 
 @pytest.fixture(scope="module")
 def scenario():
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     return load_scenario("paper-sim", OVERRIDES)
 
@@ -76,7 +76,7 @@ def scenario():
 @pytest.fixture(scope="module")
 def runtime_run(scenario):
     """Our runtime's ``--delay 1`` run: q(t_k) of every step, shape (steps, n)."""
-    from orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
 
     res = run_in_process_scenario(scenario, "masters-reference")
     assert res.ok, res.error
@@ -85,14 +85,14 @@ def runtime_run(scenario):
 
 @pytest.fixture(scope="module")
 def loop(scenario):
-    from orchestrator.commands.ssp import loop_from_scenario
+    from smcspo.orchestrator.commands.ssp import loop_from_scenario
 
     return loop_from_scenario(scenario)
 
 
 @pytest.fixture(scope="module")
 def ssp_file(loop, tmp_path_factory):
-    from fmu.ssp import write_ssp
+    from smcspo.fmu.ssp import write_ssp
 
     return write_ssp(tmp_path_factory.mktemp("ssp") / "paper-sim.ssp", loop)
 
@@ -116,7 +116,7 @@ def _values(loop, role):
 
 def test_libcosim_runs_the_loop_like_our_runtime_with_delay_1(scenario, loop, runtime_run, capfd):
     Execution, LocalSlave, Manipulator, Observer = _libcosim()
-    from fmu.ssp import CONTROLLER, PLANT
+    from smcspo.fmu.ssp import CONTROLLER, PLANT
 
     n, dt = scenario.n_joints, scenario.dt
     ex = Execution.from_step_size(int(round(dt * 1e9)))
@@ -153,7 +153,7 @@ def test_libcosim_runs_the_loop_like_our_runtime_with_delay_1(scenario, loop, ru
 
 def test_ecos_runs_the_loop_like_our_runtime_with_delay_1(scenario, loop, runtime_run):
     EcosSimulation, EcosSimulationStructure = _ecospy()
-    from fmu.ssp import CONTROLLER, PLANT
+    from smcspo.fmu.ssp import CONTROLLER, PLANT
 
     n, dt = scenario.n_joints, scenario.dt
     traj = scenario.build_trajectory()
@@ -203,7 +203,7 @@ def test_the_ssp_package_runs_unchanged_in_libcosim(scenario, ssp_file, runtime_
 
 def test_the_ssp_package_runs_unchanged_in_ecos(scenario, ssp_file, runtime_run):
     EcosSimulation, _ = _ecospy()
-    from fmu.ssp import PARAMETER_SET
+    from smcspo.fmu.ssp import PARAMETER_SET
 
     n = scenario.n_joints
     with EcosSimulation(ssp_path=str(ssp_file), step_size=scenario.dt) as sim:
@@ -220,7 +220,7 @@ def test_run_ssp_is_our_runtime_with_delay_1(ssp_file, runtime_run, capsys):
     """``smcspo run --ssp`` runs the package's FMUs and values: the reference run, bit for bit."""
     import json
 
-    from orchestrator.commands.cli import main
+    from smcspo.orchestrator.commands.cli import main
 
     assert main(["run", "--ssp", str(ssp_file), "--in-process", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
@@ -231,8 +231,8 @@ def test_run_ssp_is_our_runtime_with_delay_1(ssp_file, runtime_run, capsys):
 def test_an_ssp_of_another_shape_is_refused_with_the_reason(ssp_file, tmp_path, capsys):
     import zipfile
 
-    from fmu.ssp import SSD_NAME, read_ssp
-    from orchestrator.commands.cli import main
+    from smcspo.fmu.ssp import SSD_NAME, read_ssp
+    from smcspo.orchestrator.commands.cli import main
 
     broken = tmp_path / "broken.ssp"
     with zipfile.ZipFile(ssp_file) as src, zipfile.ZipFile(broken, "w") as dst:
@@ -255,8 +255,8 @@ def test_an_ssp_of_another_shape_is_refused_with_the_reason(ssp_file, tmp_path, 
 def test_ssp_export_command_and_its_errors(tmp_path, capsys):
     import zipfile
 
-    from fmu.ssp import SSD_NAME
-    from orchestrator.commands.cli import main
+    from smcspo.fmu.ssp import SSD_NAME
+    from smcspo.orchestrator.commands.cli import main
 
     out = tmp_path / "default.ssp"
     assert main(["ssp", "export", "default", str(out), "--robot", "indy7", "--duration", "0.1"]) == 0

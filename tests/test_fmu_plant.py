@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from fmu.arm_plant import arm_fmu_plant, fmu_plant_from_config
-from common.errors import FmuError, PlantError
-from fmu.arm_build import build_arm_fmu
-from plant.fmu_plant import FmuMapping, FmuPlant, FmuValidationWarning
-from plant.robots import get_robot
+from smcspo.fmu.arm_plant import arm_fmu_plant, fmu_plant_from_config
+from smcspo.common.errors import FmuError, PlantError
+from smcspo.fmu.arm_build import build_arm_fmu
+from smcspo.plant.fmu_plant import FmuMapping, FmuPlant, FmuValidationWarning
+from smcspo.plant.robots import get_robot
 
 
 @pytest.fixture(scope="session")
@@ -313,7 +313,7 @@ def test_from_config_builds_our_arm_or_a_mapped_user_fmu(kuka_fmu, tmp_path):
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
 def test_fmu_state_save_and_restore_through_the_chokepoint(version):
     """plant.fmi's get_state/set_state: restoring a saved state replays the same samples."""
-    from plant.fmi import FmuInstance, ValueAccess, read_fmu
+    from smcspo.plant.fmi import FmuInstance, ValueAccess, read_fmu
 
     fmu = build_arm_fmu("indy7", fmi_version=version).fmu
     info = read_fmu(fmu)

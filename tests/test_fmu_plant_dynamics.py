@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from fmu.arm_plant import arm_fmu_plant
-from fmu.arm_build import build_arm_fmu
-from plant.robots import get_robot
+from smcspo.fmu.arm_plant import arm_fmu_plant
+from smcspo.fmu.arm_build import build_arm_fmu
+from smcspo.plant.robots import get_robot
 
 #: the registry's two and two URDF arms of pybullet_data (Panda with its fingers locked, xArm6)
 ROBOTS = ("kuka_iiwa", "indy7", "pybullet_data:franka_panda/panda.urdf", "pybullet_data:xarm/xarm6_robot.urdf")

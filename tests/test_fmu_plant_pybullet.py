@@ -34,9 +34,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from fmu.arm_plant import arm_fmu_plant
-from fmu.arm_build import build_arm_fmu
-from plant.robots import get_robot
+from smcspo.fmu.arm_plant import arm_fmu_plant
+from smcspo.fmu.arm_build import build_arm_fmu
+from smcspo.plant.robots import get_robot
 
 DT = 0.002
 N_STEPS = 500
@@ -99,7 +99,7 @@ URDF_ARMS = ("pybullet_data:franka_panda/panda.urdf", "pybullet_data:xarm/xarm6_
 
 @pytest.mark.parametrize("robot", ["kuka_iiwa", "indy7", *URDF_ARMS])
 def test_pybullet_and_fmu_agree_within_the_integration_error(robot):
-    from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+    from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 
     info = get_robot(robot)
     q0 = np.array(info.q_initial)

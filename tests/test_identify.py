@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.errors import ParameterError
-from orchestrator.commands.cli import main
-from plant.base import Plant
-from plant.identify import (IdentifyConfig, identified_path, identify, load_identified,
+from smcspo.common.errors import ParameterError
+from smcspo.orchestrator.commands.cli import main
+from smcspo.plant.base import Plant
+from smcspo.plant.identify import (IdentifyConfig, identified_path, identify, load_identified,
                             multisine, to_toml)
-from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
-from plant.robots import KNOWN_ROBOTS
+from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+from smcspo.plant.robots import KNOWN_ROBOTS
 
 RTOL_J = 0.05
 
@@ -72,7 +72,7 @@ def test_B_recovers_urdf_damping():
 
 
 def test_cli_writes_toml_matching_committed_file(tmp_path, capsys, monkeypatch):
-    from orchestrator.commands import progress
+    from smcspo.orchestrator.commands import progress
 
     monkeypatch.setattr(progress, "wanted", lambda args: True)   # as on a terminal
     monkeypatch.setattr(progress, "DELAY_S", 0.0)
@@ -120,7 +120,7 @@ def test_bad_config_and_pose():
 
 
 def test_toml_round_trip(tmp_path):
-    from plant.identify import IdentifyResult
+    from smcspo.plant.identify import IdentifyResult
     n = 2
     r = IdentifyResult(joint_names=("a", "b"), q0=np.zeros(n), dt=0.002,
                        J=np.array([1.5, 0.25]), B=np.array([0.1, -0.01]),

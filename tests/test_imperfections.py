@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from common.errors import ScenarioError
-from orchestrator.runtime.faults import FaultyPlant, fault_summary, parse_faults
-from orchestrator.runtime.fakes import FakePlant
-from plant.imperfections import Imperfections, ImperfectPlant
+from smcspo.common.errors import ScenarioError
+from smcspo.orchestrator.runtime.faults import FaultyPlant, fault_summary, parse_faults
+from smcspo.orchestrator.runtime.fakes import FakePlant
+from smcspo.plant.imperfections import Imperfections, ImperfectPlant
 
 DT = 0.002
 
@@ -236,7 +236,7 @@ enabled = false
 
 
 def _smcspo(args, timeout=120):
-    p = subprocess.Popen([sys.executable, "-m", "orchestrator.commands.cli", *args], stdout=subprocess.PIPE,
+    p = subprocess.Popen([sys.executable, "-m", "smcspo.orchestrator.commands.cli", *args], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
         out, err = p.communicate(timeout=timeout)
@@ -248,7 +248,7 @@ def _smcspo(args, timeout=120):
 
 
 def test_faults_and_imperfections_are_bit_identical_in_process_and_distributed_and_recorded(tmp_path):
-    from orchestrator.recording.reader import read_recording
+    from smcspo.orchestrator.recording.reader import read_recording
 
     path = tmp_path / "s.toml"
     path.write_text(FAKE_SCENARIO)
@@ -286,7 +286,7 @@ def test_a_bad_fault_is_a_clear_error_with_exit_code_2(tmp_path):
 
 
 def test_imperfection_keys_are_validated():
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     with pytest.raises(ScenarioError, match="imperfections.q_noise_std"):
         load_scenario("fake", ["imperfections.q_noise_std=-1.0"])
@@ -305,8 +305,8 @@ def test_imperfection_keys_are_validated():
 def test_pybullet_friction_is_the_fmu_model_applied_at_the_step_start():
     """First step from rest but for joint 7's velocity, no gravity, no torque: PyBullet's
     velocity change is dt (M + A)^-1 (-h(q, qd) - viscous qd - coulomb tanh(qd / v_s))."""
-    from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
-    from plant.robots import get_robot
+    from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+    from smcspo.plant.robots import get_robot
 
     A = np.array([1.0, 1.0, 0.5, 0.5, 0.2, 0.2, 0.2])
     visc, coul, vs = 0.3, 1.5, 0.05
@@ -325,8 +325,8 @@ def test_pybullet_friction_is_the_fmu_model_applied_at_the_step_start():
 
 
 def test_pybullet_refuses_friction_its_explicit_step_cannot_integrate():
-    from common.errors import PlantError
-    from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+    from smcspo.common.errors import PlantError
+    from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 
     with pytest.raises(PlantError, match="unstable under the explicit friction step"):
         PyBulletPlant("kuka_iiwa", dt=DT, options=PyBulletOptions(coulomb=5.0))
@@ -337,10 +337,10 @@ def test_pybullet_and_fmu_agree_with_friction_armature_payload_and_imperfections
     PyBullet's first-order error), now with friction, armature and a payload picked up at
     0.4 s on both plants, and both seen through the same ImperfectPlant (rate limit, noise):
     the same noise draws on both, so the measured difference is the physics' difference."""
-    from fmu.arm_build import build_arm_fmu
-    from fmu.arm_plant import arm_fmu_plant
-    from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
-    from plant.robots import get_robot
+    from smcspo.fmu.arm_build import build_arm_fmu
+    from smcspo.fmu.arm_plant import arm_fmu_plant
+    from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+    from smcspo.plant.robots import get_robot
     import ctypes
 
     robot, n_steps = "kuka_iiwa", 400
@@ -411,8 +411,8 @@ def test_payload_is_a_point_mass_on_the_flange_from_its_attach_time():
     """Before t_attach the arm is the bare one (bit for bit); from then on the gravity torque
     grows by m g dz_p/dq (z_p the payload point's height, by central differences) and the
     step integrates the loaded arm: qd' = qd + dt (M + A)^-1 (tau - h) with its M, h."""
-    from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
-    from plant.robots import get_robot
+    from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+    from smcspo.plant.robots import get_robot
 
     A = np.array([1.0, 1.0, 0.5, 0.5, 0.2, 0.2, 0.2])
     m, off, t_at = 2.0, (0.0, 0.05, 0.1), 0.01
@@ -449,7 +449,7 @@ def test_payload_is_a_point_mass_on_the_flange_from_its_attach_time():
 
 
 def test_payload_and_friction_are_scenario_keys_of_both_plants():
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     scn = load_scenario("paper-sim", ["plant.payload_mass=1.5", "plant.payload_t_attach=2.0",
                                       "plant.viscous=0.2", "plant.coulomb=0.5"])
@@ -466,16 +466,16 @@ def test_payload_and_friction_are_scenario_keys_of_both_plants():
 def test_enforced_limits_cap_the_speed_and_stop_the_joint_at_its_position_limit(kind):
     """The wrist joint driven hard towards its upper limit, no gravity: its speed rises to the
     URDF limit and stays there exactly, then it stops exactly on the limit (qd = 0) and stays."""
-    from plant.robots import get_robot
+    from smcspo.plant.robots import get_robot
 
     info = get_robot("kuka_iiwa")
     q0 = np.array(info.q_initial)
     A = np.array([1.0, 1.0, 0.5, 0.5, 0.2, 0.2, 0.02])
     if kind == "pybullet":
-        from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+        from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
         plant = PyBulletPlant("kuka_iiwa", dt=DT, gravity=0.0, options=PyBulletOptions(armature=A, enforce_limits=True))
     else:
-        from fmu.arm_plant import arm_fmu_plant
+        from smcspo.fmu.arm_plant import arm_fmu_plant
         plant = arm_fmu_plant("kuka_iiwa", dt=DT, gravity=0.0, armature=A, enforce_limits=True)
     tau = np.zeros(7)
     tau[6] = 20.0                                     # N m: 1000 rad/s^2 on the wrist
@@ -491,8 +491,8 @@ def test_enforced_limits_cap_the_speed_and_stop_the_joint_at_its_position_limit(
 
 
 def test_limits_are_off_by_default_on_the_fmu():
-    from fmu.arm_plant import arm_fmu_plant
-    from plant.robots import get_robot
+    from smcspo.fmu.arm_plant import arm_fmu_plant
+    from smcspo.plant.robots import get_robot
 
     info = get_robot("kuka_iiwa")
     tau = np.zeros(7)

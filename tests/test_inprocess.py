@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from orchestrator.runtime.fakes import FakeController, FakePlant, FakeTrajectory
-from orchestrator.runtime.inprocess import run_fast
-from orchestrator.runtime.orchestrator import ListSink, OrchestratorConfig
-from orchestrator.runtime.participants import run_in_process
-from orchestrator.runtime.protocol import EndCode, Role
-from orchestrator.runtime.records import STEP_ARRAY_FIELDS
+from smcspo.orchestrator.runtime.fakes import FakeController, FakePlant, FakeTrajectory
+from smcspo.orchestrator.runtime.inprocess import run_fast
+from smcspo.orchestrator.runtime.orchestrator import ListSink, OrchestratorConfig
+from smcspo.orchestrator.runtime.participants import run_in_process
+from smcspo.orchestrator.runtime.protocol import EndCode, Role
+from smcspo.orchestrator.runtime.records import STEP_ARRAY_FIELDS
 
 NJ = 3
 NAMES = tuple(f"fake_joint_{i + 1}" for i in range(NJ))
@@ -129,8 +129,8 @@ def test_plant_hooks_see_every_command_and_sample_in_order():
 
 def test_native_fmu_loop_equals_the_python_loop_and_the_message_path():
     pytest.importorskip("fmpy")
-    from orchestrator.runtime.runs import orchestrator_config
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.runs import orchestrator_config
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     scn = load_scenario("default", ["time.duration=0.6", 'plant.kind="fmu"', 'controller.implementation="fmu"'])
     res = {}
@@ -155,7 +155,7 @@ def test_native_fmu_loop_equals_the_python_loop_and_the_message_path():
 
 
 def test_pacer_releases_no_step_before_its_slot_and_realtime_setup_never_raises():
-    from orchestrator.runtime.pacer import Pacer, RealtimeSettings, enter_realtime, jitter_summary
+    from smcspo.orchestrator.runtime.pacer import Pacer, RealtimeSettings, enter_realtime, jitter_summary
 
     p = Pacer(0.001, spin_s=50e-6)
     p.start()
@@ -172,7 +172,7 @@ def test_pacer_releases_no_step_before_its_slot_and_realtime_setup_never_raises(
 
 _RT_CHILD = """
 import os, threading, gc
-from orchestrator.runtime.pacer import RealtimeSettings, enter_realtime, leave_realtime
+from smcspo.orchestrator.runtime.pacer import RealtimeSettings, enter_realtime, leave_realtime
 ev = threading.Event()
 before = threading.Thread(target=ev.wait); before.start()
 notes = enter_realtime(RealtimeSettings(policy="fifo", priority=5, lock_memory=False, timer_slack_ns=None))
@@ -210,9 +210,9 @@ def test_a_plant_wrapper_with_faults_is_stepped_through_its_own_step(tmp_path):
     pytest.importorskip("fmpy")
     from pathlib import Path
 
-    import orchestrator.runtime.scenario as scenario_mod
-    from orchestrator.runtime.runs import run_in_process_scenario
-    from orchestrator.runtime.scenario import load_scenario
+    import smcspo.orchestrator.runtime.scenario as scenario_mod
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     text = (Path(scenario_mod.__file__).parent.parent / "scenarios" / "default.toml").read_text()
     path = tmp_path / "faulty.toml"

@@ -2,6 +2,8 @@
 
 Layers, top to bottom (docs/architecture.md):
 
+    smcspo.__main__ (``python -m smcspo``)
+    smcspo (the Python API, the package's __init__)
     orchestrator.commands
     orchestrator.experiments | orchestrator.bench
     orchestrator.recording
@@ -13,7 +15,9 @@ Layers, top to bottom (docs/architecture.md):
 A module may import its own package and any layer below it; packages on the
 same row do not import each other. Every import counts, also one inside a
 function. ``controller`` imports none of Zenoh, PyBullet, fmpy or Rerun, and
-only ``orchestrator.runtime`` imports Zenoh.
+only ``orchestrator.runtime`` imports Zenoh. Every part is a subpackage of the one
+installed package ``smcspo`` (``smcspo.controller``, ...); the layers below are named without
+that prefix, and a bare ``import controller`` (the old top-level names) is a violation.
 """
 
 from __future__ import annotations
@@ -38,25 +42,32 @@ LAYERS: dict[str, int] = {
     "orchestrator.experiments": 5,
     "orchestrator.bench": 5,
     "orchestrator.commands": 6,
-    "orchestrator.__main__": 7,  # `python -m orchestrator` runs the CLI
+    "": 7,  # the package smcspo itself: the Python API (__init__.py at the repository root)
+    "__main__": 8,  # `python -m smcspo` runs the CLI
 }
+PREFIX = "smcspo"
 FOREIGN_FORBIDDEN_IN_CONTROLLER = ("zenoh", "pybullet", "pybullet_data", "fmpy", "rerun")
 
 
 def group_of(module: str) -> str:
     """The layer group of a dotted module name: the longest key of :data:`LAYERS` it starts with."""
-    best = ""
+    if module == PREFIX:
+        return ""
+    if not module.startswith(PREFIX + "."):
+        raise KeyError(module)
+    module = module[len(PREFIX) + 1:]
+    best = None
     for g in LAYERS:
-        if (module == g or module.startswith(g + ".")) and len(g) > len(best):
+        if g and (module == g or module.startswith(g + ".")) and len(g) > len(best or ""):
             best = g
-    if not best:
+    if best is None:
         raise KeyError(module)
     return best
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:
     rel = path.relative_to(root).with_suffix("")
-    parts = list(rel.parts)
+    parts = [PREFIX, *rel.parts]
     if parts[-1] == "__init__":
         parts.pop()
     return ".".join(parts)
@@ -82,7 +93,7 @@ def imports_of(source: str, module: str, is_package: bool) -> list[tuple[int, st
 
 
 def ours(name: str) -> bool:
-    return name.split(".")[0] in PACKAGES
+    return name.split(".")[0] == PREFIX
 
 
 def resolve(name: str, known: set[str]) -> str | None:
@@ -103,6 +114,8 @@ def violations(files: dict[str, tuple[str, bool]]) -> list[str]:
         g = group_of(mod)
         for line, name in imports_of(src, mod, is_pkg):
             top = name.split(".")[0]
+            if top in PACKAGES:
+                bad.append(f"{mod}:{line} imports {name}: the old top-level name; import {PREFIX}.{name}")
             if g == "controller" and top in FOREIGN_FORBIDDEN_IN_CONTROLLER:
                 bad.append(f"{mod}:{line} imports {name}: the controller core imports no foreign API")
             if top == "zenoh" and group_of(mod) != "orchestrator.runtime":
@@ -113,7 +126,7 @@ def violations(files: dict[str, tuple[str, bool]]) -> list[str]:
             if target is None or target == mod:
                 continue
             tg = group_of(target)
-            if tg != g and target != "orchestrator" and LAYERS[tg] >= LAYERS[g]:
+            if tg != g and target != f"{PREFIX}.orchestrator" and LAYERS[tg] >= LAYERS[g]:
                 bad.append(f"{mod}:{line} imports {target} ({tg} is not below {g})")
             graph[mod].add(target)
     bad += [f"circular import: {' -> '.join(c)}" for c in cycles(graph)]
@@ -149,6 +162,8 @@ def project_files() -> dict[str, tuple[str, bool]]:
             if "build" in path.relative_to(ROOT).parts:
                 continue
             files[module_name(path)] = (path.read_text(), path.name == "__init__.py")
+    for name in ("__init__.py", "__main__.py"):
+        files[module_name(ROOT / name)] = ((ROOT / name).read_text(), name == "__init__.py")
     return files
 
 
@@ -159,29 +174,32 @@ def test_the_project_keeps_its_layers():
 
 
 @pytest.mark.parametrize("mod, src, expect", [
-    ("plant.base", "from orchestrator.runtime.protocol import X\n", "not below plant"),
-    ("controller.es", "def f():\n    import plant.base\n", "not below controller"),
-    ("controller.es", "import pybullet\n", "imports no foreign API"),
-    ("fmu.arm_build", "import zenoh\n", "zenoh outside orchestrator.runtime"),
-    ("orchestrator.runtime.protocol", "from orchestrator.recording import Recorder\n", "not below"),
-    ("orchestrator.bench.lockstep", "from orchestrator.experiments import paper\n", "not below"),
+    ("smcspo.plant.base", "from smcspo.orchestrator.runtime.protocol import X\n", "not below plant"),
+    ("smcspo.controller.es", "def f():\n    import smcspo.plant.base\n", "not below controller"),
+    ("smcspo.controller.es", "import pybullet\n", "imports no foreign API"),
+    ("smcspo.fmu.arm_build", "import zenoh\n", "zenoh outside orchestrator.runtime"),
+    ("smcspo.orchestrator.runtime.protocol", "from smcspo.orchestrator.recording import Recorder\n", "not below"),
+    ("smcspo.orchestrator.bench.lockstep", "from smcspo.orchestrator.experiments import paper\n", "not below"),
+    ("smcspo.orchestrator.commands.run", "import smcspo\n", "not below"),
+    ("smcspo.plant.base", "from common.errors import X\n", "the old top-level name"),
 ])
 def test_the_checker_catches_each_kind_of_violation(mod, src, expect):
-    files = {"plant.base": ("", False), "orchestrator.runtime.protocol": ("", False),
-             "orchestrator.recording": ("", True), "orchestrator.experiments.paper": ("", False),
-             "orchestrator.experiments": ("", True), "controller.es": ("", False),
-             "fmu.arm_build": ("", False), "orchestrator.bench.lockstep": ("", False)}
+    files = {"smcspo.plant.base": ("", False), "smcspo.orchestrator.runtime.protocol": ("", False),
+             "smcspo.orchestrator.recording": ("", True), "smcspo.orchestrator.experiments.paper": ("", False),
+             "smcspo.orchestrator.experiments": ("", True), "smcspo.controller.es": ("", False),
+             "smcspo.fmu.arm_build": ("", False), "smcspo.orchestrator.bench.lockstep": ("", False),
+             "smcspo.orchestrator.commands.run": ("", False), "smcspo": ("", True)}
     files[mod] = (src, False)
     found = violations(files)
     assert any(expect in v for v in found), found
 
 
 def test_the_checker_finds_a_cycle_inside_a_package():
-    files = {"controller.a": ("from controller import b\n", False),
-             "controller.b": ("import controller.a\n", False)}
+    files = {"smcspo.controller.a": ("from smcspo.controller import b\n", False),
+             "smcspo.controller.b": ("import smcspo.controller.a\n", False)}
     assert any("circular" in v for v in violations(files))
 
 
 def test_relative_imports_are_resolved():
-    assert ("orchestrator.runtime.protocol" in
-            [n for _, n in imports_of("from .protocol import X\n", "orchestrator.runtime.scenario", False)])
+    assert ("smcspo.orchestrator.runtime.protocol" in
+            [n for _, n in imports_of("from .protocol import X\n", "smcspo.orchestrator.runtime.scenario", False)])

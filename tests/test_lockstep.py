@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from common.errors import ParticipantError
-from orchestrator.runtime.fakes import FakeController, FakePlant, FakeTrajectory
-from orchestrator.runtime.orchestrator import ListSink, Orchestrator, OrchestratorConfig
-from orchestrator.runtime.participants import EXIT_ABORTED, EXIT_ERROR, EXIT_OK, ParticipantConfig, run_in_process
-from orchestrator.runtime.protocol import Codec, EndCode, Keys, PROTOCOL_VERSION, Role, observation_record_size
-from orchestrator.runtime.transport import InProcessBus
+from smcspo.common.errors import ParticipantError
+from smcspo.orchestrator.runtime.fakes import FakeController, FakePlant, FakeTrajectory
+from smcspo.orchestrator.runtime.orchestrator import ListSink, Orchestrator, OrchestratorConfig
+from smcspo.orchestrator.runtime.participants import EXIT_ABORTED, EXIT_ERROR, EXIT_OK, ParticipantConfig, run_in_process
+from smcspo.orchestrator.runtime.protocol import Codec, EndCode, Keys, PROTOCOL_VERSION, Role, observation_record_size
+from smcspo.orchestrator.runtime.transport import InProcessBus
 
 NJ = 3
 SHA = hashlib.sha256(b"lockstep test").digest()
@@ -125,7 +125,7 @@ def test_foreign_malformed_duplicate_messages_are_counted_and_ignored():
     def step(k, *a):
         out = orig_step(k, *a)
         if k == 2:
-            from orchestrator.runtime.participants import command_arrays
+            from smcspo.orchestrator.runtime.participants import command_arrays
             sent["cmd2"] = own.command(2, 0.004, command_arrays(out, *FakeTrajectory(NJ).sample(0.004)))
         return out
 
@@ -243,7 +243,7 @@ def test_participant_with_another_scenario_is_refused():
 
 
 def test_a_refused_participant_is_told_which_scenario_keys_differ():
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     ours = load_scenario(None)
     theirs = load_scenario(None, ["controller.lambda_d_ini=31.5", "time.duration=4"])
@@ -332,7 +332,7 @@ def test_batched_dead_controller_step_is_exact():
 
 def test_orchestrator_rejects_a_batch_beyond_its_grant():
     # the orchestrator alone: its plant is this test; the batch claims a sample that was never granted
-    from orchestrator.runtime.transport import Delivery
+    from smcspo.orchestrator.runtime.transport import Delivery
     bus = InProcessBus()
     keys = Keys("lockstep")
     orch_ep, fake = bus.endpoint(), bus.endpoint()
@@ -385,7 +385,7 @@ def test_orchestrator_rejects_a_batch_beyond_its_grant():
 
 def test_a_batch_longer_than_one_message_is_split_and_still_recorded_once():
     """report_every beyond max_observation_records: consecutive messages, each <= MAX_MESSAGE_BYTES."""
-    from orchestrator.runtime.protocol import MAX_MESSAGE_BYTES, max_observation_records
+    from smcspo.orchestrator.runtime.protocol import MAX_MESSAGE_BYTES, max_observation_records
 
     chunk = max_observation_records(NJ)
     every = chunk * 2 + 5
@@ -439,8 +439,8 @@ JOINTS = ("j1", "j2")
 def test_a_repeated_grant_from_the_orchestrator_is_ignored_and_any_other_is_rejected():
     """The orchestrator re-sends the current GRANT to an idle plant; that copy is no rejection.
     The same GRANT from another session, or an older one, still is."""
-    from common.errors import ProtocolError
-    from orchestrator.runtime.participants import PlantParticipant
+    from smcspo.common.errors import ProtocolError
+    from smcspo.orchestrator.runtime.participants import PlantParticipant
 
     bus = InProcessBus()
     cfg = ParticipantConfig("lockstep", b"\0" * 32, JOINTS, 0.002)
@@ -461,8 +461,8 @@ def test_a_repeated_grant_from_the_orchestrator_is_ignored_and_any_other_is_reje
 def test_a_plant_waiting_for_its_grant_steps_ahead_and_publishes_the_sample_only_when_granted():
     """Granted one step at a time (real-time runs), the plant steps as soon as COMMAND k is in and
     step k is reported, and holds sample k+1 until GRANT k+1: the same plant.step calls, once each."""
-    from orchestrator.runtime.participants import PlantParticipant
-    from orchestrator.runtime.protocol import COMMAND_FIELDS
+    from smcspo.orchestrator.runtime.participants import PlantParticipant
+    from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS
 
     bus = InProcessBus()
     cfg = ParticipantConfig("lockstep", b"\0" * 32, JOINTS, 0.002, n_steps=3, grant_window=1, report_every=1)

@@ -19,7 +19,7 @@ import pytest
 
 pytestmark = pytest.mark.netns
 
-SMCSPO = [sys.executable, "-m", "orchestrator"]
+SMCSPO = [sys.executable, "-P", "-m", "smcspo"]
 SUBNET = "10.200.7"
 ROLES = ("orch", "plant", "ctrl")
 

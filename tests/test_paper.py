@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from orchestrator.commands.cli import main
-from orchestrator.experiments.paper import PAPER_TABLE_II
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.experiments.paper import PAPER_TABLE_II
 
 
 #: what the quick run wrote on stderr (its progress bar, shown as on a terminal)
@@ -20,7 +20,7 @@ def quick_report(tmp_path_factory):
     import contextlib
     import io
 
-    from orchestrator.commands import progress
+    from smcspo.orchestrator.commands import progress
 
     out = tmp_path_factory.mktemp("paper")
     err = io.StringIO()
@@ -85,9 +85,9 @@ def test_array_sink_blocks_equal_steps():
     import numpy as np
     from numpy.testing import assert_array_equal
 
-    from orchestrator.experiments.paper import ArraySink
-    from orchestrator.runtime.records import STEP_ARRAY_FIELDS, StepBlock
-    from orchestrator.bench.recording import synthetic_records
+    from smcspo.orchestrator.experiments.paper import ArraySink
+    from smcspo.orchestrator.runtime.records import STEP_ARRAY_FIELDS, StepBlock
+    from smcspo.orchestrator.bench.recording import synthetic_records
 
     recs = synthetic_records(40, 3, seed=5)
     a, b = ArraySink(40, 3), ArraySink(40, 3)

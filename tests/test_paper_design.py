@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from controller.adaptive import AdaptiveController, ControllerConfig
-from orchestrator.experiments.paper_design import closed_loop_matrix, growth_rate, modal_ratios
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
+from smcspo.orchestrator.experiments.paper_design import closed_loop_matrix, growth_rate, modal_ratios
 
 DT = 0.002
 

@@ -11,8 +11,8 @@ import math
 
 import pytest
 
-from controller.es import ExtremumSeeker, hpf_response
-from orchestrator.experiments.paper_es import PhaseCompensatedSeeker, hpf_phase
+from smcspo.controller.es import ExtremumSeeker, hpf_response
+from smcspo.orchestrator.experiments.paper_es import PhaseCompensatedSeeker, hpf_phase
 
 H, OMEGA, ALPHA = 0.5, 0.4, 0.5
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.testing import assert_allclose
 
-from orchestrator.experiments.paper_plant import ExactModel
-from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+from smcspo.orchestrator.experiments.paper_plant import ExactModel
+from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 
 ARM = np.array([1.0, 1.0, 0.5, 0.5, 0.2, 0.2, 0.2])
 

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from common.errors import PlantError
-from plant.base import Plant, PlantSample
-from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
-from plant.robots import KNOWN_ROBOTS, get_robot
+from smcspo.common.errors import PlantError
+from smcspo.plant.base import Plant, PlantSample
+from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+from smcspo.plant.robots import KNOWN_ROBOTS, get_robot
 
 DT = 0.002
 
@@ -292,7 +292,7 @@ def test_armature_is_added_to_the_mass_matrix_diagonal(robot):
     (to round-off): compare ``qd_1 / dt`` with the solve on PyBullet's own
     mass matrix and gravity at ``q_0``.
     """
-    from plant.pybullet_plant import PyBulletOptions
+    from smcspo.plant.pybullet_plant import PyBulletOptions
 
     rigid = PyBulletPlant(robot)
     n = rigid.n_joints
@@ -311,7 +311,7 @@ def test_armature_is_added_to_the_mass_matrix_diagonal(robot):
 
 
 def test_armature_rejects_bad_values():
-    from plant.pybullet_plant import PyBulletOptions
+    from smcspo.plant.pybullet_plant import PyBulletOptions
 
     with pytest.raises(PlantError, match="armature"):
         PyBulletPlant("kuka_iiwa", options=PyBulletOptions(armature=[1.0, 2.0]))

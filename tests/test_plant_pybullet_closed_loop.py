@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant.identify import identified_path
-from plant.pybullet_plant import PyBulletPlant
-from plant.robots import KNOWN_ROBOTS, get_robot
+from smcspo.plant.identify import identified_path
+from smcspo.plant.pybullet_plant import PyBulletPlant
+from smcspo.plant.robots import KNOWN_ROBOTS, get_robot
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from closed_loop_probe import run_once  # noqa: E402

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from common.errors import PlantError, SmcspoError
-from plant.base import JointSpec
-from plant.robots import KNOWN_ROBOTS, get_robot
-from plant.robots.urdf import (check_inertia, inertia_matrix, matrix_to_rpy, parse_urdf,
+from smcspo.common.errors import PlantError, SmcspoError
+from smcspo.plant.base import JointSpec
+from smcspo.plant.robots import KNOWN_ROBOTS, get_robot
+from smcspo.plant.robots.urdf import (check_inertia, inertia_matrix, matrix_to_rpy, parse_urdf,
                                rpy_to_matrix, serial_chain)
 
 # The published Indy-7 limits (plant/robots/README.md), deg, deg/s, N m.

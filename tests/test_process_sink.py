@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from common.errors import RecordingError
-from orchestrator.bench.recording import synthetic_records
-from orchestrator.recording import read_recording
-from orchestrator.recording.process_sink import ProcessSink
-from orchestrator.recording.recorder import build_recorder
+from smcspo.common.errors import RecordingError
+from smcspo.orchestrator.bench.recording import synthetic_records
+from smcspo.orchestrator.recording import read_recording
+from smcspo.orchestrator.recording.process_sink import ProcessSink
+from smcspo.orchestrator.recording.recorder import build_recorder
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINTS = ("j_a", "j_b", "j_c")
@@ -33,8 +33,8 @@ def _same_steps(a, b):
 
 
 def test_a_process_sink_writes_what_the_recorder_in_this_process_writes(tmp_path):
-    from orchestrator.runtime.orchestrator import BackgroundSink
-    from orchestrator.runtime.records import StepBlock  # noqa: F401 - blocks and single records both go through
+    from smcspo.orchestrator.runtime.orchestrator import BackgroundSink
+    from smcspo.orchestrator.runtime.records import StepBlock  # noqa: F401 - blocks and single records both go through
 
     records = synthetic_records(600, len(JOINTS), seed=3)
     here, there = tmp_path / "here.rrd", tmp_path / "there.rrd"
@@ -59,9 +59,9 @@ def test_a_bad_recording_path_is_an_error_before_the_run(tmp_path):
 
 CHILD = textwrap.dedent("""
     import functools, os, sys
-    from orchestrator.bench.recording import synthetic_records
-    from orchestrator.recording.process_sink import ProcessSink
-    from orchestrator.recording.recorder import build_recorder
+    from smcspo.orchestrator.bench.recording import synthetic_records
+    from smcspo.orchestrator.recording.process_sink import ProcessSink
+    from smcspo.orchestrator.recording.recorder import build_recorder
     kw = dict(scenario_name="unit", scenario_text="", joint_names=("j_a", "j_b", "j_c"), dt=0.002,
               metadata={}, exclusive=True)
     ps = ProcessSink(functools.partial(build_recorder, sys.argv[1], kw), sys.argv[1])

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from common.errors import ProtocolError
-from orchestrator.runtime.protocol import (
+from smcspo.common.errors import ProtocolError
+from smcspo.orchestrator.runtime.protocol import (
     COMMAND_FIELDS, HEADER_SIZE, HEADER_STRUCT, PROTOCOL_VERSION, Codec, EndCode, Keys, MessageKind, Role,
     examples_markdown, parse_hexdump, payload_size, run_tag, worked_examples,
 )
@@ -223,14 +223,14 @@ def test_doc_examples_decode_and_are_current():
     assert set(doc) == set(code) == {k.name for k in MessageKind}
     codec = Codec("example", 2)
     for name, buf in doc.items():
-        assert buf == code[name], f"docs/protocol.md example {name} is stale: regenerate with python -m orchestrator.runtime.protocol"
+        assert buf == code[name], f"docs/protocol.md example {name} is stale: regenerate with python -m smcspo.orchestrator.runtime.protocol"
         assert codec.decode(buf).__class__.__name__ in ("Hello", "Grant", "Sample", "Command", "End",
                                                         "Observation")
     assert examples_markdown().strip() in (ROOT / "docs" / "protocol.md").read_text()
 
 
 def _records(count, k0=4, dt=0.002):
-    from orchestrator.runtime.protocol import observation_record_size
+    from smcspo.orchestrator.runtime.protocol import observation_record_size
     rec = RNG.normal(size=(count, observation_record_size(N)))
     rec[:, 0] = np.arange(k0, k0 + count) * dt
     sat = 2 + (3 + 2) * N  # column of 'saturated'
@@ -239,7 +239,7 @@ def _records(count, k0=4, dt=0.002):
 
 
 def test_observation_round_trip_keeps_every_step_and_field(codec):
-    from orchestrator.runtime.protocol import OBSERVATION_COLUMNS, SAMPLE_FIELDS, observation_payload_size
+    from smcspo.orchestrator.runtime.protocol import OBSERVATION_COLUMNS, SAMPLE_FIELDS, observation_payload_size
     rec = _records(5)
     buf = codec.observation(4, 0.008, 9, rec)
     assert len(buf) == HEADER_SIZE + observation_payload_size(N, 5) == 48 + 16 + 5 * 8 * (2 + 18 * N)
@@ -294,7 +294,7 @@ def test_observation_rejections(codec, case, expect):
 
 def test_command_frame_gives_the_bytes_of_codec_command():
     """The controller participant fills a reusable CommandFrame: byte for byte Codec.command."""
-    from orchestrator.runtime.protocol import COMMAND_FIELDS, Codec, MessageKind, Role
+    from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS, Codec, MessageKind, Role
 
     rng = np.random.default_rng(7)
     codec = Codec("frame-run", 7, Role.CONTROLLER)

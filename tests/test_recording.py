@@ -21,11 +21,11 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 import rerun as rr
 
-import orchestrator.recording as recording
-from common.errors import RecordingError
-from orchestrator.recording import (ERROR_PATH, MULTI_JOINT_FIELDS, SCHEMA_VERSION, Recorder, joint_path,
+import smcspo.orchestrator.recording as recording
+from smcspo.common.errors import RecordingError
+from smcspo.orchestrator.recording import (ERROR_PATH, MULTI_JOINT_FIELDS, SCHEMA_VERSION, Recorder, joint_path,
                                     read_recording)
-from orchestrator.bench.recording import FLOAT_FIELDS, synthetic_records
+from smcspo.orchestrator.bench.recording import FLOAT_FIELDS, synthetic_records
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINTS = ("j_a", "j_b", "j_c")
@@ -194,7 +194,7 @@ def test_not_an_rrd_and_foreign_rrd_are_clear_errors(tmp_path):
     with pytest.raises(RecordingError, match="does not exist"):
         read_recording(tmp_path / "missing.rrd")
     # The CLI prints the message, exit code 2, no traceback.
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", "report", str(junk)], capture_output=True,
+    proc = subprocess.run([sys.executable, "-P", "-m", "smcspo", "report", str(junk)], capture_output=True,
                           text=True, check=False)
     assert proc.returncode == 2
     assert "cannot read" in proc.stderr and "Traceback" not in proc.stderr
@@ -294,7 +294,7 @@ def test_robot_view_camera_frames_the_arm(robot):
     """
     import pybullet as p
 
-    from plant.robots import get_robot
+    from smcspo.plant.robots import get_robot
 
     info = get_robot(robot)
     eye, target = (np.asarray(v) for v in recording.robot_view_eye(rr.urdf.UrdfTree.from_file_path(info.urdf_path)))
@@ -328,8 +328,8 @@ def test_robot_view_camera_frames_the_arm(robot):
 CHILD = textwrap.dedent("""
     import sys, time, os
     import numpy as np
-    from orchestrator.recording import Recorder
-    from orchestrator.bench.recording import synthetic_records
+    from smcspo.orchestrator.recording import Recorder
+    from smcspo.orchestrator.bench.recording import synthetic_records
     mode, path, n_first, flush_every = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
     records = synthetic_records(n_first + 1500, 3, seed=7)
     rec = Recorder(path, scenario_name="child", scenario_text="", joint_names=("a", "b", "c"), dt=0.002,
@@ -427,7 +427,7 @@ def test_sigkill_loses_at_most_the_unflushed_batch(spawn, tmp_path):
 
 
 def test_recover_rejects_what_is_not_a_recording(tmp_path, capsys):
-    from orchestrator.commands.cli import main
+    from smcspo.orchestrator.commands.cli import main
 
     junk = tmp_path / "junk.rrd"
     junk.write_bytes(b"not a recording at all")
@@ -443,7 +443,7 @@ def test_recover_rejects_what_is_not_a_recording(tmp_path, capsys):
 # --------------------------------------------------------------------------- #
 RUN_SCRIPT = textwrap.dedent("""
     import argparse, sys
-    from orchestrator.commands import run as run_cmd
+    from smcspo.orchestrator.commands import run as run_cmd
     parser = argparse.ArgumentParser()
     run_cmd.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["run", *sys.argv[1:]])
@@ -452,7 +452,7 @@ RUN_SCRIPT = textwrap.dedent("""
 
 
 def _start_real_run(spawn, tmp_path, name):
-    pytest.importorskip("orchestrator.commands.run")
+    pytest.importorskip("smcspo.orchestrator.commands.run")
     path = tmp_path / f"{name}.rrd"
     script = tmp_path / "run_script.py"
     script.write_text(RUN_SCRIPT)
@@ -490,7 +490,7 @@ def test_aborted_real_run_leaves_a_readable_file(spawn, tmp_path, sig, code):
 def _assert_recovers(path, run):
     """`smcspo recover FILE` rewrites a footerless file in place: the same steps and values, and
     `rerun rrd verify` (footers checked) accepts it; a second recover leaves it alone."""
-    from orchestrator.commands.cli import main
+    from smcspo.orchestrator.commands.cli import main
 
     assert _verify(path).returncode != 0  # "Missing RRD footer"
     assert main(["recover", str(path)]) == 0
@@ -504,7 +504,7 @@ def _assert_recovers(path, run):
 
 def _block(records):
     """The StepBlock of consecutive records (what the orchestrator hands over per OBSERVATION batch)."""
-    from orchestrator.runtime.records import STEP_ARRAY_FIELDS, StepBlock
+    from smcspo.orchestrator.runtime.records import STEP_ARRAY_FIELDS, StepBlock
 
     return StepBlock(records[0].k, np.array([r.t for r in records]),
                      *(np.array([getattr(r, f) for r in records]) for f in STEP_ARRAY_FIELDS),

@@ -6,25 +6,25 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from common.errors import FmuError
-from controller.trajectory import CubicTrajectory
+from smcspo.common.errors import FmuError
+from smcspo.controller.trajectory import CubicTrajectory
 
 
 @pytest.fixture(scope="module")
 def reference_fmu():
-    from fmu.reference_fmu import build_reference_fmu
+    from smcspo.fmu.reference_fmu import build_reference_fmu
 
     return build_reference_fmu()
 
 
 def test_reference_fmu_is_valid(reference_fmu):
-    from plant.fmi import validate_fmu
+    from smcspo.plant.fmi import validate_fmu
 
     assert validate_fmu(reference_fmu) == []
 
 
 def _run(path, start, goal, t_hold, t_move, steps, dt=0.002):
-    from plant.fmi import FmuInstance, read_fmu
+    from smcspo.plant.fmi import FmuInstance, read_fmu
 
     info = read_fmu(path, validate=False)
     vr = lambda b, n: [info.variables[f"{b}[{j + 1}]"].value_reference for j in range(n)]  # noqa: E731

@@ -20,12 +20,12 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from fmu.arm_plant import arm_fmu_plant
-from common.errors import RecordingError, SmcspoError
-from orchestrator.commands.cli import main
-from orchestrator.recording import Recorder, read_recording
-from orchestrator.runtime.records import StepRecord
-from orchestrator.recording.replay import (controller_config_of, has_display, recorded_scenario, replay_controller,
+from smcspo.fmu.arm_plant import arm_fmu_plant
+from smcspo.common.errors import RecordingError, SmcspoError
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.recording import Recorder, read_recording
+from smcspo.orchestrator.runtime.records import StepRecord
+from smcspo.orchestrator.recording.replay import (controller_config_of, has_display, recorded_scenario, replay_controller,
                                  replay_plant)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,7 +35,7 @@ N_STEPS = 150
 def _closed_loop(path: Path, *, n_steps: int = N_STEPS, metadata_controller: bool = True,
                  tamper_tau_at: int | None = None) -> None:
     """Run the default scenario's controller on PyBullet for ``n_steps`` and record it (no runtime)."""
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     overrides = [f"time.duration={n_steps * 0.002!r}"]
     scn = load_scenario("default", overrides)
@@ -113,7 +113,7 @@ def test_controller_replay_catches_one_ulp(tmp_path, capsys):
 
 
 def test_pybullet_open_loop_replay_reproduces_the_trajectory(loop_file, capsys):
-    from orchestrator.recording.replay import make_plant
+    from smcspo.orchestrator.recording.replay import make_plant
 
     run = read_recording(loop_file)
     for torque in ("tau", "tau_applied"):
@@ -148,7 +148,7 @@ def test_fmu_open_loop_replay_reports_divergence(loop_file, capsys):
 
 def test_real_run_through_the_runtime(tmp_path):
     """``smcspo run --in-process --duration 0.2 --record X``, then every replay check on X."""
-    run_cmd = pytest.importorskip("orchestrator.commands.run")
+    run_cmd = pytest.importorskip("smcspo.orchestrator.commands.run")
     path = tmp_path / "real.rrd"
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command")
@@ -166,7 +166,7 @@ def test_real_run_through_the_runtime(tmp_path):
 def test_viewer_without_display_is_a_clear_error(loop_file):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     assert not has_display(env)
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", "replay", str(loop_file)], env=env,
+    proc = subprocess.run([sys.executable, "-P", "-m", "smcspo", "replay", str(loop_file)], env=env,
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 2
     assert "no display" in proc.stderr and "--web" in proc.stderr
@@ -179,7 +179,7 @@ def test_check_needs_a_mode(loop_file, capsys):
 
 
 def test_replay_plant_rejects_mismatched_plant(loop_file):
-    from orchestrator.runtime.fakes import FakePlant
+    from smcspo.orchestrator.runtime.fakes import FakePlant
 
     with pytest.raises(RecordingError, match="joints"):
         replay_plant(read_recording(loop_file), FakePlant(3, 0.002))
@@ -200,7 +200,7 @@ def test_web_viewer_binds_loopback_prints_its_url_and_stops_with_us(loop_file):
     import time
 
     port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "replay", str(loop_file), "--web",
+    proc = subprocess.Popen([sys.executable, "-P", "-m", "smcspo", "replay", str(loop_file), "--web",
                              "--web-port", str(port)], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
                             text=True, start_new_session=True)
     try:

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.errors import RecordingError
-from orchestrator.commands.cli import main
-from orchestrator.recording import Recorder, read_recording
-from orchestrator.runtime.records import StepRecord
-from orchestrator.recording.report import PLOT_FILES, joint_metrics, run_metrics
+from smcspo.common.errors import RecordingError
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.recording import Recorder, read_recording
+from smcspo.orchestrator.runtime.records import StepRecord
+from smcspo.orchestrator.recording.report import PLOT_FILES, joint_metrics, run_metrics
 
 DEG = 180.0 / math.pi
 

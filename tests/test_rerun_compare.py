@@ -18,13 +18,13 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from common.errors import SmcspoError
-from orchestrator.commands.cli import main
-from orchestrator.recording import Recorder, read_recording
-from orchestrator.recording.compare import SIGNALS, diff_runs, parse_tolerances
-from orchestrator.recording.report import run_metrics
-from orchestrator.recording.rerun_run import format_reproduction, reproduction
-from orchestrator.runtime.records import StepRecord
+from smcspo.common.errors import SmcspoError
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.recording import Recorder, read_recording
+from smcspo.orchestrator.recording.compare import SIGNALS, diff_runs, parse_tolerances
+from smcspo.orchestrator.recording.report import run_metrics
+from smcspo.orchestrator.recording.rerun_run import format_reproduction, reproduction
+from smcspo.orchestrator.runtime.records import StepRecord
 
 DURATION = "0.1"
 STEPS = 50
@@ -46,7 +46,7 @@ def source(tmp_path_factory) -> Path:
 def _arm_fmu_or_skip() -> None:
     pytest.importorskip("fmpy")
     try:
-        from fmu.arm_plant import arm_fmu_plant
+        from smcspo.fmu.arm_plant import arm_fmu_plant
 
         arm_fmu_plant("kuka_iiwa", dt=0.002).close()
     except SmcspoError as exc:
@@ -135,8 +135,8 @@ def test_rerun_on_the_fmu_equals_a_direct_fmu_run(source, tmp_path, capsys):
 
 def test_rerun_distributed_reproduces_the_source(tmp_path, capsys):
     """From a scenario file of the user's that names a file by a relative path and has no [scenario] name."""
-    from orchestrator.runtime.scenario import SCENARIO_DIR
-    from plant.identify import identified_path
+    from smcspo.orchestrator.runtime.scenario import SCENARIO_DIR
+    from smcspo.plant.identify import identified_path
 
     folder = tmp_path / "mine"
     folder.mkdir()
@@ -275,7 +275,7 @@ def test_compare_plots_and_overlay_recording(tmp_path, capsys):
 
 def test_compare_view_without_display_is_a_clear_error(source):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", "compare", str(source), str(source), "--view"],
+    proc = subprocess.run([sys.executable, "-P", "-m", "smcspo", "compare", str(source), str(source), "--view"],
                           env=env, capture_output=True, text=True, check=False)
     assert proc.returncode == 2 and "no display" in proc.stderr and "--web" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from orchestrator.commands.cli import main
+from smcspo.orchestrator.commands.cli import main
 
 
 @pytest.fixture(scope="module")

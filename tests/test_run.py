@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from common.errors import ScenarioError
-from orchestrator.commands.cli import main
-from orchestrator.runtime.scenario import load_scenario
+from smcspo.common.errors import ScenarioError
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.runtime.scenario import load_scenario
 
-SMCSPO = [sys.executable, "-m", "orchestrator"]
+SMCSPO = [sys.executable, "-P", "-m", "smcspo"]
 SUMMARY_KEYS = {"steps", "sim_time_s", "wall_time_s", "steps_per_s", "recording", "trajectory_sha256", "joints"}
 JOINT_KEYS = {"name", "rmse_deg", "max_abs_err_deg", "mean_abs_err_deg", "lambda_d_final"}
 
@@ -70,8 +70,8 @@ def test_default_scenario_distributed_equals_in_process_bit_for_bit(procs):
 
 
 def test_in_process_runs_are_deterministic_and_hash_the_measured_q():
-    from orchestrator.runtime.runs import run_in_process_scenario
-    from orchestrator.runtime.orchestrator import ListSink
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.orchestrator import ListSink
 
     scn = load_scenario("default", ["time.duration=0.2"])
     sinks = [ListSink(), ListSink()]
@@ -88,8 +88,8 @@ def _wait_for_grant(ep, run_id, step, procs_alive, timeout=60.0):
     """Listen to the run (a passive Zenoh peer on the orchestrator's endpoint) until GRANT ``step``:
     on a loaded machine the participants may take many seconds to start, so a fixed sleep is no
     proof that the run is under way."""
-    from orchestrator.runtime.protocol import Codec, Keys, MessageKind, Role
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
+    from smcspo.orchestrator.runtime.protocol import Codec, Keys, MessageKind, Role
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
 
     keys, codec = Keys(run_id), Codec(run_id, load_scenario("fake").n_joints, Role.NONE)
     tr = ZenohTransport(ZenohSettings(connect=(ep,)))
@@ -108,7 +108,7 @@ def _wait_for_grant(ep, run_id, step, procs_alive, timeout=60.0):
 
 
 def _start_trio(procs, run_id, extra_orch=(), duration="600"):
-    from orchestrator.runtime.zenoh_transport import free_tcp_port
+    from smcspo.orchestrator.runtime.zenoh_transport import free_tcp_port
 
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     common = ["fake", "--duration", duration, "--run-id", run_id]
@@ -135,7 +135,7 @@ def test_killed_controller_ends_the_run_naming_it_and_keeps_the_recording(procs,
     assert "controller died at step" in err
     plant.communicate(timeout=30)
     assert plant.returncode == 3  # aborted by the orchestrator, shut down cleanly
-    from orchestrator.recording import read_recording
+    from smcspo.orchestrator.recording import read_recording
     run = read_recording(rec)
     assert run.n_steps == summary["steps"]
     assert_array_equal(run.k, np.arange(summary["steps"]))
@@ -216,7 +216,7 @@ def test_launcher_template_and_realtime_report(procs):
 @pytest.mark.parametrize("where", [[], ["--in-process"]])
 def test_a_realtime_run_records_every_step_through_the_recorder_process(procs, tmp_path, where):
     # in real time the recorder runs in a child process (it would hold the GIL against the pacing loop)
-    from orchestrator.recording import read_recording
+    from smcspo.orchestrator.recording import read_recording
 
     path = tmp_path / "rt.rrd"
     s = run_json(procs, ["fake", "--duration", "0.4", "--realtime", "--record", str(path), *where])
@@ -230,7 +230,7 @@ def test_recording_is_wired_and_complete(procs, tmp_path):
     rec = tmp_path / "run.rrd"
     s = run_json(procs, ["default", "--duration", "0.2", "--record", str(rec)])
     assert s["recording"] == str(rec)
-    from orchestrator.recording import read_recording
+    from smcspo.orchestrator.recording import read_recording
     run = read_recording(rec)
     assert run.n_steps == s["steps"] == 100
     assert run.status == "completed"
@@ -339,8 +339,8 @@ FMU_Q_ATOL = 1e-9  # rad
 
 
 def test_fmu_controller_in_process_gives_the_python_trajectory(procs):
-    from orchestrator.runtime.runs import run_in_process_scenario
-    from orchestrator.runtime.orchestrator import ListSink
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.orchestrator import ListSink
 
     fmu = run_json(procs, ["--in-process", "--controller", "fmu", "--duration", "0.2", "--no-record"])
     assert fmu["status"] == "completed" and fmu["steps"] == 100 and fmu["rejected_messages"] == 0
@@ -365,7 +365,7 @@ def test_fmu_controller_distributed_run(procs):
     dist = run_json(procs, ["--controller", "fmu", "--duration", "0.2", "--no-record"])
     assert dist["status"] == "completed" and dist["mode"] == "distributed" and dist["steps"] == 100
     assert dist["participant_exit"] == {"plant": 0, "controller": 0} and dist["rejected_messages"] == 0
-    from orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
     scn = load_scenario("default", ["time.duration=0.2"])
     py = run_in_process_scenario(scn, "fmu-dist-ref")
     for a, b in zip(dist["joints"], py.joint_metrics()):
@@ -382,7 +382,7 @@ import os, subprocess, sys, threading, time
 child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"])
 ev = threading.Event()
 t = threading.Thread(target=ev.wait, daemon=True); t.start()
-from orchestrator.commands.run import _yield_cpu_to_participants
+from smcspo.orchestrator.commands.run import _yield_cpu_to_participants
 _yield_cpu_to_participants()
 later = threading.Thread(target=ev.wait, daemon=True); later.start()
 time.sleep(0.1)
@@ -401,7 +401,7 @@ ev.set(); child.kill(); child.wait()
 def test_cpu_pinning_of_local_participants():
     """runtime.pin_cpus: "auto" lets the plant and the controller claim a CPU each, "off" pins nobody,
     a pair gives those CPUs (checked against what is available), never to a remote participant."""
-    from orchestrator.runtime.cpus import bench_cpus, participant_cpus
+    from smcspo.orchestrator.runtime.cpus import bench_cpus, participant_cpus
 
     cpus = sorted(os.sched_getaffinity(0))
     auto = participant_cpus(load_scenario("fake"))
@@ -422,8 +422,8 @@ def test_cpu_pinning_of_local_participants():
 
 def test_participant_cpus_flag(capsys):
     """--cpus LIST pins a participant before Zenoh starts; a bad list or an absent CPU is a clear error."""
-    from common.errors import ParticipantError
-    from orchestrator.runtime.cpus import apply_cpu_affinity, cpu_list
+    from smcspo.common.errors import ParticipantError
+    from smcspo.orchestrator.runtime.cpus import apply_cpu_affinity, cpu_list
 
     assert cpu_list("0") == (0,) and cpu_list("3,1") == (1, 3) and cpu_list("2-4,0") == (0, 2, 3, 4)
     assert cpu_list("auto") == "auto"
@@ -443,7 +443,7 @@ def test_participant_cpus_flag(capsys):
 _CLAIMER = """
 import os, sys
 from pathlib import Path
-from orchestrator.runtime.cpus import claim_cpu
+from smcspo.orchestrator.runtime.cpus import claim_cpu
 c = claim_cpu(Path(sys.argv[1]))
 print(c, sorted(os.sched_getaffinity(0)), flush=True)
 sys.stdin.read()  # hold the claim until the test closes our stdin

@@ -4,9 +4,9 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.commands.cli import main
-from orchestrator.runtime.scenario import SCENARIO_DIR, parse_scenario
-from orchestrator.runtime.scenario_keys import KEY_DOCS, default_of, markdown, schema_keys
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.runtime.scenario import SCENARIO_DIR, parse_scenario
+from smcspo.orchestrator.runtime.scenario_keys import KEY_DOCS, default_of, markdown, schema_keys
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
 

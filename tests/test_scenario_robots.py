@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.errors import ScenarioError
-from orchestrator.runtime.scenario import load_scenario
-from plant.identify import identified_path
-from plant.robots import get_robot
+from smcspo.common.errors import ScenarioError
+from smcspo.orchestrator.runtime.scenario import load_scenario
+from smcspo.plant.identify import identified_path
+from smcspo.plant.robots import get_robot
 
 AGNOSTIC = """
 [scenario]

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.commands.cli import main as cli_main
-from orchestrator.runtime.security import PUBLISHES, ROLE_FILES, ROLES, SUBSCRIBES
+from smcspo.orchestrator.commands.cli import main as cli_main
+from smcspo.orchestrator.runtime.security import PUBLISHES, ROLE_FILES, ROLES, SUBSCRIBES
 
-SMCSPO = [sys.executable, "-m", "orchestrator"]
+SMCSPO = [sys.executable, "-P", "-m", "smcspo"]
 INTRUDER = [sys.executable, str(Path(__file__).with_name("zenoh_intruder.py"))]
 #: Intruder groups, one run each: no valid certificate of the run (forging from before start-up); a
 #: valid certificate of each role (joining a running realtime run: certified sessions arriving while
@@ -328,9 +328,9 @@ def test_bad_secure_input_is_one_error_with_exit_2(tmp_path, secure_dir, other_d
 
 def test_access_control_gives_each_role_the_keys_the_runtime_uses(monkeypatch):
     """Every key a participant publishes or subscribes to in a run is one the access control gives its role."""
-    from orchestrator.runtime import transport as tr
-    from orchestrator.runtime.runs import run_in_process_scenario
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime import transport as tr
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     used: dict[int, dict[str, set]] = {}
 
@@ -366,7 +366,7 @@ def test_access_control_matrix_with_real_sessions(secure_dir, other_dir):
     """Each certificate delivers and receives exactly its role's keys; no certificate, nothing."""
     import zenoh
 
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
     from zenoh_intruder import CHANNELS, _config
 
     run = f"m{uuid.uuid4().hex[:8]}"
@@ -452,7 +452,7 @@ def test_local_runs_listen_on_loopback_only_and_secure_listeners_want_a_certific
 @pytest.mark.parametrize("group", sorted(GROUPS))
 def test_intruders_see_nothing_and_change_nothing_on_loopback(procs, secure_dir, other_dir, undisturbed_sha, group):
     """A secure --join run on loopback, with intruders forging (see GROUPS for when they start)."""
-    from orchestrator.runtime.zenoh_transport import free_tcp_port
+    from smcspo.orchestrator.runtime.zenoh_transport import free_tcp_port
 
     run_id = f"intr-{uuid.uuid4().hex[:8]}"
     ep = f"tls/127.0.0.1:{free_tcp_port()}"

@@ -17,14 +17,14 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.commands.cli import main
-from orchestrator.experiments import sweep
-from orchestrator.experiments.engine import Engine
-from orchestrator.recording import read_recording
-from orchestrator.recording.export import read_table, write_table
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.experiments import sweep
+from smcspo.orchestrator.experiments.engine import Engine
+from smcspo.orchestrator.recording import read_recording
+from smcspo.orchestrator.recording.export import read_table, write_table
 
 DASK = [sys.executable, "-m", "dask"]
-SMCSPO = [sys.executable, "-m", "orchestrator"]
+SMCSPO = [sys.executable, "-P", "-m", "smcspo"]
 
 
 class Cluster:

@@ -4,8 +4,8 @@ import time
 
 import pytest
 
-from common.errors import TransportError
-from orchestrator.runtime.transport import Delivery, InProcessBus, Presence, key_matches
+from smcspo.common.errors import TransportError
+from smcspo.orchestrator.runtime.transport import Delivery, InProcessBus, Presence, key_matches
 
 
 @pytest.mark.parametrize("expr, key, ok", [
@@ -70,7 +70,7 @@ def test_in_process_close_withdraws_tokens():
 
 
 def test_zenoh_transport_contract_on_loopback():
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     a = ZenohTransport(ZenohSettings(listen=(ep,)))
@@ -83,7 +83,7 @@ def test_zenoh_transport_contract_on_loopback():
 
 
 def test_zenoh_direct_handler_and_bad_endpoint():
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
     with pytest.raises(TransportError, match="proto/address"):
         ZenohTransport(ZenohSettings(connect=("127.0.0.1:7447",)))
@@ -110,7 +110,7 @@ def test_zenoh_direct_handler_and_bad_endpoint():
 
 
 def test_zenoh_config_file_is_the_base_and_flags_apply_on_top(tmp_path):
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
     port = free_tcp_port()
     conf = tmp_path / "peer.json5"
@@ -129,8 +129,8 @@ def test_zenoh_default_is_low_latency_and_the_largest_message_arrives_first_time
     """Zenoh's low-latency transport lost the first message above ~45 KB a session sent (measured
     with zenoh 1.10): every message of the project stays within MAX_MESSAGE_BYTES, and one of
     exactly that size, sent first, must arrive (this catches a Zenoh upgrade that lowers the limit)."""
-    from orchestrator.runtime.protocol import MAX_MESSAGE_BYTES
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port, zenoh_config
+    from smcspo.orchestrator.runtime.protocol import MAX_MESSAGE_BYTES
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port, zenoh_config
 
     conf = zenoh_config(ZenohSettings())
     assert conf.get_json("transport/unicast/lowlatency") == "true"
@@ -159,8 +159,8 @@ def test_zenoh_default_is_low_latency_and_the_largest_message_arrives_first_time
 
 _GOSSIP_PEER = """
 import sys, time
-from orchestrator.runtime.transport import Presence
-from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
+from smcspo.orchestrator.runtime.transport import Presence
+from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
 me, other, ep = sys.argv[1:4]
 tr = ZenohTransport(ZenohSettings(connect=(ep,)))
 token = tr.declare_presence(me)
@@ -184,7 +184,7 @@ def test_zenoh_gossip_peers_find_each_other_every_time():
     import subprocess
     import sys
 
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
     for trial in range(8):
         ep = f"tcp/127.0.0.1:{free_tcp_port()}"

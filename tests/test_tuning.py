@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.errors import ParameterError
-from orchestrator.experiments.tuning import (TuningProtocol, format_table,
+from smcspo.common.errors import ParameterError
+from smcspo.orchestrator.experiments.tuning import (TuningProtocol, format_table,
                                  iteration_metrics, tune)
 
 LAMBDA_STAR, E_STAR, A_ERR = 24.0, 0.03, 1e-3  # 1/s, deg, deg per (1/s)^2

@@ -16,9 +16,9 @@ import json
 import numpy as np
 import pytest
 
-from orchestrator.experiments import paper
-from orchestrator.commands.cli import main
-from orchestrator.experiments.tuning import TuningProtocol
+from smcspo.orchestrator.experiments import paper
+from smcspo.orchestrator.commands.cli import main
+from smcspo.orchestrator.experiments.tuning import TuningProtocol
 
 SHORT = ["time.duration=2.2", "trajectory.t_hold=0.5", "trajectory.t_move=1.2"]
 

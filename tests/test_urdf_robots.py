@@ -22,15 +22,15 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from common.errors import PlantError, RecordingError, ScenarioError
-from orchestrator.commands.cli import main
-from plant.robots import ARMATURE_FLOOR, ARMATURE_POSES, DOMINANCE, default_poses, get_robot, resolve_urdf
-from plant.robots.rigid import mass_matrix
-from plant.robots.urdf import check_inertia, parse_urdf, physical_inertia, serial_chain
+from smcspo.common.errors import PlantError, RecordingError, ScenarioError
+from smcspo.orchestrator.commands.cli import main
+from smcspo.plant.robots import ARMATURE_FLOOR, ARMATURE_POSES, DOMINANCE, default_poses, get_robot, resolve_urdf
+from smcspo.plant.robots.rigid import mass_matrix
+from smcspo.plant.robots.urdf import check_inertia, parse_urdf, physical_inertia, serial_chain
 
 PANDA = "pybullet_data:franka_panda/panda.urdf"
 XARM6 = "pybullet_data:xarm/xarm6_robot.urdf"
-SMCSPO = [sys.executable, "-m", "orchestrator"]
+SMCSPO = [sys.executable, "-P", "-m", "smcspo"]
 
 
 def _link(name, mass=1.0, com="0 0 0.1", inertia=0.01, inertial=True):
@@ -72,7 +72,7 @@ def test_panda_is_a_7r_arm_with_its_fingers_locked_into_the_last_body():
     assert chain.mass[-1] == pytest.approx(1.21, abs=1e-12)
     text = info.pybullet_urdf().read_text()
     assert re.search(r'name="panda_finger_joint1" type="fixed"', text)
-    from plant.pybullet_plant import PyBulletPlant
+    from smcspo.plant.pybullet_plant import PyBulletPlant
     with PyBulletPlant(info) as p:  # PyBullet sees the same 7 joints and the same rigid body
         types = [p._call("getJointInfo", p._body, i)[2] for i in range(p._call("getNumJoints", p._body))]
         assert p.n_joints == 7 and sum(t != p._pb.JOINT_FIXED for t in types) == 7
@@ -93,7 +93,7 @@ def test_xarm6_inconsistent_inertias_are_repaired_the_same_way_for_both_plants()
         assert ev1[2] == pytest.approx(ev0[2], rel=1e-12)   # the largest moment kept
         assert np.all(ev1[:2] > ev0[:2])                    # the two others raised
     assert physical_inertia(raw["link4"])[1] is False
-    from plant.pybullet_plant import PyBulletPlant
+    from smcspo.plant.pybullet_plant import PyBulletPlant
     with PyBulletPlant(info) as p:
         q = np.asarray(info.q_initial) - 0.3
         assert_allclose(p.mass_matrix(q), mass_matrix(info.chain(), q), rtol=0, atol=1e-10)
@@ -102,7 +102,7 @@ def test_xarm6_inconsistent_inertias_are_repaired_the_same_way_for_both_plants()
 def test_a_link_without_inertial_is_massless_in_both_plants(tmp_path):
     """PyBullet alone gives such a link 1 kg; the normalised copy makes it the URDF spec's zero."""
     info = get_robot(str(_write(tmp_path, small_arm())))
-    from plant.pybullet_plant import PyBulletPlant
+    from smcspo.plant.pybullet_plant import PyBulletPlant
     with PyBulletPlant(info) as p:
         q = np.array([0.3, -0.4, 0.5])
         assert_allclose(p.mass_matrix(q), mass_matrix(info.chain(), q), rtol=0, atol=1e-12)
@@ -205,13 +205,13 @@ def test_name_round_trip_and_an_edited_urdf_is_another_robot(tmp_path):
     path.write_text(small_arm(j1_axis="0 0 -1"))
     edited = get_robot(str(path))
     assert edited.key != info.key and edited.urdf_sha256 != info.urdf_sha256
-    from fmu.arm_build import arm_model_identifier
+    from smcspo.fmu.arm_build import arm_model_identifier
     assert arm_model_identifier(str(path)) == f"{edited.key}_arm"
     assert resolve_urdf(PANDA).name == "panda.urdf"
 
 
 def test_scenario_robot_urdf_relative_to_the_file_exclusive_and_hashed(tmp_path):
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     _write(tmp_path, small_arm())
     scn_file = tmp_path / "s.toml"
@@ -223,7 +223,7 @@ def test_scenario_robot_urdf_relative_to_the_file_exclusive_and_hashed(tmp_path)
     with pytest.raises(ScenarioError, match="robot.urdf: give .robot. name .* or urdf .*, not both"):
         load_scenario(str(scn_file))
     # the CLI's --robot PATH.urdf replaces the file's robot.name (and a name replaces a urdf)
-    from orchestrator.runtime.scenario import scenario_overrides_from_args
+    from smcspo.orchestrator.runtime.scenario import scenario_overrides_from_args
 
     class Args:
         robot = str(tmp_path / "arm.urdf")
@@ -258,7 +258,7 @@ def test_recording_names_the_urdf_and_replay_refuses_a_changed_file(tmp_path, ca
     assert main(["run", "--robot", str(path), "--in-process", "--duration", "0.3", "--record", str(rec),
                  "--json"]) == 0
     capsys.readouterr()
-    from orchestrator.recording import read_recording
+    from smcspo.orchestrator.recording import read_recording
     run = read_recording(rec)
     assert run.metadata["robot"] == str(path.resolve())
     assert run.metadata["robot_urdf_sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()

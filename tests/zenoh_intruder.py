@@ -37,8 +37,8 @@ os.environ.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 1))")
 import numpy as np  # noqa: E402
 import zenoh  # noqa: E402
 
-from orchestrator.runtime.protocol import COMMAND_FIELDS, Codec, EndCode, Role  # noqa: E402
-from orchestrator.runtime.security import PUBLISHES, ROLES, SUBSCRIBES  # noqa: E402
+from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS, Codec, EndCode, Role  # noqa: E402
+from smcspo.orchestrator.runtime.security import PUBLISHES, ROLES, SUBSCRIBES  # noqa: E402
 
 CHANNELS = ("hello", "scenario", "grant", "sample", "command", "observation", "control", "abort")
 _ROLE = {"orchestrator": Role.ORCHESTRATOR, "plant": Role.PLANT, "controller": Role.CONTROLLER}

@@ -18,8 +18,8 @@ import time
 
 import numpy as np
 
-from controller.adaptive import AdaptiveController, ControllerConfig
-from controller.trajectory import CubicTrajectory
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
+from smcspo.controller.trajectory import CubicTrajectory
 
 N_JOINTS = 7
 KERNELS = ("modular", "fused", "native")
@@ -68,7 +68,7 @@ def pybullet_step_us(n_calls: int = 5000, repeats: int = 5) -> float:
     """Microseconds per ``stepSimulation`` of the KUKA iiwa (DIRECT, 2 ms, torque control)."""
     import pybullet_data
 
-    from plant.pybullet_plant import _import_pybullet
+    from smcspo.plant.pybullet_plant import _import_pybullet
 
     p = _import_pybullet()
 
@@ -103,7 +103,7 @@ def measure(n_calls: int = 5000, repeats: int = 5) -> dict:
         ``controller_step_us`` and ``ratio`` for it; ``pybullet_step_us``, ``n_joints``,
         ``n_calls``, ``repeats``.
     """
-    from controller.native import availability
+    from smcspo.controller.native import availability
 
     why = availability(N_JOINTS)
     kernels = KERNELS if why is None else tuple(k for k in KERNELS if k != "native")

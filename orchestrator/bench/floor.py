@@ -27,8 +27,8 @@ KEY_COMMAND = "smcspo-floor/command"
 def _controller(endpoint: str, n_steps: int, cpu: int | None) -> None:
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})
-    from orchestrator.runtime.scenario import load_scenario
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
 
     scn = load_scenario("default")
     ctrl, traj = scn.build_controller(), scn.build_trajectory()
@@ -60,17 +60,17 @@ def _controller(endpoint: str, n_steps: int, cpu: int | None) -> None:
 def floor_steps_per_s(n_steps: int = 2000, cpus: dict[str, int] | None = None) -> float:
     """Steps/s of the minimal pair over ``n_steps`` (``cpus``: ``orchestrator.runtime.cpus.bench_cpus`` of the default scenario)."""
     if cpus is None:
-        from orchestrator.runtime.cpus import bench_cpus
-        from orchestrator.runtime.scenario import load_scenario
+        from smcspo.orchestrator.runtime.cpus import bench_cpus
+        from smcspo.orchestrator.runtime.scenario import load_scenario
 
         cpus = bench_cpus(load_scenario("default"))
     return _plant(n_steps, cpus)
 
 
 def _plant(n_steps: int, cpus: dict[str, int]) -> float:
-    from orchestrator.runtime.scenario import load_scenario
-    from orchestrator.runtime.transport import Presence
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.transport import Presence
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
     saved = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     if "plant" in cpus:
@@ -100,7 +100,7 @@ def _plant(n_steps: int, cpus: dict[str, int]) -> float:
     try:
         tr.subscribe(KEY_COMMAND, on_command)
         tr.watch_presence("smcspo-floor/alive/controller")
-        proc = subprocess.Popen([sys.executable, "-c", "from orchestrator.bench.floor import _controller; "
+        proc = subprocess.Popen([sys.executable, "-P", "-c", "from smcspo.orchestrator.bench.floor import _controller; "
                                  f"_controller({ep!r}, {n_steps}, {cpus.get('controller')!r})"])
         deadline = time.monotonic() + 60.0
         while True:

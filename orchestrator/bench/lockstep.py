@@ -67,8 +67,8 @@ def _pong_main(endpoint: str, n_joints: int, payload: str = "raw", cpu: int | No
     import os
     import threading
 
-    from orchestrator.runtime.protocol import COMMAND_FIELDS, HEADER_SIZE, Codec, Keys, MessageKind, Role, payload_size
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
+    from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS, HEADER_SIZE, Codec, Keys, MessageKind, Role, payload_size
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
 
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})  # before Zenoh starts its threads, as `smcspo controller --cpus`
@@ -112,8 +112,8 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, pa
     """
     import threading
 
-    from orchestrator.runtime.protocol import HEADER_SIZE, Codec, EndCode, Keys, MessageKind, Role, payload_size
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
+    from smcspo.orchestrator.runtime.protocol import HEADER_SIZE, Codec, EndCode, Keys, MessageKind, Role, payload_size
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port
 
     cpus = cpus or {}
     saved_affinity = os.sched_getaffinity(0) if "plant" in cpus else None
@@ -155,7 +155,7 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, pa
         tr.watch_presence(keys.alive(Role.CONTROLLER))
         put = tr.publisher(keys.sample)
         stop = tr.publisher(keys.control)
-        proc = subprocess.Popen([sys.executable, "-c", "from orchestrator.bench.lockstep import _pong_main; "
+        proc = subprocess.Popen([sys.executable, "-P", "-c", "from smcspo.orchestrator.bench.lockstep import _pong_main; "
                                  f"_pong_main({ep!r}, {n_joints}, {payload!r}, {cpus.get('controller')!r})"])
         deadline = time.monotonic() + 30.0
         while True:  # wait for the echo's token
@@ -221,7 +221,7 @@ def component_steps(scn, n: int = 2000) -> dict:
 def _run_summary(args: list[str], timeout: float = 300.0) -> dict:
     import json
 
-    proc = subprocess.run([sys.executable, "-m", "orchestrator", "run", *args, "--json"],
+    proc = subprocess.run([sys.executable, "-P", "-m", "smcspo", "run", *args, "--json"],
                           capture_output=True, text=True, timeout=timeout)
     if proc.returncode != 0:
         raise RuntimeError(f"smcspo run {' '.join(args)} failed ({proc.returncode}): {proc.stderr[-2000:]}")
@@ -243,8 +243,8 @@ def inprocess_profile(scn) -> dict:
     """
     import math
 
-    from orchestrator.runtime.inprocess import run_fast
-    from orchestrator.runtime.runs import orchestrator_config
+    from smcspo.orchestrator.runtime.inprocess import run_fast
+    from smcspo.orchestrator.runtime.runs import orchestrator_config
 
     t = {"controller": 0.0, "plant": 0.0, "recording": 0.0}
     now = time.perf_counter
@@ -270,7 +270,7 @@ def inprocess_profile(scn) -> dict:
         def __getattr__(self, name):
             return getattr(self._obj, name)
 
-    from orchestrator.runtime.orchestrator import BackgroundSink
+    from smcspo.orchestrator.runtime.orchestrator import BackgroundSink
 
     class NullSink:
         def log_steps(self, block):
@@ -347,9 +347,9 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
             peers: bool = True, peers_duration_s: float = 10.0, profile: bool = False, log=None) -> dict:
     """All lock-step figures in one run (see the module docstring), each ``{min, median, max}``
     over ``repeats`` alternating rounds; ratios from the medians."""
-    from orchestrator.bench.peers import spread
-    from orchestrator.runtime.cpus import bench_cpus
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.bench.peers import spread
+    from smcspo.orchestrator.runtime.cpus import bench_cpus
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     say = log or (lambda m: None)
     scn = load_scenario(scenario, [f"time.duration={duration_s!r}"])
@@ -379,7 +379,7 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
         # distributed and the floor alternate, so both see the same load
         dist = _run_summary(base + ["--no-record"])
         try:  # the fastest a Python pair gets here with none of the protocol (orchestrator/bench/floor.py)
-            from orchestrator.bench.floor import floor_steps_per_s
+            from smcspo.orchestrator.bench.floor import floor_steps_per_s
             raw["floor_steps_per_s"].append(floor_steps_per_s(scn.n_steps, cpus))
         except Exception as exc:  # noqa: BLE001 - a failing extra must not hide the figures above
             out["floor_error"] = f"{type(exc).__name__}: {exc}"
@@ -389,13 +389,13 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
         raw["distributed_recording_steps_per_s"].append(dist_rec["steps_per_s"])
         shas |= {dist["trajectory_sha256"], dist_rec["trajectory_sha256"]}
         # in-process, in this (warm) process: the fast path and the message path, one after the other
-        from orchestrator.runtime.runs import run_in_process_scenario
+        from smcspo.orchestrator.runtime.runs import run_in_process_scenario
         for path, key in (("fast", "inprocess_steps_per_s"), ("messages", "inprocess_messages_steps_per_s")):
             res = run_in_process_scenario(scn, f"bench-{path}-{i}", path=path)
             raw[key].append(res.steps / res.wall_time_s)
             shas.add(res.trajectory_sha256())
     with tempfile.TemporaryDirectory() as tmp:
-        from orchestrator.runtime.security import init_secure_dir
+        from smcspo.orchestrator.runtime.security import init_secure_dir
 
         secure_dir = os.path.join(tmp, "secure")
         init_secure_dir(secure_dir)
@@ -433,7 +433,7 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     if peers:
         say("bench: FMU peers (plain fmpy loop, libcosim)")
         try:
-            from orchestrator.bench.peers import measure as peers_measure
+            from smcspo.orchestrator.bench.peers import measure as peers_measure
             out.update(peers_measure(duration_s=peers_duration_s, repeats=repeats))
         except Exception as exc:  # noqa: BLE001 - reported, the figures above stay
             out["peers_error"] = f"{type(exc).__name__}: {exc}"

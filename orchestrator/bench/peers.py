@@ -55,8 +55,8 @@ class _FmuLoopSetup:
     """Paths, start values and value references of the scenario's two FMUs (read, not run)."""
 
     def __init__(self, scn):
-        from fmu.controller_fmu import build_controller_fmu, fmu_parameters
-        from plant.fmi import read_fmu
+        from smcspo.fmu.controller_fmu import build_controller_fmu, fmu_parameters
+        from smcspo.plant.fmi import read_fmu
 
         plant = scn.build_plant()
         try:
@@ -195,9 +195,9 @@ def libcosim_loop(setup: _FmuLoopSetup) -> tuple[float, float]:
 def inprocess_run(scn) -> tuple[float, float, str]:
     """Our fast in-process path on the scenario (what ``run_in_process_scenario`` runs); return
     (steps per wall s, steps per CPU s of the run itself, trajectory_sha256)."""
-    from orchestrator.runtime.inprocess import run_fast
-    from orchestrator.runtime.runs import orchestrator_config
-    from orchestrator.runtime.scenario import close_controller
+    from smcspo.orchestrator.runtime.inprocess import run_fast
+    from smcspo.orchestrator.runtime.runs import orchestrator_config
+    from smcspo.orchestrator.runtime.scenario import close_controller
 
     plant = scn.build_plant()
     try:
@@ -220,7 +220,7 @@ def measure(scenario: str = "paper-sim", duration_s: float | None = 10.0, repeat
     """The three masters, ``repeats`` alternating rounds; ``{min, median, max}`` each, ratios of medians."""
     import hashlib
 
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     over = ['plant.kind="fmu"', 'controller.implementation="fmu"']
     if duration_s is not None:

@@ -19,10 +19,10 @@ from typing import Sequence
 
 import numpy as np
 
-from plant.base import Plant
-from orchestrator.runtime.plants import make_plant
-from plant.identify import probe_inverse_inertia
-from plant.robots import KNOWN_ROBOTS, get_robot
+from smcspo.plant.base import Plant
+from smcspo.orchestrator.runtime.plants import make_plant
+from smcspo.plant.identify import probe_inverse_inertia
+from smcspo.plant.robots import KNOWN_ROBOTS, get_robot
 
 
 class _Timer:
@@ -78,7 +78,7 @@ def measure(kinds: Sequence[str] | None = None, robots: Sequence[str] = KNOWN_RO
         "n_steps", "repeats", "dt"}``; ``ratios`` only for robots measured
         with both ``"fmu"`` and ``"pybullet"``.
     """
-    from common.errors import SmcspoError
+    from smcspo.common.errors import SmcspoError
 
     kinds = ("pybullet", "fmu") if kinds is None else tuple(kinds)
     rows = []

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.runtime.records import StepRecord
+from smcspo.orchestrator.runtime.records import StepRecord
 
 #: The float per-joint fields of a StepRecord.
 FLOAT_FIELDS = ("q", "qd", "q_ref", "qd_ref", "qdd_ref", "tau_cmd", "tau", "tau_applied", "xhat1", "xhat2",
@@ -48,7 +48,7 @@ def measure_recorder(n_steps: int = 5000, n_joints: int = 7, *, flush_every: int
     ``log_step_us_mean`` (all steps, including the hand-offs to the writer
     thread), ``hand_off_us_median``, ``close_s``, ``file_bytes`` and the settings.
     """
-    from orchestrator.recording import DEFAULT_FLUSH_EVERY, Recorder
+    from smcspo.orchestrator.recording import DEFAULT_FLUSH_EVERY, Recorder
 
     fe = DEFAULT_FLUSH_EVERY if flush_every is None else flush_every
     records = synthetic_records(n_steps, n_joints)
@@ -67,7 +67,7 @@ def measure_recorder(n_steps: int = 5000, n_joints: int = 7, *, flush_every: int
         close_s = clock() - t0
         size = path.stat().st_size
         # the orchestrator's path: one StepBlock of 8 steps (an OBSERVATION batch) per call
-        from orchestrator.runtime.records import STEP_ARRAY_FIELDS, StepBlock
+        from smcspo.orchestrator.runtime.records import STEP_ARRAY_FIELDS, StepBlock
         blocks = [StepBlock(chunk[0].k, np.array([r.t for r in chunk]),
                             *(np.array([getattr(r, f) for r in chunk]) for f in STEP_ARRAY_FIELDS),
                             np.array([r.exchange_latency_s for r in chunk]), np.array([r.step_wall_s for r in chunk]))

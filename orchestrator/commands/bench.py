@@ -99,7 +99,7 @@ def format_report(r: dict) -> str:
 
 def realtime_60(duration_s: float = 60.0, in_process: bool = False) -> dict:
     """``smcspo run --realtime --duration 60 --json`` (distributed unless ``in_process``): its timing."""
-    from orchestrator.bench.lockstep import _run_summary
+    from smcspo.orchestrator.bench.lockstep import _run_summary
 
     args = ["default", "--realtime", "--duration", str(duration_s), "--no-record"] + (["--in-process"] if in_process else [])
     try:
@@ -112,8 +112,8 @@ def realtime_60(duration_s: float = 60.0, in_process: bool = False) -> dict:
 
 
 def handle(args) -> int:
-    from common.errors import ScenarioError
-    from orchestrator.bench.lockstep import measure
+    from smcspo.common.errors import ScenarioError
+    from smcspo.orchestrator.bench.lockstep import measure
 
     if args.repeats < 1:
         raise ScenarioError(f"--repeats must be >= 1, got {args.repeats}")

@@ -14,31 +14,31 @@ import argparse
 import importlib
 import sys
 
-from common.errors import SmcspoError
-from orchestrator import __version__
+from smcspo.common.errors import SmcspoError
+from smcspo.orchestrator import __version__
 
 #: Subcommand modules, in the order ``smcspo --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
-    "orchestrator.commands.run",
-    "orchestrator.commands.scenarios",
-    "orchestrator.commands.controller",
-    "orchestrator.commands.plant",
-    "orchestrator.commands.orchestrate",
-    "orchestrator.commands.secure",
-    "orchestrator.commands.bench",
-    "orchestrator.commands.tune",
-    "orchestrator.commands.paper",
-    "orchestrator.commands.robustness",
-    "orchestrator.commands.replay",
-    "orchestrator.commands.report",
-    "orchestrator.commands.rerun",
-    "orchestrator.commands.compare",
-    "orchestrator.commands.recover",
-    "orchestrator.commands.identify",
-    "orchestrator.commands.fmu",
-    "orchestrator.commands.ssp",
-    "orchestrator.commands.sweep",
-    "orchestrator.commands.export",
+    "smcspo.orchestrator.commands.run",
+    "smcspo.orchestrator.commands.scenarios",
+    "smcspo.orchestrator.commands.controller",
+    "smcspo.orchestrator.commands.plant",
+    "smcspo.orchestrator.commands.orchestrate",
+    "smcspo.orchestrator.commands.secure",
+    "smcspo.orchestrator.commands.bench",
+    "smcspo.orchestrator.commands.tune",
+    "smcspo.orchestrator.commands.paper",
+    "smcspo.orchestrator.commands.robustness",
+    "smcspo.orchestrator.commands.replay",
+    "smcspo.orchestrator.commands.report",
+    "smcspo.orchestrator.commands.rerun",
+    "smcspo.orchestrator.commands.compare",
+    "smcspo.orchestrator.commands.recover",
+    "smcspo.orchestrator.commands.identify",
+    "smcspo.orchestrator.commands.fmu",
+    "smcspo.orchestrator.commands.ssp",
+    "smcspo.orchestrator.commands.sweep",
+    "smcspo.orchestrator.commands.export",
 )
 
 

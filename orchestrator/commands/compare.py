@@ -42,8 +42,8 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    from common.errors import RecordingError
-    from orchestrator.recording import compare, read_recording, replay
+    from smcspo.common.errors import RecordingError
+    from smcspo.orchestrator.recording import compare, read_recording, replay
 
     if len(args.files) < 2:
         raise RecordingError("compare needs at least two recordings (the first is the reference)")

@@ -22,7 +22,7 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    from orchestrator.recording.export import export_recording
+    from smcspo.orchestrator.recording.export import export_recording
 
     fmt = args.format
     if fmt is None:

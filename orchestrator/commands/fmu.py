@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from common.errors import FmuError
+from smcspo.common.errors import FmuError
 
 ROBOTS = ("kuka_iiwa", "indy7")
 
@@ -56,16 +56,16 @@ def register(subparsers) -> None:
 
 
 def _build(args: argparse.Namespace) -> int:
-    from fmu.arm_build import build_arm_fmu
+    from smcspo.fmu.arm_build import build_arm_fmu
 
     if args.controller:
-        from fmu.controller_fmu import build_controller_fmu
+        from smcspo.fmu.controller_fmu import build_controller_fmu
 
         for version in ("2.0", "3.0") if args.fmi3 else ("2.0",):
             print(build_controller_fmu(args.out, force=args.force, fmi_version=version))
         return 0
     if args.reference:
-        from fmu.reference_fmu import build_reference_fmu
+        from smcspo.fmu.reference_fmu import build_reference_fmu
 
         print(build_reference_fmu(args.out, force=args.force))
         return 0
@@ -73,12 +73,12 @@ def _build(args: argparse.Namespace) -> int:
     robots = ROBOTS if args.all else (args.robot or "kuka_iiwa",)
     for robot in robots:
         if robot not in ROBOTS:
-            from plant.robots import get_robot, is_urdf_spec
+            from smcspo.plant.robots import get_robot, is_urdf_spec
 
             if not is_urdf_spec(robot):
                 raise FmuError(f"--robot: unknown robot {robot!r}; known robots: {', '.join(ROBOTS)}, "
                                "or the path of a URDF file (ending in .urdf)")
-            from common.errors import PlantError
+            from smcspo.common.errors import PlantError
             try:
                 get_robot(robot)
             except PlantError as exc:
@@ -90,7 +90,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from plant.fmi import read_fmu
+    from smcspo.plant.fmi import read_fmu
 
     info = read_fmu(args.file, validate=True)
     print(f"{info.label}: platforms {', '.join(info.platforms)}")

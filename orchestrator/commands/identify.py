@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from common.errors import ScenarioError
+from smcspo.common.errors import ScenarioError
 
 #: Same as plant.identify.PLANT_KINDS (not imported here: keep `smcspo --help` light).
 PLANT_KINDS = ("pybullet", "fmu")
@@ -43,7 +43,7 @@ def register(subparsers) -> None:
                    help="write the TOML here (default: print it); use 'default' for "
                         "plant/robots/identified/<robot>-<plant>.toml")
     p.add_argument("--json", action="store_true", help="print the result as JSON instead of TOML")
-    from orchestrator.commands.progress import add_quiet_argument
+    from smcspo.orchestrator.commands.progress import add_quiet_argument
     add_quiet_argument(p)
     p.set_defaults(handler=_handler)
 
@@ -72,12 +72,12 @@ def _handler(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from common.errors import PlantError
-    from orchestrator.commands.progress import Bar, wanted
-    from orchestrator.runtime.plants import make_plant
-    from plant.identify import (IdentifyConfig, free_inertia_along, identified_path, identify,
+    from smcspo.common.errors import PlantError
+    from smcspo.orchestrator.commands.progress import Bar, wanted
+    from smcspo.orchestrator.runtime.plants import make_plant
+    from smcspo.plant.identify import (IdentifyConfig, free_inertia_along, identified_path, identify,
                                 recommended_table, to_toml)
-    from plant.robots import get_robot
+    from smcspo.plant.robots import get_robot
 
     try:
         robot = get_robot(args.robot)

@@ -14,8 +14,8 @@ import sys
 
 
 def register(subparsers) -> None:
-    from orchestrator.commands.run import add_zenoh_arguments
-    from orchestrator.runtime.scenario import add_scenario_arguments
+    from smcspo.orchestrator.commands.run import add_zenoh_arguments
+    from smcspo.orchestrator.runtime.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("orchestrate", help="run only the orchestrator of a run (participants join)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -23,7 +23,7 @@ def register(subparsers) -> None:
     p.add_argument("--run-id", required=True, help="run identifier the participants use")
     p.add_argument("--realtime", action="store_true", help="pace the steps to the wall clock")
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
-    from orchestrator.commands.progress import add_quiet_argument
+    from smcspo.orchestrator.commands.progress import add_quiet_argument
     add_quiet_argument(p)
     rec = p.add_mutually_exclusive_group()
     rec.add_argument("--record", metavar="PATH", help="record to this .rrd file")
@@ -33,14 +33,14 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    from orchestrator.commands.progress import wanted
-    from orchestrator.commands.run import (
+    from smcspo.orchestrator.commands.progress import wanted
+    from smcspo.orchestrator.commands.run import (
         Progress, finish, open_sink, orchestrator_config, recording_path, warn_if_exposed, zenoh_settings,
     )
-    from orchestrator.runtime.orchestrator import Orchestrator
-    from orchestrator.runtime.protocol import validate_run_id
-    from orchestrator.runtime.scenario import check_scenario_runs, load_scenario, scenario_overrides_from_args
-    from orchestrator.runtime.zenoh_transport import ZenohTransport
+    from smcspo.orchestrator.runtime.orchestrator import Orchestrator
+    from smcspo.orchestrator.runtime.protocol import validate_run_id
+    from smcspo.orchestrator.runtime.scenario import check_scenario_runs, load_scenario, scenario_overrides_from_args
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohTransport
 
     scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
     check_scenario_runs(scn)
@@ -55,8 +55,8 @@ def handle(args) -> int:
         log = (lambda m: print(m, file=sys.stderr)) if not args.json else None
         pacer = None
         if realtime:  # as smcspo run --realtime: SCHED_FIFO etc. where permitted, an absolute-deadline pacer
-            from orchestrator.commands.run import enter_realtime_mode
-            from orchestrator.runtime.pacer import Pacer, freeze_heap
+            from smcspo.orchestrator.commands.run import enter_realtime_mode
+            from smcspo.orchestrator.runtime.pacer import Pacer, freeze_heap
             enter_realtime_mode(args.json)
             pacer = Pacer(scn.dt)
             freeze_heap()
@@ -65,6 +65,6 @@ def handle(args) -> int:
     finally:
         transport.close()
         if realtime:
-            from orchestrator.runtime.pacer import leave_realtime
+            from smcspo.orchestrator.runtime.pacer import leave_realtime
             leave_realtime()
     return finish(result, scn, rec_path, args, "orchestrate", realtime)

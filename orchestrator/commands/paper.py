@@ -24,24 +24,24 @@ def register(subparsers) -> None:
                    help="Table II columns to run (default all four)")
     p.add_argument("--robustness", type=Path, metavar="JSON",
                    help="a robustness.json of `smcspo robustness`: the report shows its summary table and figure")
-    from orchestrator.experiments.engine import add_engine_arguments
+    from smcspo.orchestrator.experiments.engine import add_engine_arguments
 
     add_engine_arguments(p, default="0")
-    from orchestrator.commands.progress import add_quiet_argument
+    from smcspo.orchestrator.commands.progress import add_quiet_argument
     add_quiet_argument(p)
     p.set_defaults(handler=_handler)
 
 
 def _handler(args) -> int:
-    from common.errors import ScenarioError
-    from orchestrator.experiments import paper
-    from orchestrator.experiments.engine import check_scheduler_address, engine_from_args
+    from smcspo.common.errors import ScenarioError
+    from smcspo.orchestrator.experiments import paper
+    from smcspo.orchestrator.experiments.engine import check_scheduler_address, engine_from_args
 
     if args.max_iterations < 1:
         raise ScenarioError(f"--max-iterations must be >= 1, got {args.max_iterations}")
     if args.scheduler is not None:
         check_scheduler_address(args.scheduler)
-    from orchestrator.commands.progress import Bar, wanted
+    from smcspo.orchestrator.commands.progress import Bar, wanted
 
     # parts of the reproduction (ETA from the parts done so far; they differ in length)
     bar = Bar(wanted(args), 1, "paper", "part")

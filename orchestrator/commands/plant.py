@@ -6,9 +6,9 @@ import sys
 
 
 def register(subparsers) -> None:
-    from orchestrator.commands.run import add_zenoh_arguments
-    from orchestrator.runtime.cpus import add_cpu_argument
-    from orchestrator.runtime.scenario import add_scenario_arguments
+    from smcspo.orchestrator.commands.run import add_zenoh_arguments
+    from smcspo.orchestrator.runtime.cpus import add_cpu_argument
+    from smcspo.orchestrator.runtime.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("plant", help="run the plant participant of a run (PyBullet or FMU)")
     add_scenario_arguments(p)
@@ -26,9 +26,9 @@ def add_orchestrator_id_argument(p) -> None:
 
 
 def participant_config(scn, run_id: str, orchestrator_id: str | None = None):
-    from orchestrator.runtime.runs import report_idle_s
-    from orchestrator.runtime.participants import ParticipantConfig
-    from orchestrator.runtime.protocol import validate_run_id
+    from smcspo.orchestrator.runtime.runs import report_idle_s
+    from smcspo.orchestrator.runtime.participants import ParticipantConfig
+    from smcspo.orchestrator.runtime.protocol import validate_run_id
 
     return ParticipantConfig(validate_run_id(run_id), scn.sha256(), scn.joint_names, scn.dt,
                              startup_timeout_s=scn.startup_timeout_s,
@@ -48,18 +48,18 @@ def print_rejections(who: str, rejections) -> None:
 
 
 def handle(args) -> int:
-    from orchestrator.commands.run import zenoh_settings
-    from orchestrator.runtime.cpus import apply_cpu_affinity
-    from orchestrator.runtime.participants import PlantParticipant
-    from orchestrator.runtime.scenario import load_scenario, scenario_overrides_from_args
-    from orchestrator.runtime.zenoh_transport import ZenohTransport
+    from smcspo.orchestrator.commands.run import zenoh_settings
+    from smcspo.orchestrator.runtime.cpus import apply_cpu_affinity
+    from smcspo.orchestrator.runtime.participants import PlantParticipant
+    from smcspo.orchestrator.runtime.scenario import load_scenario, scenario_overrides_from_args
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohTransport
 
     apply_cpu_affinity(args.cpus, "plant")  # before Zenoh starts its threads
     scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
     cfg = participant_config(scn, args.run_id, args.orchestrator_id)
     settings = zenoh_settings(args, "plant", scn)
     if scn.realtime:  # SCHED_FIFO, mlockall, timer slack before Zenoh starts its threads (they inherit them)
-        from orchestrator.runtime.pacer import enter_realtime
+        from smcspo.orchestrator.runtime.pacer import enter_realtime
         for note in (n for n in enter_realtime() if not n.endswith(": applied")):
             print(f"plant: realtime: {note}", file=sys.stderr)
     plant = scn.build_plant()
@@ -68,7 +68,7 @@ def handle(args) -> int:
         try:
             part = PlantParticipant(transport, cfg, plant, scn.q0, scn.qd0, scn.actuation_delay_steps)
             if scn.realtime:
-                from orchestrator.runtime.pacer import freeze_heap
+                from smcspo.orchestrator.runtime.pacer import freeze_heap
                 freeze_heap()
             code = part.run()
         finally:

@@ -20,7 +20,7 @@ def register(subparsers) -> None:
 
 
 def _handler(args) -> int:
-    from orchestrator.recording import recover_recording
+    from smcspo.orchestrator.recording import recover_recording
 
     r = recover_recording(args.file, args.out)
     if r.already_complete:

@@ -63,9 +63,9 @@ def warn_if_unfinished(run) -> None:
 
 
 def _handler(args) -> int:
-    from common.errors import RecordingError
-    from orchestrator.recording import replay
-    from orchestrator.recording import read_recording
+    from smcspo.common.errors import RecordingError
+    from smcspo.orchestrator.recording import replay
+    from smcspo.orchestrator.recording import read_recording
 
     if args.check and not (args.plant or args.controller):
         raise RecordingError("--check needs --plant {pybullet,fmu} or --controller")

@@ -25,10 +25,10 @@ def register(subparsers) -> None:
 
 
 def _handler(args) -> int:
-    from orchestrator.recording import report
-    from orchestrator.recording import read_recording
+    from smcspo.orchestrator.recording import report
+    from smcspo.orchestrator.recording import read_recording
 
-    from orchestrator.commands.replay import warn_if_unfinished
+    from smcspo.orchestrator.commands.replay import warn_if_unfinished
 
     run = read_recording(args.file)
     warn_if_unfinished(run)

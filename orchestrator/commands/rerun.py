@@ -44,9 +44,9 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    from orchestrator.commands import run as run_cmd
-    from orchestrator.recording import read_recording, rerun_run
-    from orchestrator.runtime.scenario import check_scenario_runs, scenario_overrides_from_args
+    from smcspo.orchestrator.commands import run as run_cmd
+    from smcspo.orchestrator.recording import read_recording, rerun_run
+    from smcspo.orchestrator.runtime.scenario import check_scenario_runs, scenario_overrides_from_args
 
     source = read_recording(args.file)
     changes = scenario_overrides_from_args(args)
@@ -84,8 +84,8 @@ def handle(args) -> int:
 
 def _run_distributed(scn, source, args, run_id, out, progress, meta):
     """Run distributed with the recorded text in a temporary scenario file the participants load."""
-    from common.errors import ScenarioError
-    from orchestrator.commands import run as run_cmd
+    from smcspo.common.errors import ScenarioError
+    from smcspo.orchestrator.commands import run as run_cmd
 
     if scn.launcher_template != "{command}":
         raise ScenarioError(
@@ -113,7 +113,7 @@ def _raw_value(scn, table: str, key: str):
     import copy
     import tomllib
 
-    from orchestrator.runtime.scenario import apply_override
+    from smcspo.orchestrator.runtime.scenario import apply_override
 
     raw = copy.deepcopy(tomllib.loads(scn.text)) if scn.text.strip() else {}
     for o in scn.overrides:

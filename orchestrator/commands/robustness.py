@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
-    from orchestrator.experiments import robustness as rb
+    from smcspo.orchestrator.experiments import robustness as rb
 
     p = subparsers.add_parser(
         "robustness",
@@ -31,16 +31,16 @@ def register(subparsers) -> None:
     p.add_argument("--quick", action="store_true",
                    help="1.2 s runs (0.3 s hold, 0.7 s move), for tests")
     p.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE", help="scenario override, repeatable")
-    from orchestrator.experiments.engine import add_engine_arguments
+    from smcspo.orchestrator.experiments.engine import add_engine_arguments
 
     add_engine_arguments(p, default="0")
     p.set_defaults(handler=_handler)
 
 
 def _handler(args) -> int:
-    from common.errors import ScenarioError
-    from orchestrator.experiments import robustness as rb
-    from orchestrator.experiments.paper_runs import quick_overrides
+    from smcspo.common.errors import ScenarioError
+    from smcspo.orchestrator.experiments import robustness as rb
+    from smcspo.orchestrator.experiments.paper_runs import quick_overrides
 
     if any(x < 0 for x in args.payloads) or any(x < 0 for x in args.friction):
         raise ScenarioError("--payloads and --friction must be >= 0")
@@ -49,7 +49,7 @@ def _handler(args) -> int:
     noise = {"off": (False,), "on": (True,), "both": (False, True)}[args.noise]
     overrides = (quick_overrides() if args.quick else []) + list(args.set or [])
     log = (lambda m: print(m, file=sys.stderr, flush=True)) if sys.stderr.isatty() else (lambda m: None)
-    from orchestrator.experiments.engine import check_scheduler_address, engine_from_args
+    from smcspo.orchestrator.experiments.engine import check_scheduler_address, engine_from_args
 
     if args.scheduler is not None:
         check_scheduler_address(args.scheduler)

@@ -28,8 +28,8 @@ import sys
 import time
 import uuid
 
-from common.errors import ScenarioError, TransportError
-from orchestrator.runtime.runs import orchestrator_config, run_in_process_scenario, run_summary
+from smcspo.common.errors import ScenarioError, TransportError
+from smcspo.orchestrator.runtime.runs import orchestrator_config, run_in_process_scenario, run_summary
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,8 +48,8 @@ def zenoh_settings(args, role: str, scn=None):
 
     In secure mode the role's folder is checked here, before anything starts.
     """
-    from orchestrator.runtime.security import check_secure_endpoints, load_role_settings
-    from orchestrator.runtime.zenoh_transport import ZenohSettings, check_endpoint
+    from smcspo.orchestrator.runtime.security import check_secure_endpoints, load_role_settings
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, check_endpoint
 
     for e in list(args.connect) + list(args.listen):
         check_endpoint(e)
@@ -69,7 +69,7 @@ def new_run_id(scenario_name: str) -> str:
 
 
 def register(subparsers) -> None:
-    from orchestrator.runtime.scenario import add_scenario_arguments
+    from smcspo.orchestrator.runtime.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("run", help="run a scenario to the end (controller, plant, orchestrator)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -81,7 +81,7 @@ def register(subparsers) -> None:
                       help="start no participant: print their command lines and wait for them")
     p.add_argument("--realtime", action="store_true", help="pace the steps to the wall clock (one per dt)")
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
-    from orchestrator.commands.progress import add_quiet_argument
+    from smcspo.orchestrator.commands.progress import add_quiet_argument
     add_quiet_argument(p)
     p.add_argument("--ssp", metavar="FILE.ssp",
                    help="run an SSP package of the closed loop (as smcspo ssp export writes) instead of a "
@@ -123,22 +123,22 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
     ``realtime``: the recorder runs in a child process at the normal scheduler
     (orchestrator.recording.process_sink: in this process it would hold the GIL
     against the loop that keeps the slots)."""
-    from orchestrator.recording.recorder import open_sink as _open_sink
+    from smcspo.orchestrator.recording.recorder import open_sink as _open_sink
 
     return _open_sink(scn, path, run_id, mode, extra_metadata, own_process=realtime)
 
 
 def Progress(enabled: bool, dt: float):
     """The run's progress bar (:class:`orchestrator.commands.progress.StepProgress`)."""
-    from orchestrator.commands.progress import StepProgress
+    from smcspo.orchestrator.commands.progress import StepProgress
 
     return StepProgress(enabled, dt)
 
 
 def participant_command(role: str, scn, run_id: str, zenoh_args: list[str],
                         orchestrator_id: str | None = None) -> list[str]:
-    """The exact command line of a participant for this run (``python -m orchestrator ROLE ...``)."""
-    cmd = [sys.executable, "-m", "orchestrator", role, scn.source, "--run-id", run_id]
+    """The exact command line of a participant for this run (``python -P -m smcspo ROLE ...``)."""
+    cmd = [sys.executable, "-P", "-m", "smcspo", role, scn.source, "--run-id", run_id]
     if orchestrator_id:
         cmd += ["--orchestrator-id", orchestrator_id]
     for o in scn.overrides:
@@ -152,7 +152,7 @@ def portable_scenario(scn) -> str:
     absolute path)."""
     from pathlib import Path
 
-    from orchestrator.runtime.scenario import SCENARIO_DIR
+    from smcspo.orchestrator.runtime.scenario import SCENARIO_DIR
 
     src = Path(scn.source)
     if src.parent == SCENARIO_DIR:
@@ -235,7 +235,7 @@ def finish(result, scn, rec_path, args, mode: str, realtime: bool, extra: dict |
                                     f"scenario {scn.name!r} has [recording] enabled = false; "
                                     "--record PATH records this run")
     if getattr(args, "export", None) and rec_path is not None:
-        from orchestrator.recording.export import export_recording
+        from smcspo.orchestrator.recording.export import export_recording
         summary["table"] = str(export_recording(rec_path, args.export))
     print_summary(summary, args.json)
     if summary["rejections"]:  # grouped by reason: a replayed run gives a few lines, not one per step
@@ -261,7 +261,7 @@ def _handle_ssp(args) -> int:
     """``--ssp FILE``: extract the package, write the equivalent scenario next to its FMUs, run that."""
     import tempfile
 
-    from orchestrator.commands.ssp import scenario_from_ssp
+    from smcspo.orchestrator.commands.ssp import scenario_from_ssp
 
     if args.scenario != "default":
         raise ScenarioError(f"give a scenario ({args.scenario}) or --ssp {args.ssp}, not both")
@@ -273,8 +273,8 @@ def _handle_ssp(args) -> int:
 
 
 def _handle(args) -> int:
-    from orchestrator.runtime.protocol import validate_run_id
-    from orchestrator.runtime.scenario import check_scenario_runs, load_scenario, scenario_overrides_from_args
+    from smcspo.orchestrator.runtime.protocol import validate_run_id
+    from smcspo.orchestrator.runtime.scenario import check_scenario_runs, load_scenario, scenario_overrides_from_args
 
     scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
     check_scenario_runs(scn)
@@ -284,7 +284,7 @@ def _handle(args) -> int:
     if args.export and rec_path is None:
         raise ScenarioError("--export writes a table of the recording: drop --no-record "
                             "(or set [recording] enabled = true)")
-    from orchestrator.commands.progress import wanted
+    from smcspo.orchestrator.commands.progress import wanted
 
     progress = Progress(wanted(args), scn.dt)
 
@@ -298,14 +298,14 @@ def _handle(args) -> int:
         return run_distributed(scn, args, run_id, rec_path, progress, realtime, notes)
     finally:
         if realtime:
-            from orchestrator.runtime.pacer import leave_realtime
+            from smcspo.orchestrator.runtime.pacer import leave_realtime
             leave_realtime()
 
 
 def enter_realtime_mode(quiet: bool) -> list[str]:
     """SCHED_FIFO, mlockall and a 1 ns timer slack for this process (each where permitted);
     the notes say what was applied, and what was not and why (printed unless ``quiet``)."""
-    from orchestrator.runtime.pacer import enter_realtime
+    from smcspo.orchestrator.runtime.pacer import enter_realtime
 
     notes = enter_realtime()
     if not quiet:
@@ -333,9 +333,9 @@ def distributed_result(scn, args, run_id, rec_path, progress, realtime, *, parti
     """
     import dataclasses
 
-    from orchestrator.runtime.orchestrator import Orchestrator
-    from orchestrator.runtime.security import load_role_settings
-    from orchestrator.runtime.zenoh_transport import ZenohTransport, free_tcp_port
+    from smcspo.orchestrator.runtime.orchestrator import Orchestrator
+    from smcspo.orchestrator.runtime.security import load_role_settings
+    from smcspo.orchestrator.runtime.zenoh_transport import ZenohTransport, free_tcp_port
 
     settings = zenoh_settings(args, "orchestrator", scn)
     secure = settings.secure_dir
@@ -363,7 +363,7 @@ def distributed_result(scn, args, run_id, rec_path, progress, realtime, *, parti
     try:
         sink = open_sink(scn, rec_path, run_id, "join" if args.join else "distributed", extra_metadata,
                          realtime=realtime)
-        from orchestrator.runtime.cpus import participant_cpus
+        from smcspo.orchestrator.runtime.cpus import participant_cpus
 
         pins = {} if args.join else participant_cpus(scn, realtime)
         cmds = {role: participant_command(role, participant_scenario or scn, run_id, zargs, transport.id)
@@ -394,13 +394,13 @@ def distributed_result(scn, args, run_id, rec_path, progress, realtime, *, parti
                     return f"the {role} process exited with code {proc.returncode} (see its message above)"
             return None
 
-        from orchestrator.runtime.pacer import Pacer
+        from smcspo.orchestrator.runtime.pacer import Pacer
 
         orch = Orchestrator(transport, orchestrator_config(scn, run_id, realtime), sink=sink,
                             progress=progress, log=log, startup_check=startup_check,
                             pacer=Pacer(scn.dt) if realtime else None)
         if realtime:
-            from orchestrator.runtime.pacer import freeze_heap
+            from smcspo.orchestrator.runtime.pacer import freeze_heap
             freeze_heap()
         result = orch.run()
         sink = None  # closed by the orchestrator

@@ -16,13 +16,13 @@ def register(subparsers) -> None:
 
 def _handler(args) -> int:
     if args.keys:
-        from orchestrator.runtime.scenario_keys import markdown
+        from smcspo.orchestrator.runtime.scenario_keys import markdown
 
         sys.stdout.write(markdown())
         return 0
     import tomllib
 
-    from orchestrator.runtime.scenario import SCENARIO_DIR
+    from smcspo.orchestrator.runtime.scenario import SCENARIO_DIR
 
     rows = []
     for path in sorted(SCENARIO_DIR.glob("*.toml")):

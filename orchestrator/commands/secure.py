@@ -28,7 +28,7 @@ def register(subparsers) -> None:
 
 
 def handle_init(args) -> int:
-    from orchestrator.runtime.security import DEFAULT_DAYS, ROLE_FILES, ROLES, init_secure_dir
+    from smcspo.orchestrator.runtime.security import DEFAULT_DAYS, ROLE_FILES, ROLES, init_secure_dir
 
     made = init_secure_dir(args.dir, DEFAULT_DAYS if args.days is None else args.days)
     root = os.path.abspath(made.path)

@@ -21,11 +21,11 @@ import math
 import re
 from pathlib import Path
 
-from common.errors import ScenarioError
+from smcspo.common.errors import ScenarioError
 
 
 def register(subparsers) -> None:
-    from orchestrator.runtime.scenario import add_scenario_arguments
+    from smcspo.orchestrator.runtime.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("ssp", help="export the closed loop as an SSP package (plant, controller, reference FMUs)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -40,11 +40,11 @@ def register(subparsers) -> None:
 
 def loop_from_scenario(scn):
     """The :class:`fmu.ssp.SspLoop` of a scenario (builds the three FMUs, cached)."""
-    from fmu.arm_plant import arm_fmu_plant
-    from fmu.controller_fmu import build_controller_fmu, fmu_parameters
-    from fmu.reference_fmu import MAX_JOINTS as REF_MAX
-    from fmu.reference_fmu import build_reference_fmu
-    from fmu.ssp import CONTROLLER, PLANT, REFERENCE, SspComponent, SspLoop
+    from smcspo.fmu.arm_plant import arm_fmu_plant
+    from smcspo.fmu.controller_fmu import build_controller_fmu, fmu_parameters
+    from smcspo.fmu.reference_fmu import MAX_JOINTS as REF_MAX
+    from smcspo.fmu.reference_fmu import build_reference_fmu
+    from smcspo.fmu.ssp import CONTROLLER, PLANT, REFERENCE, SspComponent, SspLoop
 
     if scn.plant_kind == "fake":
         raise ScenarioError(f"{scn.source}: the fake plant is not an FMU; an SSP needs plant.kind pybullet or fmu "
@@ -83,8 +83,8 @@ def loop_from_scenario(scn):
 
 
 def _export(args) -> int:
-    from fmu.ssp import write_ssp
-    from orchestrator.runtime.scenario import check_scenario_runs, load_scenario, scenario_overrides_from_args
+    from smcspo.fmu.ssp import write_ssp
+    from smcspo.orchestrator.runtime.scenario import check_scenario_runs, load_scenario, scenario_overrides_from_args
 
     scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
     check_scenario_runs(scn)
@@ -118,9 +118,9 @@ def scenario_toml_from_ssp(loop, where: str) -> str:
     controller's become ``[controller]`` (with ``fmu_path``, the package's controller FMU),
     the reference's ``[trajectory]`` (a cubic move from ``q0``).
     """
-    from fmu.controller_fmu import controller_config_fields
-    from fmu.ssp import CONTROLLER, PLANT, REFERENCE, model_identifier
-    from plant.robots import KNOWN_ROBOTS as ROBOTS, get_robot
+    from smcspo.fmu.controller_fmu import controller_config_fields
+    from smcspo.fmu.ssp import CONTROLLER, PLANT, REFERENCE, model_identifier
+    from smcspo.plant.robots import KNOWN_ROBOTS as ROBOTS, get_robot
 
     pl, ct, rf = (loop.components[r] for r in (PLANT, CONTROLLER, REFERENCE))
     ident = model_identifier(pl.fmu)
@@ -198,7 +198,7 @@ def _word(name: str) -> str:
 
 def scenario_from_ssp(path: str | Path, work_dir: str | Path) -> Path:
     """Extract the package to ``work_dir`` and write ``work_dir/scenario.toml``; return its path."""
-    from fmu.ssp import read_ssp
+    from smcspo.fmu.ssp import read_ssp
 
     work = Path(work_dir)
     loop = read_ssp(path, work)

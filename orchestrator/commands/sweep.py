@@ -31,7 +31,7 @@ def register(subparsers) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("target", nargs="*", metavar="SPEC.toml | report DIR",
                    help="the sweep SPEC, or `report DIR` to plot a finished sweep")
-    from orchestrator.experiments.engine import add_engine_arguments
+    from smcspo.orchestrator.experiments.engine import add_engine_arguments
 
     add_engine_arguments(p, default="one worker per CPU")
     p.add_argument("--distributed", action="store_true",
@@ -44,7 +44,7 @@ def register(subparsers) -> None:
 
 
 def handle(args) -> int:
-    from common.errors import ScenarioError
+    from smcspo.common.errors import ScenarioError
 
     target = list(args.target)
     if target and target[0] == "report":
@@ -55,8 +55,8 @@ def handle(args) -> int:
         raise ScenarioError(f"one SPEC file, got {len(target)} arguments: {' '.join(target)}")
     if args.resume and args.out:
         raise ScenarioError("--resume DIR writes into DIR; leave out --out")
-    from orchestrator.experiments import sweep
-    from orchestrator.experiments.engine import check_scheduler_address, engine_from_args
+    from smcspo.orchestrator.experiments import sweep
+    from smcspo.orchestrator.experiments.engine import check_scheduler_address, engine_from_args
 
     if args.scheduler is not None:
         check_scheduler_address(args.scheduler)
@@ -83,7 +83,7 @@ def handle(args) -> int:
 
 
 def _report(d: str) -> int:
-    from orchestrator.experiments import sweep
+    from smcspo.orchestrator.experiments import sweep
 
     path = sweep.report(d)
     print(f"wrote {path} and its plots in {path.parent / 'plots'}")

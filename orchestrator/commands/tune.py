@@ -31,10 +31,10 @@ def register(subparsers) -> None:
     p.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE", help="override a scenario key")
     p.add_argument("--json", action="store_true",
                    help="print the result as JSON (several costs: a list, one result per cost)")
-    from orchestrator.experiments.engine import add_engine_arguments
+    from smcspo.orchestrator.experiments.engine import add_engine_arguments
 
     add_engine_arguments(p, default="0")
-    from orchestrator.commands.progress import add_quiet_argument
+    from smcspo.orchestrator.commands.progress import add_quiet_argument
     add_quiet_argument(p)
     p.set_defaults(handler=_handler)
 
@@ -44,7 +44,7 @@ class _Bar:
     current run's fraction; the postfix says the last iteration's result."""
 
     def __init__(self, enabled: bool, total: int, protocol):
-        from orchestrator.commands.progress import Bar
+        from smcspo.orchestrator.commands.progress import Bar
 
         self.protocol = protocol
         self.done_its = 0
@@ -64,9 +64,9 @@ class _Bar:
 
 
 def _handler(args) -> int:
-    from common.errors import ScenarioError
-    from orchestrator.experiments import paper
-    from orchestrator.experiments.tuning import TuningProtocol, format_table
+    from smcspo.common.errors import ScenarioError
+    from smcspo.orchestrator.experiments import paper
+    from smcspo.orchestrator.experiments.tuning import TuningProtocol, format_table
 
     if args.max_iterations < 1:
         raise ScenarioError(f"--max-iterations must be >= 1, got {args.max_iterations}")
@@ -82,7 +82,7 @@ def _handler(args) -> int:
     if len(costs) == 1 and args.workers is None and args.scheduler is None:
         results = [_tune_here(paper, scn, costs[0], protocol, args)]
     else:
-        from orchestrator.experiments.engine import check_scheduler_address, engine_from_args
+        from smcspo.orchestrator.experiments.engine import check_scheduler_address, engine_from_args
 
         if args.scheduler is not None:
             check_scheduler_address(args.scheduler)
@@ -105,7 +105,7 @@ def _handler(args) -> int:
 
 def _tune_here(paper, scn, cost: str, protocol, args):
     """One cost in this process, with the progress bar."""
-    from orchestrator.commands.progress import wanted
+    from smcspo.orchestrator.commands.progress import wanted
 
     bar = _Bar(wanted(args), args.max_iterations, protocol)
     if args.rule == "secant":

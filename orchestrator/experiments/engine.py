@@ -38,7 +38,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from common.errors import EngineError
+from smcspo.common.errors import EngineError
 
 #: Re-submissions of a task whose failure reached Dask (not counting re-runs
 #: after a worker died, which the scheduler does on its own).

@@ -43,8 +43,8 @@ def quick_overrides(cycles: int = 2) -> list[str]:
 
 def _run(name: str, overrides: Sequence[str] = ()) -> dict:
     """One in-process run of scenario ``name``; its ``smcspo run --json`` summary."""
-    from orchestrator.runtime.runs import run_in_process_scenario, run_summary
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario, run_summary
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     scn = load_scenario(name, list(overrides))
     res = run_in_process_scenario(scn, f"{scn.name}-{uuid.uuid4().hex[:8]}")
@@ -98,7 +98,7 @@ def _sweep_point(lam: float, overrides: Sequence[str], cycles: int) -> dict:
 def noise_sweep(lambdas: Sequence[float] = SWEEP_LAMBDAS, overrides: Sequence[str] = (),
                 cycles: int = SWEEP_CYCLES, engine=None) -> dict:
     """The noisy arm at fixed gains (ES off): mean over ``cycles`` cycles of the per-cycle criterion."""
-    from orchestrator.experiments.engine import Engine
+    from smcspo.orchestrator.experiments.engine import Engine
 
     engine = engine if engine is not None else Engine.serial()
     pts = engine.map(_sweep_point, [(float(lam), tuple(overrides), int(cycles)) for lam in lambdas])

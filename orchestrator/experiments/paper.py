@@ -16,12 +16,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from orchestrator.experiments.paper_figures import (_fig_baselines, fig_delta_lambda, fig_experiment,
+from smcspo.orchestrator.experiments.paper_figures import (_fig_baselines, fig_delta_lambda, fig_experiment,
                                                     fig_lambda_iterations, fig_mean_error, fig_tracking)
-from orchestrator.experiments.paper_report import _best_index, render_report
-from orchestrator.experiments import es_cycles
-from orchestrator.experiments.engine import Engine
-from orchestrator.experiments.paper_runs import (COST_LABELS, COSTS, PAPER_TABLE_II, ArraySink, RunData,
+from smcspo.orchestrator.experiments.paper_report import _best_index, render_report
+from smcspo.orchestrator.experiments import es_cycles
+from smcspo.orchestrator.experiments.engine import Engine
+from smcspo.orchestrator.experiments.paper_runs import (COST_LABELS, COSTS, PAPER_TABLE_II, ArraySink, RunData,
                                                  _adaptive, armature_of, baseline_names, baseline_run,
                                                  baseline_table, build_plant,
                                                  controller_config, eps_sensitivity, load_paper_scenario,
@@ -29,13 +29,13 @@ from orchestrator.experiments.paper_runs import (COST_LABELS, COSTS, PAPER_TABLE
                                                  reidentify, rigid_divergence, run_controller, run_metrics,
                                                  setup_for, setup_for_name, stability_checks, tune_scenario,
                                                  tune_secant)
-from orchestrator.experiments.tuning import TuningProtocol, TuningResult
+from smcspo.orchestrator.experiments.tuning import TuningProtocol, TuningResult
 
 
 def startup_comparison(scn) -> dict:
     """Start-up max |e| per joint (t < t_hold, deg) of one ES run from ``lambda_d_ini``, with the
     scenario's start-up gain schedule ("after") and with ``lambda_start = 0`` ("before")."""
-    from orchestrator.runtime.runs import phase_metrics
+    from smcspo.orchestrator.runtime.runs import phase_metrics
 
     out = {"lambda_start": float(scn.controller.get("lambda_start", 0.0)),
            "t_start_s": float(scn.controller.get("t_start", 1.0)), "joint_names": list(scn.joint_names)}
@@ -101,7 +101,7 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
         try:
             rob = json.loads(rob_path.read_text())
         except (OSError, ValueError) as exc:
-            from common.errors import ScenarioError
+            from smcspo.common.errors import ScenarioError
             raise ScenarioError(f"--robustness {rob_path}: cannot read a robustness.json of `smcspo robustness` "
                                 f"({exc})") from exc
         cmd += f" --robustness {robustness}"
@@ -178,7 +178,7 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     secant = part["paper-sim: secant option (TISE)"]
     data["secant_tise"] = secant.to_json()
     phase_it = part["paper-sim: one run with phase-compensated demodulation (TISE)"]
-    from orchestrator.experiments.paper_es import hpf_phase
+    from smcspo.orchestrator.experiments.paper_es import hpf_phase
     c0 = controller_config(sim)
     data["phase_compensated_tise_one_run"] = {
         "hpf_phase_deg": math.degrees(hpf_phase(c0.omega_rad_per_sample, c0.h)),
@@ -250,7 +250,7 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     if rob is not None:
         import os
         rob_fig = rob_path.parent / "robustness.png"
-        from orchestrator.experiments import robustness as rb
+        from smcspo.orchestrator.experiments import robustness as rb
         data["robustness"] = {"source": str(robustness), "setup": rob.get("setup", {}),
                               "runs": len(rob.get("runs", [])), "wall_time_s": rob.get("wall_time_s"),
                               "payloads_kg": sorted({r["condition"]["payload_kg"] for r in rob.get("runs", [])}),

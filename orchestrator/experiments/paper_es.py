@@ -28,8 +28,8 @@ import math
 
 import numpy as np
 
-from controller.adaptive import AdaptiveController, ControllerConfig
-from controller.es import ExtremumSeeker, hpf_response
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
+from smcspo.controller.es import ExtremumSeeker, hpf_response
 
 
 def hpf_phase(omega: float, h: float) -> float:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.experiments.paper_runs import COST_LABELS, RunData
+from smcspo.orchestrator.experiments.paper_runs import COST_LABELS, RunData
 
 
 # --------------------------------------------------------------------------- figures

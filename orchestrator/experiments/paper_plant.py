@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.errors import PlantError
+from smcspo.common.errors import PlantError
 
 
 def _armature_vector(armature, n: int) -> np.ndarray:
@@ -61,7 +61,7 @@ class ExactModel:
     """
 
     def __init__(self, robot: str, armature=0.0, gravity: float = 9.81, dt: float = 0.002):
-        from plant.pybullet_plant import PyBulletPlant
+        from smcspo.plant.pybullet_plant import PyBulletPlant
         self._pb = PyBulletPlant(robot, dt=dt, gravity=gravity)
         self.n = self._pb.n_joints
         self.armature = _armature_vector(armature, self.n)

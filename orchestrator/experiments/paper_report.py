@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.experiments.paper_runs import (BASELINE_LABELS, COST_LABELS, PAPER_FIG6_MAX_ERR,
+from smcspo.orchestrator.experiments.paper_runs import (BASELINE_LABELS, COST_LABELS, PAPER_FIG6_MAX_ERR,
                                                  PAPER_LAMBDA_STAR_AVG, PAPER_TABLE_II, setup_for_name)
-from orchestrator.experiments.tuning import TuningResult, format_table
+from smcspo.orchestrator.experiments.tuning import TuningResult, format_table
 
 
 # --------------------------------------------------------------------------- the whole report
@@ -67,7 +67,7 @@ def _joint_rows(m: dict) -> list[str]:
 
 def _commit_text() -> str:
     """The source commit the report was generated from, and whether the tree had uncommitted changes."""
-    from orchestrator.recording import git_commit
+    from smcspo.orchestrator.recording import git_commit
     commit, dirty = git_commit()
     if not commit:
         return "(unknown: not run from a git checkout)"
@@ -309,7 +309,7 @@ def render_report(data: dict, results: dict, secant: TuningResult) -> str:
 
     # --- differences
     if "es_cycles" in data:
-        from orchestrator.experiments.es_cycles import render as render_cycles
+        from smcspo.orchestrator.experiments.es_cycles import render as render_cycles
         L += render_cycles(data["es_cycles"], data.get("figures", {}).get("es_cycles"))
     if "robustness" in data:
         rb = data["robustness"]

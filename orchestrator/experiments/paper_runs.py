@@ -33,8 +33,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from common.errors import ScenarioError
-from orchestrator.experiments.tuning import (IterationResult, TuningProtocol, TuningResult, iteration_metrics,
+from smcspo.common.errors import ScenarioError
+from smcspo.orchestrator.experiments.tuning import (IterationResult, TuningProtocol, TuningResult, iteration_metrics,
                                              tune, tuning_result)
 
 #: Table II of the paper: e_mean (deg), lambda_d* (1/s), iterations.
@@ -97,7 +97,7 @@ def setup_for_name(name: str) -> PaperSetup:
 # --------------------------------------------------------------------------- scenario and plant
 def load_paper_scenario(name: str, *, plant: str | None = None, overrides: Sequence[str] = ()):
     """Load a scenario (``plant`` overrides ``plant.kind``), validated by :mod:`orchestrator.runtime.scenario`."""
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
     ov = list(overrides)
     if plant:
         ov.append(f'plant.kind="{plant}"')
@@ -192,9 +192,9 @@ def run_controller(scn, controller, label: str = "run", progress=None) -> RunDat
     torque, ...) ends with the runtime's error; the steps completed so far are
     returned with ``ok = False``.
     """
-    from orchestrator.runtime.inprocess import run_fast
-    from orchestrator.runtime.participants import run_in_process
-    from orchestrator.runtime.runs import orchestrator_config
+    from smcspo.orchestrator.runtime.inprocess import run_fast
+    from smcspo.orchestrator.runtime.participants import run_in_process
+    from smcspo.orchestrator.runtime.runs import orchestrator_config
 
     run_id = f"{scn.name}-{label}-{uuid.uuid4().hex[:8]}".replace("_", "-")
     plant = build_plant(scn)
@@ -217,15 +217,15 @@ def run_controller(scn, controller, label: str = "run", progress=None) -> RunDat
 
 def controller_config(scn, **changes):
     """The scenario's ControllerConfig with some fields changed."""
-    from controller.adaptive import ControllerConfig
+    from smcspo.controller.adaptive import ControllerConfig
     return ControllerConfig.from_mapping({**scn.controller, **changes}, dt=scn.dt, n_joints=scn.n_joints)
 
 
 def _adaptive(scn, variant: str = "paper", **changes):
-    from controller.adaptive import AdaptiveController
+    from smcspo.controller.adaptive import AdaptiveController
     cfg = controller_config(scn, **changes)
     if variant == "phase":
-        from orchestrator.experiments.paper_es import PhaseCompensatedController
+        from smcspo.orchestrator.experiments.paper_es import PhaseCompensatedController
         return PhaseCompensatedController(cfg)
     return AdaptiveController(cfg)
 
@@ -346,8 +346,8 @@ def baseline_controllers(scn, lambda_star: float | None = None, names: Sequence[
 
     ``w`` is the setup's ``baseline_bandwidth`` (rad/s).
     """
-    from controller.baselines import ComputedTorqueController, PDController, PlainSMC, pd_gains_from_model
-    from orchestrator.experiments.paper_plant import ExactModel
+    from smcspo.controller.baselines import ComputedTorqueController, PDController, PlainSMC, pd_gains_from_model
+    from smcspo.orchestrator.experiments.paper_plant import ExactModel
 
     st = setup_for(scn)
     c = controller_config(scn)
@@ -384,7 +384,7 @@ BASELINE_LABELS = {
 
 def run_metrics(scn, run: RunData) -> dict:
     """Per-joint metrics over ``t >= t_hold`` (orchestrator.recording.report definitions) plus the whole-run max error."""
-    from orchestrator.recording.report import joint_metrics
+    from smcspo.orchestrator.recording.report import joint_metrics
     if run.steps == 0:
         return {"ok": False, "error": run.error, "joints": []}
     w = run.t >= min(scn.t_hold, float(run.t[-1])) - 1e-12
@@ -423,8 +423,8 @@ def baseline_table(scn, lambda_star: float | None = None, engine=None) -> dict:
 # --------------------------------------------------------------------------- design checks
 def stability_checks(scn, lambdas=(8.0, 10.0, 24.0, 40.0, 60.0)) -> dict:
     """Frozen-pose growth rates along the move, with and without the scenario's armature (1/s)."""
-    from orchestrator.experiments.paper_design import modal_ratios, path_growth_rates, stable_ratio_interval
-    from orchestrator.experiments.paper_plant import ExactModel
+    from smcspo.orchestrator.experiments.paper_design import modal_ratios, path_growth_rates, stable_ratio_interval
+    from smcspo.orchestrator.experiments.paper_plant import ExactModel
     c = controller_config(scn)
     with_arm = ExactModel(scn.robot, armature_of(scn), gravity=scn.gravity)
     rigid = ExactModel(scn.robot, 0.0, gravity=scn.gravity)
@@ -482,7 +482,7 @@ def rigid_divergence(name: str, plant: str | None = None, lambda_d: float = 24.0
     Returns the first time any joint's error exceeds 20 deg (None if never), which joint, and whether
     the runtime completed the run (a non-finite state ends it with an error).
     """
-    from plant.identify import identified_path, load_identified
+    from smcspo.plant.identify import identified_path, load_identified
     scn0 = load_paper_scenario(name, plant=plant)
     J, B, _ = load_identified(identified_path(scn0.robot, "pybullet"))
     n = scn0.n_joints
@@ -507,7 +507,7 @@ def recommended_rigid_runs(name: str, plant: str | None = None, lambdas=(24.0, 1
     """
     import tomllib
 
-    from plant.identify import identified_path
+    from smcspo.plant.identify import identified_path
     scn0 = load_paper_scenario(name, plant=plant)
     d = tomllib.loads(Path(identified_path(scn0.robot, "pybullet")).read_text())
     rec = d.get("recommended")
@@ -533,7 +533,7 @@ def recommended_rigid_runs(name: str, plant: str | None = None, lambdas=(24.0, 1
 
 def reidentify(scn) -> dict:
     """Identify J, B again on the scenario's plant (plant interface only) and compare with the scenario's."""
-    from plant.identify import identify
+    from smcspo.plant.identify import identify
     plant = build_plant(scn)
     try:
         r = identify(plant, np.array(scn.q0))

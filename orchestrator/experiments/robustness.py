@@ -41,7 +41,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from plant.base import Plant, PlantSample
+from smcspo.plant.base import Plant, PlantSample
 
 #: Nominal friction of the study's arm (N m s/rad, N m per joint): the arm "as designed".
 NOMINAL_VISCOUS = (2.0, 2.0, 1.0, 1.0, 0.5, 0.5, 0.5)
@@ -109,9 +109,9 @@ def condition_overrides(scn, c: Condition) -> list[str]:
 
 
 def _controllers(scn, lambda_tuned: float) -> dict:
-    from controller.baselines import ComputedTorqueController, PDController, pd_gains_from_model
-    from orchestrator.experiments.paper_plant import ExactModel
-    from orchestrator.experiments.paper_runs import _adaptive, armature_of, controller_config, setup_for
+    from smcspo.controller.baselines import ComputedTorqueController, PDController, pd_gains_from_model
+    from smcspo.orchestrator.experiments.paper_plant import ExactModel
+    from smcspo.orchestrator.experiments.paper_runs import _adaptive, armature_of, controller_config, setup_for
 
     c = controller_config(scn)
     w = setup_for(scn).baseline_bandwidth
@@ -133,15 +133,15 @@ def _controllers(scn, lambda_tuned: float) -> dict:
 
 def run_condition(scn, controller, label: str) -> dict:
     """One run of ``controller`` on ``scn`` (already in its condition); metrics on the true ``q``."""
-    from orchestrator.experiments.paper_runs import ArraySink
-    from orchestrator.recording.report import joint_metrics
-    from orchestrator.runtime.inprocess import run_fast
-    from orchestrator.runtime.runs import orchestrator_config
+    from smcspo.orchestrator.experiments.paper_runs import ArraySink
+    from smcspo.orchestrator.recording.report import joint_metrics
+    from smcspo.orchestrator.runtime.inprocess import run_fast
+    from smcspo.orchestrator.runtime.runs import orchestrator_config
 
     tap = _TruthTap(scn.build_physics_plant())
     plant: Plant = tap
     if scn.imperfections is not None:
-        from plant.imperfections import ImperfectPlant
+        from smcspo.plant.imperfections import ImperfectPlant
         plant = ImperfectPlant(tap, scn.imperfections)
     sink = ArraySink(scn.n_steps, scn.n_joints)
     run_id = f"robust-{label}-{uuid.uuid4().hex[:8]}".replace("_", "-")
@@ -183,9 +183,9 @@ def study(scenario: str = "paper-sim", *, payloads: Sequence[float] = PAYLOADS,
     runs go, all independent (default: one after the other here); the rows
     are the same either way but for wall times.
     """
-    from common.errors import ScenarioError
-    from orchestrator.experiments.engine import Engine
-    from orchestrator.runtime.scenario import load_scenario
+    from smcspo.common.errors import ScenarioError
+    from smcspo.orchestrator.experiments.engine import Engine
+    from smcspo.orchestrator.runtime.scenario import load_scenario
 
     bad = sorted(set(controllers) - set(CONTROLLERS))
     if bad:

@@ -76,8 +76,8 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import ParticipantError, RecordingError, ScenarioError, SmcspoError
-from orchestrator.recording.export import Column, cell_text, read_table, toml_literal, write_table
+from smcspo.common.errors import ParticipantError, RecordingError, ScenarioError, SmcspoError
+from smcspo.orchestrator.recording.export import Column, cell_text, read_table, toml_literal, write_table
 
 #: Tables of a SPEC and the keys of its [sweep] table.
 SPEC_TABLES = ("sweep", "grid", "random")
@@ -298,7 +298,7 @@ def check_points(spec: SweepSpec, pts: Sequence[Point]) -> list:
 
     Raises ScenarioError naming the SPEC and the first bad point.
     """
-    from orchestrator.runtime.scenario import check_scenario_runs, load_scenario
+    from smcspo.orchestrator.runtime.scenario import check_scenario_runs, load_scenario
 
     out = []
     for pt in pts:
@@ -350,8 +350,8 @@ def run_point(scn, run_id: str, distributed: bool = False, record: bool = False)
 
 
 def _run_in_process(scn, run_id: str, rrd_path: str | None) -> dict:
-    from orchestrator.recording.recorder import open_sink
-    from orchestrator.runtime.runs import run_in_process_scenario, run_summary
+    from smcspo.orchestrator.recording.recorder import open_sink
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario, run_summary
 
     sink = open_sink(scn, rrd_path, run_id, "in-process")
     result = run_in_process_scenario(scn, run_id, sink)
@@ -360,7 +360,7 @@ def _run_in_process(scn, run_id: str, rrd_path: str | None) -> dict:
 
 def _run_through_zenoh(scn, run_id: str, rrd_path: str | None) -> dict:
     """``smcspo run`` (distributed: plant and controller processes over Zenoh) as a subprocess."""
-    cmd = [sys.executable, "-m", "orchestrator", "run", scn.source, "--run-id", run_id, "--json"]
+    cmd = [sys.executable, "-P", "-m", "smcspo", "run", scn.source, "--run-id", run_id, "--json"]
     for o in scn.overrides:
         cmd += ["--set", o]
     cmd += ["--record", rrd_path] if rrd_path else ["--no-record"]

@@ -28,7 +28,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from common.errors import ParameterError
+from smcspo.common.errors import ParameterError
 
 #: Paper, Section IV: stop when the mean |ehat| of joint 2 is below this, deg.
 PAPER_THRESHOLD_DEG = 0.05

@@ -15,14 +15,14 @@ controller, common); nothing above (experiments, bench, commands).
 The names of the first four modules are re-exported here.
 """
 
-from orchestrator.recording.schema import (
+from smcspo.orchestrator.recording.schema import (
     SCHEMA_VERSION, APPLICATION_ID, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY, MULTI_JOINT_FIELDS,
     ERROR_PATH, PER_JOINT_FIELDS, STEP_FIELDS, ROBOT_PATH, ROBOT_JOINTS_PATH, ROBOT_TF_STATIC_PATH,
     Q_COLOR, Q_REF_COLOR, PROP_RUN, PROP_SCENARIO, PROP_METADATA, PROP_ENVIRONMENT, PROP_END,
     joint_path, package_versions, git_commit)
-from orchestrator.recording.robot_view import robot_view_eye, build_blueprint
-from orchestrator.recording.recorder import Recorder
-from orchestrator.recording.reader import RecordedRun, Recovered, read_recording, recover_recording
+from smcspo.orchestrator.recording.robot_view import robot_view_eye, build_blueprint
+from smcspo.orchestrator.recording.recorder import Recorder
+from smcspo.orchestrator.recording.reader import RecordedRun, Recovered, read_recording, recover_recording
 
 __all__ = [
     "SCHEMA_VERSION",

@@ -34,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import RecordingError, ScenarioError
-from orchestrator.recording import RecordedRun
+from smcspo.common.errors import RecordingError, ScenarioError
+from smcspo.orchestrator.recording import RecordedRun
 
 _DEG = 180.0 / math.pi
 
@@ -131,7 +131,7 @@ def scenario_keys(run: RecordedRun) -> dict[str, Any]:
     ScenarioError
         The recorded text is not valid TOML or an override does not apply.
     """
-    from orchestrator.runtime.scenario import apply_override
+    from smcspo.orchestrator.runtime.scenario import apply_override
 
     where = f"{run.path} (recorded scenario {run.scenario_name!r})"
     try:
@@ -455,7 +455,7 @@ def write_overlay_recording(runs: list[RecordedRun], path: str | os.PathLike[str
     (:func:`run_labels`) on the ``step`` and ``sim_time`` timelines; the file's
     blueprint (:func:`build_overlay_blueprint`) overlays the runs per joint.
     """
-    from orchestrator.recording.schema import _rerun
+    from smcspo.orchestrator.recording.schema import _rerun
 
     rr = _rerun()
     p = Path(path)

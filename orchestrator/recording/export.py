@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import RecordingError
+from smcspo.common.errors import RecordingError
 
 #: Table formats :func:`write_table` writes, by file suffix.
 FORMATS = ("parquet", "csv")
@@ -107,7 +107,7 @@ def export_recording(rrd_path: str | os.PathLike[str], fmt: str, out: str | os.P
     path with that suffix. Raises RecordingError (unreadable recording, bad
     format, unwritable output).
     """
-    from orchestrator.recording import read_recording
+    from smcspo.orchestrator.recording import read_recording
 
     fmt = check_format(fmt)
     src = Path(rrd_path)

@@ -23,7 +23,7 @@ import multiprocessing
 import os
 import signal
 
-from common.errors import RecordingError
+from smcspo.common.errors import RecordingError
 
 #: How long ``close`` waits for the child to write the footer, s.
 CLOSE_TIMEOUT_S = 60.0
@@ -42,7 +42,7 @@ def _child(conn, make) -> None:
         conn.send(("error", str(exc) if isinstance(exc, RecordingError) else f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ok", None))
-    from orchestrator.runtime.records import StepBlock, log_block
+    from smcspo.orchestrator.runtime.records import StepBlock, log_block
 
     error = None
     status = "error: the orchestrator's process ended without closing the recording"

@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import RecordingError
-from orchestrator.recording.schema import (_BOOL_FIELDS, APPLICATION_ID, ERROR_PATH, FAULTS_PATH, MULTI_JOINT_FIELDS,
+from smcspo.common.errors import RecordingError
+from smcspo.orchestrator.recording.schema import (_BOOL_FIELDS, APPLICATION_ID, ERROR_PATH, FAULTS_PATH, MULTI_JOINT_FIELDS,
                                            PER_JOINT_FIELDS, PROP_END, PROP_ENVIRONMENT, PROP_METADATA,
                                            PROP_RUN, PROP_SCENARIO, SCHEMA_VERSION, STEP_FIELDS, _rerun,
                                            joint_path)
-from orchestrator.runtime.records import StepRecord
+from smcspo.orchestrator.runtime.records import StepRecord
 
 
 # --------------------------------------------------------------------------- #

@@ -32,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import RecordingError
-from orchestrator.recording.robot_view import _quat_from_rpy, _RobotJoint, build_blueprint, robot_view_eye
-from orchestrator.recording.schema import (_BOOL_FIELDS, _F8_SET, _FLOAT_INDEX, _JOINT_FIELDS, _STEP_INDEX,
+from smcspo.common.errors import RecordingError
+from smcspo.orchestrator.recording.robot_view import _quat_from_rpy, _RobotJoint, build_blueprint, robot_view_eye
+from smcspo.orchestrator.recording.schema import (_BOOL_FIELDS, _F8_SET, _FLOAT_INDEX, _JOINT_FIELDS, _STEP_INDEX,
                                            APPLICATION_ID, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY,
                                            ERROR_PATH, ES_STYLE, FAULTS_PATH, MULTI_JOINT_FIELDS,
                                            PER_JOINT_ES_FIELDS, PER_JOINT_FIELDS, PROP_END,
@@ -43,7 +43,7 @@ from orchestrator.recording.schema import (_BOOL_FIELDS, _F8_SET, _FLOAT_INDEX, 
                                            SCHEMA_VERSION, STEP_FIELDS, _json_default, _property_values,
                                            _rerun, _tobytes, _utc_now, cost_unit_of, git_commit, joint_path,
                                            package_versions)
-from orchestrator.runtime.records import StepBlock, StepRecord
+from smcspo.orchestrator.runtime.records import StepBlock, StepRecord
 
 # --------------------------------------------------------------------------- #
 # Abort paths: atexit and SIGTERM/SIGINT
@@ -714,7 +714,7 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
     """
     if path is None:
         return None
-    from orchestrator.runtime.protocol import PROTOCOL_VERSION
+    from smcspo.orchestrator.runtime.protocol import PROTOCOL_VERSION
 
     meta = {"protocol_version": PROTOCOL_VERSION, "run_id": run_id, "mode": mode, "plant": scn.plant_kind,
             "robot": scn.robot, "dt": scn.dt, "n_steps": scn.n_steps, "overrides": list(scn.overrides),
@@ -729,14 +729,14 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
                   dt=scn.dt, metadata=meta, urdf_path=scn.urdf_path, exclusive=True)
     faults = None
     if scn.faults:
-        from orchestrator.runtime.faults import fault_summary
+        from smcspo.orchestrator.runtime.faults import fault_summary
         faults = fault_summary(scn.faults, scn.dt, scn.n_steps)
     if own_process:
         import functools
 
-        from orchestrator.recording.process_sink import ProcessSink
+        from smcspo.orchestrator.recording.process_sink import ProcessSink
         return ProcessSink(functools.partial(build_recorder, path, kwargs, faults), path)
-    from orchestrator.runtime.orchestrator import BackgroundSink
+    from smcspo.orchestrator.runtime.orchestrator import BackgroundSink
     return BackgroundSink(build_recorder(path, kwargs, faults))
 
 

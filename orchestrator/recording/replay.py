@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import RecordingError, ScenarioError, SmcspoError
-from orchestrator.recording import RecordedRun
+from smcspo.common.errors import RecordingError, ScenarioError, SmcspoError
+from smcspo.orchestrator.recording import RecordedRun
 
 _DEG = 180.0 / math.pi
 
@@ -78,7 +78,7 @@ def open_viewer(path: str | os.PathLike[str], *, web: bool = False, bind: str = 
     RecordingError
         Unreadable recording, or no display for the native viewer.
     """
-    from orchestrator.recording import read_recording
+    from smcspo.orchestrator.recording import read_recording
 
     run = read_recording(path)
     if not web and not has_display():
@@ -207,8 +207,8 @@ def check_recorded_urdf(run: RecordedRun) -> None:
         return
     import hashlib
 
-    from common.errors import PlantError
-    from plant.robots import resolve_urdf
+    from smcspo.common.errors import PlantError
+    from smcspo.plant.robots import resolve_urdf
 
     named = str(run.metadata.get("robot", ""))
     try:
@@ -226,7 +226,7 @@ def check_recorded_urdf(run: RecordedRun) -> None:
 def robot_of(run: RecordedRun) -> str:
     """The robot of a recording: ``metadata["robot"]`` (a registry name, or a URDF arm's path,
     checked by :func:`check_recorded_urdf`), else the registry robot whose joints match."""
-    from plant.robots import KNOWN_ROBOTS, get_robot
+    from smcspo.plant.robots import KNOWN_ROBOTS, get_robot
 
     named = run.metadata.get("robot")
     if isinstance(named, str) and named:
@@ -262,10 +262,10 @@ def make_plant(kind: str, robot: str, dt: float, run: RecordedRun | None = None)
                 scn = dataclasses.replace(scn, plant_kind=kind, fmu_options=fmu)
             return scn.build_plant()
     if kind == "pybullet":
-        from plant.pybullet_plant import PyBulletPlant
+        from smcspo.plant.pybullet_plant import PyBulletPlant
 
         return PyBulletPlant(robot=robot, dt=dt)
-    from fmu.arm_plant import arm_fmu_plant
+    from smcspo.fmu.arm_plant import arm_fmu_plant
 
     return arm_fmu_plant(robot, dt=dt)
 
@@ -382,7 +382,7 @@ def recorded_scenario(run: RecordedRun):
     """
     import copy
 
-    from orchestrator.runtime import scenario as scenario_mod
+    from smcspo.orchestrator.runtime import scenario as scenario_mod
 
     where = f"{run.path} (recorded scenario {run.scenario_name!r})"
     check_recorded_urdf(run)
@@ -412,7 +412,7 @@ def controller_config_of(run: RecordedRun):
     changed since); else the re-parsed scenario (:func:`recorded_scenario`);
     ``dt`` and the joint count from the recording.
     """
-    from controller.adaptive import ControllerConfig
+    from smcspo.controller.adaptive import ControllerConfig
 
     table = run.metadata.get("controller")
     if isinstance(table, dict):
@@ -443,7 +443,7 @@ def replay_controller(run: RecordedRun, controller=None, *, atol: float = 0.0) -
         raise RecordingError(f"{run.path} starts at step {int(run.k[0])}, not 0: the controller state at "
                              "that step is unknown")
     if controller is None:
-        from controller.adaptive import AdaptiveController
+        from smcspo.controller.adaptive import AdaptiveController
 
         try:
             controller = AdaptiveController(controller_config_of(run))

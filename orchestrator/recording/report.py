@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import RecordingError
-from orchestrator.recording import RecordedRun
+from smcspo.common.errors import RecordingError
+from smcspo.orchestrator.recording import RecordedRun
 
 _DEG = 180.0 / math.pi
 
@@ -253,6 +253,6 @@ def _envelope(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _cost_unit(run: RecordedRun) -> str:
     """``rad`` or ``deg``: the recorded scenario's ``[controller] cost_unit``."""
-    from orchestrator.recording.schema import cost_unit_of
+    from smcspo.orchestrator.recording.schema import cost_unit_of
 
     return cost_unit_of(run.scenario_text)

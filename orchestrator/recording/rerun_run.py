@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import RecordingError, ScenarioError
-from orchestrator.recording import RecordedRun
+from smcspo.common.errors import RecordingError, ScenarioError
+from smcspo.orchestrator.recording import RecordedRun
 
 
 def recorded_source(run: RecordedRun) -> str | None:
@@ -45,7 +45,7 @@ def rerun_scenario(run: RecordedRun, changes: list[str] | tuple[str, ...] = ()):
         No scenario text in the recording, invalid TOML, or an invalid change
         (unknown key, bad value), named as ``smcspo run --set`` would.
     """
-    from orchestrator.recording.replay import recorded_scenario
+    from smcspo.orchestrator.recording.replay import recorded_scenario
 
     recorded = tuple(str(o) for o in run.metadata.get("overrides") or ())
     changed = dataclasses.replace(run, metadata={**run.metadata, "overrides": list(recorded) + list(changes)})
@@ -59,7 +59,7 @@ def physics_unchanged(run: RecordedRun, scn) -> bool:
     Compares :meth:`Scenario.sha256` (robot, plant and its options, dt,
     duration, initial state, reference, controller table, actuation delay).
     """
-    from orchestrator.recording.replay import recorded_scenario
+    from smcspo.orchestrator.recording.replay import recorded_scenario
 
     try:
         return recorded_scenario(run).sha256() == scn.sha256()

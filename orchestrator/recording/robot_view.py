@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orchestrator.recording.schema import ERROR_PATH, ROBOT_PATH, _rerun, joint_path
+from smcspo.orchestrator.recording.schema import ERROR_PATH, ROBOT_PATH, _rerun, joint_path
 
 
 # --------------------------------------------------------------------------- #

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import RecordingError
+from smcspo.common.errors import RecordingError
 
 #: Version of the entity/property layout written by this module (docs/recording.md).
 #: Bump it whenever an entity path, a component or a property key changes meaning.

@@ -30,7 +30,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from common.errors import ParticipantError, ScenarioError
+from smcspo.common.errors import ParticipantError, ScenarioError
 
 #: Where the CPU claims live (one lock file per CPU, shared by every user's runs).
 CLAIM_DIR = Path(tempfile.gettempdir()) / "smcspo-cpus"

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.adaptive import ControlOutput
-from plant.base import JointSpec, Plant, PlantSample
+from smcspo.controller.adaptive import ControlOutput
+from smcspo.plant.base import JointSpec, Plant, PlantSample
 
 
 class FakePlant(Plant):
@@ -44,7 +44,7 @@ class FakePlant(Plant):
         return PlantSample(0.0, self.q.copy(), self.qd.copy(), np.zeros(self.n_joints))
 
     def step(self, tau) -> PlantSample:
-        from common.errors import PlantError
+        from smcspo.common.errors import PlantError
 
         tau = np.clip(self.check_torque(tau), -self.effort_limits, self.effort_limits)
         if self.fail_at_step is not None and self.k + 1 == self.fail_at_step:

@@ -44,8 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.errors import ScenarioError
-from plant.base import Plant, PlantSample
+from smcspo.common.errors import ScenarioError
+from smcspo.plant.base import Plant, PlantSample
 
 SIGNALS = ("q", "qd", "tau")
 KINDS = ("bias", "scale", "override", "stuck", "noise", "dropout")

@@ -25,8 +25,8 @@ import os
 import subprocess
 from pathlib import Path
 
-from common.buildcache import build_root, compiler, file_lock
-from common.errors import SmcspoError
+from smcspo.common.buildcache import build_root, compiler, file_lock
+from smcspo.common.errors import SmcspoError
 
 SOURCE = Path(__file__).with_name("fmu_pair.c")
 CFLAGS = ("-O2", "-shared", "-fPIC", "-std=gnu99", "-Wall", "-Wextra", "-ffp-contract=off", "-fno-fast-math")

@@ -51,10 +51,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from common.errors import ParticipantError
-from orchestrator.runtime.orchestrator import OrchestratorConfig, RunResult
-from orchestrator.runtime.protocol import COMMAND_FIELDS, EndCode, Role, observation_record_size
-from orchestrator.runtime.records import StepBlock, log_block
+from smcspo.common.errors import ParticipantError
+from smcspo.orchestrator.runtime.orchestrator import OrchestratorConfig, RunResult
+from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS, EndCode, Role, observation_record_size
+from smcspo.orchestrator.runtime.records import StepBlock, log_block
 
 #: Steps per recorded block (and per reference block).
 BLOCK = 256
@@ -226,7 +226,7 @@ def run_fast(orch_config: OrchestratorConfig, plant, q0, qd0, controller, trajec
         if pacer is not None:
             pacer.start()  # step 0's slot: when the loop reaches it
         if error is None and pacer is None and not actuation_delay_steps and not plant_hooks and native:
-            from orchestrator.runtime.fmu_pair import FmuPairLoop
+            from smcspo.orchestrator.runtime.fmu_pair import FmuPairLoop
             pair = FmuPairLoop.maybe(plant, controller, n, dt, N)  # after reset: the plant's binding exists
         next_progress = 500
         while error is None and k < N:

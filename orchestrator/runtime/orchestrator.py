@@ -39,13 +39,13 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from common.errors import ParticipantError, ProtocolError, SmcspoError
-from orchestrator.runtime.protocol import (
+from smcspo.common.errors import ParticipantError, ProtocolError, SmcspoError
+from smcspo.orchestrator.runtime.protocol import (
     COMMAND_FIELDS, SCENARIO_JSON_MAX, Codec, EndCode, Hello, Keys, MessageKind, Rejections, Role,
     scenario_difference,
 )
-from orchestrator.runtime.records import StepBlock, StepRecord, log_block
-from orchestrator.runtime.transport import Delivery, Presence, Transport
+from smcspo.orchestrator.runtime.records import StepBlock, StepRecord, log_block
+from smcspo.orchestrator.runtime.transport import Delivery, Presence, Transport
 
 
 class RecordSink(Protocol):

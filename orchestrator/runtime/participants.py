@@ -35,10 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.errors import ProtocolError, SmcspoError
-from orchestrator.runtime.protocol import (HEADER_SIZE, Codec, End, EndCode, Keys, MessageKind, Rejections, Role,
+from smcspo.common.errors import ProtocolError, SmcspoError
+from smcspo.orchestrator.runtime.protocol import (HEADER_SIZE, Codec, End, EndCode, Keys, MessageKind, Rejections, Role,
                                    max_observation_records, observation_record_size)
-from orchestrator.runtime.transport import Delivery, Presence, Transport
+from smcspo.orchestrator.runtime.transport import Delivery, Presence, Transport
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -652,8 +652,8 @@ def run_in_process(orch_config, plant, q0, qd0, controller, trajectory, *, sink=
     """
     import threading
 
-    from orchestrator.runtime.orchestrator import Orchestrator
-    from orchestrator.runtime.transport import InProcessBus
+    from smcspo.orchestrator.runtime.orchestrator import Orchestrator
+    from smcspo.orchestrator.runtime.transport import InProcessBus
 
     bus = bus if bus is not None else InProcessBus()
     pcfg = participant_config or ParticipantConfig(

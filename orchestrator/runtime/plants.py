@@ -7,8 +7,8 @@ short form with each plant's defaults.
 
 from __future__ import annotations
 
-from common.errors import ScenarioError
-from plant.base import Plant
+from smcspo.common.errors import ScenarioError
+from smcspo.plant.base import Plant
 
 #: Plant kinds :func:`make_plant` builds.
 PLANT_KINDS = ("pybullet", "fmu")
@@ -23,21 +23,21 @@ def make_plant(kind: str, robot: str, dt: float = 0.002, geared: bool = False) -
     (:func:`fmu.arm_plant.arm_fmu_plant`), built from source if missing.
     """
     if kind == "pybullet":
-        from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+        from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 
         if geared:
-            from plant.robots import get_robot
+            from smcspo.plant.robots import get_robot
             info = get_robot(robot)
             return PyBulletPlant(robot, dt=dt, options=PyBulletOptions(
                 armature=info.armature.tolist(), viscous=info.viscous.tolist()))
         return PyBulletPlant(robot, dt=dt)
     if kind == "fmu":
         try:
-            from fmu.arm_plant import arm_fmu_plant
+            from smcspo.fmu.arm_plant import arm_fmu_plant
         except ImportError as exc:
             raise ScenarioError(f"plant kind 'fmu': the FMU plant is not available ({exc})") from None
         if geared:
-            from plant.robots import get_robot
+            from smcspo.plant.robots import get_robot
             info = get_robot(robot)
             return arm_fmu_plant(robot, dt=dt, armature=info.armature.tolist(), viscous=info.viscous.tolist())
         return arm_fmu_plant(robot, dt=dt)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 def orchestrator_config(scn, run_id: str, realtime: bool = False):
     """The orchestrator's settings for one run of ``scn`` (steps, dt, deadlines, grant window)."""
-    from orchestrator.runtime.orchestrator import OrchestratorConfig
+    from smcspo.orchestrator.runtime.orchestrator import OrchestratorConfig
 
     return OrchestratorConfig(run_id=run_id, n_steps=scn.n_steps, dt=scn.dt, joint_names=scn.joint_names,
                               scenario_sha256=scn.sha256(), step_deadline_s=scn.step_deadline_s,
@@ -44,24 +44,24 @@ def run_in_process_scenario(scn, run_id: str, sink=None, progress=None, realtime
     realtime): an :class:`orchestrator.runtime.pacer.Pacer`; default one at ``dt``
     with the default settings when ``realtime``.
     """
-    from orchestrator.runtime.participants import ParticipantConfig, run_in_process
-    from orchestrator.runtime.scenario import close_controller
+    from smcspo.orchestrator.runtime.participants import ParticipantConfig, run_in_process
+    from smcspo.orchestrator.runtime.scenario import close_controller
 
     if path not in IN_PROCESS_PATHS:
         raise ValueError(f"path must be one of {IN_PROCESS_PATHS}, got {path!r}")
     ocfg = orchestrator_config(scn, run_id, realtime)
     if path == "fast":
-        from orchestrator.runtime.inprocess import run_fast
+        from smcspo.orchestrator.runtime.inprocess import run_fast
 
         if ocfg.realtime and pacer is None:
-            from orchestrator.runtime.pacer import Pacer
+            from smcspo.orchestrator.runtime.pacer import Pacer
             pacer = Pacer(ocfg.dt)
         plant = scn.build_plant()
         try:
             controller = scn.build_controller()
             try:
                 if ocfg.realtime:
-                    from orchestrator.runtime.pacer import freeze_heap
+                    from smcspo.orchestrator.runtime.pacer import freeze_heap
                     freeze_heap()
                 return run_fast(ocfg, plant, scn.q0, scn.qd0, controller, scn.build_trajectory(), sink=sink,
                                 progress=progress, actuation_delay_steps=scn.actuation_delay_steps,
@@ -97,7 +97,7 @@ def move_summary(scn) -> dict:
     """The ``move`` object of the run summary: what the reference did (deg, s)."""
     import math
 
-    from controller.trajectory import cycle_period
+    from smcspo.controller.trajectory import cycle_period
 
     kind = scn.trajectory_kind
     moves = kind in ("cubic", "cycles")
@@ -188,7 +188,7 @@ def run_summary(result, scn, mode: str, recording: str | None = None, realtime: 
     if scn.imperfections is not None:
         ex["imperfections"] = scn.imperfections.as_dict()
     if scn.faults:
-        from orchestrator.runtime.faults import fault_summary
+        from smcspo.orchestrator.runtime.faults import fault_summary
         ex["faults"] = fault_summary(scn.faults, scn.dt, scn.n_steps)
     if realtime:
         ex["timing"] = result.timing()

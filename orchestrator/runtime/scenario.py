@@ -69,8 +69,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import ParameterError, PlantError, ScenarioError, SmcspoError
-from orchestrator.runtime.scenario_model import (_FMU_MAPPING_KEYS, REPO_ROOT, SCENARIO_DIR, SCHEMA, Scenario,
+from smcspo.common.errors import ParameterError, PlantError, ScenarioError, SmcspoError
+from smcspo.orchestrator.runtime.scenario_model import (_FMU_MAPPING_KEYS, REPO_ROOT, SCENARIO_DIR, SCHEMA, Scenario,
                                                  scenario_path)
 
 
@@ -227,7 +227,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         spec = rb.d["urdf"]
         if not isinstance(spec, str) or not spec:
             raise rb.err("urdf", f"must be the path of a URDF file (a string), got {spec!r}")
-        from plant.robots import PYBULLET_DATA_PREFIX, get_robot, is_urdf_spec, resolve_urdf
+        from smcspo.plant.robots import PYBULLET_DATA_PREFIX, get_robot, is_urdf_spec, resolve_urdf
         if not is_urdf_spec(spec):
             raise rb.err("urdf", f"must name a .urdf file (or pybullet_data:REL.urdf), got {spec!r}")
         try:
@@ -248,7 +248,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     def _geared(key: str):
         if plant_kind == "fake":
             raise pl.err(key, '"robot" needs a registry robot (kuka_iiwa, indy7) or a URDF arm, not a fake plant')
-        from plant.robots import get_robot as _get
+        from smcspo.plant.robots import get_robot as _get
         return [float(x) for x in getattr(_get(robot_key), key)]
 
     if "armature" in raw.get("plant", {}):
@@ -284,7 +284,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         effort = np.full(len(joint_names), 50.0)
         robot_goal = None
     else:
-        from plant.robots import get_robot  # pure: no PyBullet
+        from smcspo.plant.robots import get_robot  # pure: no PyBullet
         robot = robot_key
         info = get_robot(robot)
         joint_names = tuple(info.joint_names)
@@ -369,7 +369,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
             # the committed identification of this robot on PyBullet (our arm FMU is
             # the same rigid-body model: plant/robots/identified/)
             # (a URDF arm's: identified on first use and cached, plant.identify.ensure_identified)
-            from plant.identify import ensure_identified
+            from smcspo.plant.identify import ensure_identified
             try:
                 ip = ensure_identified(robot, geared, log=lambda line: print(line, file=sys.stderr))
             except SmcspoError as exc:
@@ -399,7 +399,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     if controller.get("es_update") == "cycle" and traj_kind == "cycles":
         # the cycle-synchronous seeker's cycles are the reference's: one sample more or less
         # and each cycle's cost would mix two phases of the task
-        from controller.trajectory import cycle_period
+        from smcspo.controller.trajectory import cycle_period
         for key, seconds in (("cycle_samples", cycle_period(t_move, t_hold)), ("cycle_offset", t_hold)):
             steps = round(seconds / dt)
             if abs(steps * dt - seconds) > 1e-9 * max(1.0, seconds):
@@ -413,7 +413,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     if plant_kind == "fake":
         controller.setdefault("B", 0.1)
     try:
-        from controller.adaptive import ControllerConfig
+        from smcspo.controller.adaptive import ControllerConfig
         ControllerConfig.from_mapping(controller, dt=dt, n_joints=n)
     except ParameterError as exc:
         raise ScenarioError(f"{where}: [controller]: {exc}") from exc
@@ -472,7 +472,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         _check_fmu_file(where, fmu)
 
     imperfections = _parse_imperfections(where, raw, n)
-    from orchestrator.runtime.faults import parse_faults
+    from smcspo.orchestrator.runtime.faults import parse_faults
     faults = parse_faults(raw.get("faults"), n, where)
 
     desc = sc.get("description", "")
@@ -493,7 +493,7 @@ def _parse_imperfections(where: str, raw: dict, n: int):
     """``[imperfections]`` as a plant.imperfections.Imperfections (None when absent or all off)."""
     if "imperfections" not in raw:
         return None
-    from plant.imperfections import Imperfections
+    from smcspo.plant.imperfections import Imperfections
 
     im = _Reader(where, raw, "imperfections")
     vectors = {}
@@ -565,8 +565,8 @@ def _check_plant_options(where: str, pyb: dict, fmu: dict, n: int, armature_in_p
 def _check_fmu_file(where: str, fmu: dict) -> None:
     """plant.fmu.path must be a co-simulation FMU with a binary for this platform, and the
     variable mapping (if any) must name its variables: read from its modelDescription.xml."""
-    from plant.fmi import read_fmu
-    from plant.fmu_plant import FmuMapping, resolve_mapping
+    from smcspo.plant.fmi import read_fmu
+    from smcspo.plant.fmu_plant import FmuMapping, resolve_mapping
 
     try:
         info = read_fmu(fmu["path"], validate=False)
@@ -591,7 +591,7 @@ def scenario_overrides_from_args(args) -> list[str]:
     if getattr(args, "plant", None):
         out.append(f'plant.kind="{args.plant}"')
     if getattr(args, "robot", None):
-        from plant.robots import PYBULLET_DATA_PREFIX, is_urdf_spec  # pure, light
+        from smcspo.plant.robots import PYBULLET_DATA_PREFIX, is_urdf_spec  # pure, light
         if is_urdf_spec(args.robot):
             spec = args.robot if args.robot.startswith(PYBULLET_DATA_PREFIX) else str(Path(args.robot).resolve())
             out.append(f"robot.urdf={_toml_string(spec)}")

@@ -137,7 +137,7 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
 
 def schema_keys() -> list[str]:
     """Every dotted key :data:`orchestrator.runtime.scenario.SCHEMA` accepts, in its order."""
-    from orchestrator.runtime.scenario import SCHEMA
+    from smcspo.orchestrator.runtime.scenario import SCHEMA
 
     out: list[str] = []
 
@@ -168,7 +168,7 @@ def _fmt(v) -> str:
 def default_of(key: str) -> str:
     default = KEY_DOCS[key][0]
     if default is _FROM_CONFIG:
-        from controller.adaptive import ControllerConfig
+        from smcspo.controller.adaptive import ControllerConfig
 
         field = {f.name: f for f in dataclasses.fields(ControllerConfig)}[key.split(".", 1)[1]]
         return _fmt(field.default)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from common.errors import ScenarioError
+from smcspo.common.errors import ScenarioError
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -28,7 +28,7 @@ def _controller_keys() -> tuple[str, ...]:
     """The fields of ControllerConfig a scenario may set (all but dt and n_joints, which it derives)."""
     import dataclasses
 
-    from controller.adaptive import ControllerConfig
+    from smcspo.controller.adaptive import ControllerConfig
     return tuple(f.name for f in dataclasses.fields(ControllerConfig) if f.name not in ("dt", "n_joints"))
 
 
@@ -155,10 +155,10 @@ class Scenario:
         plant = self.build_physics_plant()
         try:
             if self.imperfections is not None:
-                from plant.imperfections import ImperfectPlant
+                from smcspo.plant.imperfections import ImperfectPlant
                 plant = ImperfectPlant(plant, self.imperfections)
             if self.faults:
-                from orchestrator.runtime.faults import FaultyPlant
+                from smcspo.orchestrator.runtime.faults import FaultyPlant
                 plant = FaultyPlant(plant, self.faults)
         except BaseException:
             plant.close()
@@ -168,12 +168,12 @@ class Scenario:
     def build_physics_plant(self):
         """The bare plant (physics only: no sensor/drive imperfections, no faults)."""
         if self.plant_kind == "pybullet":
-            from plant.pybullet_plant import PyBulletOptions, PyBulletPlant
+            from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
             return PyBulletPlant(self.robot, dt=self.dt, gravity=self.gravity,
                                  options=PyBulletOptions(**self.pybullet_options))
         if self.plant_kind == "fmu":
-            from fmu.arm_plant import arm_fmu_plant
-            from plant.fmu_plant import FmuPlant
+            from smcspo.fmu.arm_plant import arm_fmu_plant
+            from smcspo.plant.fmu_plant import FmuPlant
             opts = dict(self.fmu_options)
             path = opts.pop("path", None)
             if path is None:  # our arm FMU: its own keyword arguments, no variable mapping
@@ -188,12 +188,12 @@ class Scenario:
             return arm_fmu_plant(self.robot, dt=self.dt, gravity=self.gravity,
                                       fmu_path=path, **opts)
         if self.plant_kind == "fake":
-            from orchestrator.runtime.fakes import FakePlant
+            from smcspo.orchestrator.runtime.fakes import FakePlant
             return FakePlant(self.n_joints, self.dt)
         raise ScenarioError(f"{self.source}: plant.kind {self.plant_kind!r} is not buildable")
 
     def controller_config(self):
-        from controller.adaptive import ControllerConfig
+        from smcspo.controller.adaptive import ControllerConfig
         return ControllerConfig.from_mapping(self.controller, dt=self.dt, n_joints=self.n_joints)
 
     def build_controller(self):
@@ -201,20 +201,20 @@ class Scenario:
         (FmuController: builds/caches the controller FMU; call its ``close()`` at the end, see
         :func:`close_controller`). ``plant.kind = "fake"``: the PD stand-in of lockstep_fakes."""
         if self.plant_kind == "fake":
-            from orchestrator.runtime.fakes import FakeController
+            from smcspo.orchestrator.runtime.fakes import FakeController
             return FakeController(self.n_joints)
         if self.controller_implementation == "fmu":
-            from fmu.controller_fmu import FmuController
+            from smcspo.fmu.controller_fmu import FmuController
             return FmuController(self.controller_config(), self.controller_fmu_path)
-        from controller.adaptive import AdaptiveController
+        from smcspo.controller.adaptive import AdaptiveController
         return AdaptiveController(self.controller_config())
 
     def build_trajectory(self):
         """The reference (``plant.kind = "fake"``: a sine per joint)."""
         if self.plant_kind == "fake":
-            from orchestrator.runtime.fakes import FakeTrajectory
+            from smcspo.orchestrator.runtime.fakes import FakeTrajectory
             return FakeTrajectory(self.n_joints)
-        from controller.trajectory import ConstantTrajectory, CubicTrajectory, CyclesTrajectory
+        from smcspo.controller.trajectory import ConstantTrajectory, CubicTrajectory, CyclesTrajectory
         if self.trajectory_kind == "hold":
             return ConstantTrajectory(self.q0)
         if self.trajectory_kind == "cycles":
@@ -225,7 +225,7 @@ class Scenario:
     def urdf_path(self) -> str | None:
         if self.plant_kind == "fake":
             return None
-        from plant.robots import get_robot
+        from smcspo.plant.robots import get_robot
         info = get_robot(self.robot)
         # a URDF arm: the normalised copy (mesh paths absolute, locked joints fixed)
         return str(info.pybullet_urdf() if info.from_urdf else info.urdf_path)

@@ -43,7 +43,7 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
-from common.errors import SecurityError
+from smcspo.common.errors import SecurityError
 
 #: The roles of a run, each with its own certificate.
 ROLES: tuple[str, ...] = ("orchestrator", "plant", "controller")

@@ -27,7 +27,7 @@ import queue
 import threading
 from typing import Callable, NamedTuple
 
-from common.errors import TransportError
+from smcspo.common.errors import TransportError
 
 
 class Delivery(NamedTuple):

@@ -56,8 +56,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from common.errors import SecurityError, TransportError
-from orchestrator.runtime.transport import Delivery, Presence, PresenceToken, Transport
+from smcspo.common.errors import SecurityError, TransportError
+from smcspo.orchestrator.runtime.transport import Delivery, Presence, PresenceToken, Transport
 
 
 #: Zenoh's async runtime with one receive worker instead of one per core: measured on this
@@ -157,7 +157,7 @@ def zenoh_config(settings: ZenohSettings, default_listen: tuple[str, ...] = ("tc
         listen = tuple(check_endpoint(e) for e in settings.listen) or (
             () if settings.config_file else default_listen)
         if settings.secure_dir:
-            from orchestrator.runtime.security import apply_secure_settings, check_secure_endpoints
+            from smcspo.orchestrator.runtime.security import apply_secure_settings, check_secure_endpoints
 
             check_secure_endpoints(listen, "--listen")
             check_secure_endpoints(settings.connect, "--connect")

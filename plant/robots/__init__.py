@@ -36,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common.buildcache import build_root, file_lock
-from common.errors import PlantError
-from plant.base import JointSpec
-from plant.robots.urdf import SerialChain, normalized_urdf_text, serial_chain
+from smcspo.common.buildcache import build_root, file_lock
+from smcspo.common.errors import PlantError
+from smcspo.plant.base import JointSpec
+from smcspo.plant.robots.urdf import SerialChain, normalized_urdf_text, serial_chain
 
 _HERE = Path(__file__).resolve().parent
 
@@ -331,7 +331,7 @@ def geared_armature(chain: SerialChain, q_initial, q_goal) -> np.ndarray:
     stable. The floor stands for the rotor of a small drive (the wrist
     joints' own inertia is 1e-3 .. 1e-2 kg m^2).
     """
-    from plant.robots.rigid import mass_matrix
+    from smcspo.plant.robots.rigid import mass_matrix
 
     q_initial, q_goal = np.asarray(q_initial, float), np.asarray(q_goal, float)
     need = np.zeros(chain.n)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant.robots.urdf import SerialChain
+from smcspo.plant.robots.urdf import SerialChain
 
 
 def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.errors import PlantError
+from smcspo.common.errors import PlantError
 
 #: Joint types that move (one degree of freedom each). ``continuous`` is a
 #: revolute joint without position limits.

@@ -1,0 +1,1 @@
+"""smcspo: SMCSPO + extremum seeking co-simulation (placeholder, replaced below)."""

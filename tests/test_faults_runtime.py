@@ -76,9 +76,11 @@ class Run:
             for c in map(int, children):
                 try:
                     argv = open(f"/proc/{c}/cmdline", "rb").read().split(b"\0")
-                    if argv[3].decode() in ("plant", "controller"):
-                        found[argv[3].decode()] = c
-                except (OSError, IndexError):
+                    # python -P -m smcspo ROLE ...
+                    role = argv[argv.index(b"smcspo") + 1].decode()
+                    if role in ("plant", "controller"):
+                        found[role] = c
+                except (OSError, IndexError, ValueError):
                     pass
             time.sleep(0.05)
         assert len(found) == 2, f"participants not found: {found}"

@@ -492,10 +492,10 @@ def _participant_affinities(p, timeout=30.0):
         for c in map(int, children):
             try:
                 argv = open(f"/proc/{c}/cmdline", "rb").read().split(b"\0")
-                role = argv[3].decode()
+                role = argv[argv.index(b"smcspo") + 1].decode()  # python -P -m smcspo ROLE ...
                 if role in ("plant", "controller"):  # not a forked child that has not exec'd yet
                     seen[role] = sorted(os.sched_getaffinity(c))
-            except (OSError, IndexError):
+            except (OSError, IndexError, ValueError):
                 pass
         time.sleep(0.05)
     return seen

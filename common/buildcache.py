@@ -13,13 +13,32 @@ import os
 import shutil
 from pathlib import Path
 
-#: The source checkout this package runs from (the C sources live below it).
+#: The root of the package ``smcspo``: the source checkout in a development install, the
+#: installed package folder (``site-packages/smcspo``) from a wheel. The C sources live below it.
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def is_checkout(root: Path = REPO_ROOT) -> bool:
+    """True when the package runs from its source checkout (``pip install -e .``), not a wheel."""
+    return (root / "pyproject.toml").is_file() and (root / "tests").is_dir()
+
+
 def build_root() -> Path:
-    """``$SMCSPO_BUILD_DIR`` or ``<repo>/build``: the root of every build output."""
-    return Path(os.environ.get("SMCSPO_BUILD_DIR") or REPO_ROOT / "build")
+    """The root of every build output and cache (native kernels, FMUs, identified robots).
+
+    ``$SMCSPO_CACHE_DIR`` when set (``$SMCSPO_BUILD_DIR``, its older name, too); else
+    ``<checkout>/build`` in a source checkout; else the user's cache directory
+    (``platformdirs.user_cache_dir("smcspo")``: ``~/.cache/smcspo`` on Linux). Never a folder
+    inside an installed package: ``pip uninstall`` leaves nothing behind there.
+    """
+    env = os.environ.get("SMCSPO_CACHE_DIR") or os.environ.get("SMCSPO_BUILD_DIR")
+    if env:
+        return Path(env)
+    if is_checkout():
+        return REPO_ROOT / "build"
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("smcspo", appauthor=False))
 
 
 def compiler() -> str | None:

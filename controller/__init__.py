@@ -9,3 +9,8 @@ May import: numpy, the standard library and :mod:`common`. Never Zenoh,
 PyBullet, fmpy or Rerun, and nothing of :mod:`plant`, :mod:`fmu` or
 :mod:`orchestrator` (``tests/test_layers.py`` checks this).
 """
+
+from smcspo.controller.adaptive import AdaptiveController, ControllerConfig, ControllerState  # noqa: E402
+from smcspo.controller.trajectory import ConstantTrajectory, CubicTrajectory  # noqa: E402
+
+__all__ = ["AdaptiveController", "ControllerConfig", "ControllerState", "ConstantTrajectory", "CubicTrajectory"]

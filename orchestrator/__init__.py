@@ -8,7 +8,8 @@ Sub-packages, from the bottom up (each may import only those below it, and
 - :mod:`orchestrator.recording`: Rerun recordings, replay, reports;
 - :mod:`orchestrator.experiments` (the paper's study, tuning) and
   :mod:`orchestrator.bench` (benchmarks);
-- :mod:`orchestrator.commands`: the ``smcspo`` command line.
+- :mod:`orchestrator.commands`: the ``smcspo`` command line;
+- :mod:`orchestrator.api`: the Python API (``smcspo.run``, ``smcspo.read_recording``, ...).
 """
 
 __version__ = "0.1.0"

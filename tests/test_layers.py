@@ -3,7 +3,8 @@
 Layers, top to bottom (docs/architecture.md):
 
     smcspo.__main__ (``python -m smcspo``)
-    smcspo (the Python API, the package's __init__)
+    smcspo (the package's __init__: re-exports the Python API)
+    orchestrator.api (the Python API)
     orchestrator.commands
     orchestrator.experiments | orchestrator.bench
     orchestrator.recording
@@ -42,8 +43,9 @@ LAYERS: dict[str, int] = {
     "orchestrator.experiments": 5,
     "orchestrator.bench": 5,
     "orchestrator.commands": 6,
-    "": 7,  # the package smcspo itself: the Python API (__init__.py at the repository root)
-    "__main__": 8,  # `python -m smcspo` runs the CLI
+    "orchestrator.api": 7,  # the Python API (docs/api.md), re-exported by the package itself
+    "": 8,  # the package smcspo itself: __init__.py at the repository root
+    "__main__": 9,  # `python -m smcspo` runs the CLI
 }
 PREFIX = "smcspo"
 FOREIGN_FORBIDDEN_IN_CONTROLLER = ("zenoh", "pybullet", "pybullet_data", "fmpy", "rerun")

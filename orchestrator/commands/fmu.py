@@ -29,7 +29,8 @@ def register(subparsers) -> None:
                               description="Build our robot-arm plant FMUs (FMI 2.0 co-simulation) from "
                                           "C source with cmake + gcc, or check any FMU.")
     sub = p.add_subparsers(dest="fmu_command", metavar="ACTION")
-    b = sub.add_parser("build", help="build <robot>_arm.fmu from fmu/arm and the robot's URDF",
+    b = sub.add_parser("build", help="build <robot>_arm.fmu from fmu/arm and the robot's URDF (and/or the "
+                                     "controller and reference FMUs)",
                        description="Generate the robot's parameters from its URDF and build the FMU "
                                    "(cached: rebuilt only when the sources or the URDF change).")
     g = b.add_mutually_exclusive_group()
@@ -37,12 +38,12 @@ def register(subparsers) -> None:
                    help="robot: kuka_iiwa (default), indy7, or the path of any serial revolute arm's URDF "
                         "(pybullet_data:REL for a file shipped with PyBullet)")
     g.add_argument("--all", action="store_true", help="build the FMUs of all robots")
-    g.add_argument("--controller", action="store_true",
+    b.add_argument("--controller", action="store_true",
                    help="build the SMCSPO+ES controller FMU (smcspo_controller.fmu) from fmu/smcspo_controller "
                         "(with --fmi3 also smcspo_controller_fmi3.fmu)")
-    g.add_argument("--reference", action="store_true",
+    b.add_argument("--reference", action="store_true",
                    help="build the joint-reference FMU (smcspo_reference.fmu: hold, cubic move, hold) from fmu/reference")
-    b.add_argument("--out", type=Path, default=None, help="output directory (default build/fmu)")
+    b.add_argument("--out", type=Path, default=None, help="output directory (default: fmu/ in the cache: build/ of a checkout, else ~/.cache/smcspo or $SMCSPO_CACHE_DIR)")
     b.add_argument("--force", action="store_true", help="rebuild even when up to date")
     b.add_argument("--fmi3", action="store_true",
                    help="also build the FMI 3.0 variant <robot>_arm_fmi3.fmu (same model)")
@@ -58,16 +59,17 @@ def register(subparsers) -> None:
 def _build(args: argparse.Namespace) -> int:
     from smcspo.fmu.arm_build import build_arm_fmu
 
+    # --controller and --reference add to the arm FMUs of --robot / --all (alone: only them)
     if args.controller:
         from smcspo.fmu.controller_fmu import build_controller_fmu
 
         for version in ("2.0", "3.0") if args.fmi3 else ("2.0",):
             print(build_controller_fmu(args.out, force=args.force, fmi_version=version))
-        return 0
     if args.reference:
         from smcspo.fmu.reference_fmu import build_reference_fmu
 
         print(build_reference_fmu(args.out, force=args.force))
+    if (args.controller or args.reference) and not (args.all or args.robot):
         return 0
 
     robots = ROBOTS if args.all else (args.robot or "kuka_iiwa",)

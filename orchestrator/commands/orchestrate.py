@@ -14,7 +14,7 @@ import sys
 
 
 def register(subparsers) -> None:
-    from smcspo.orchestrator.commands.run import add_zenoh_arguments
+    from smcspo.orchestrator.commands.run import add_view_arguments, add_zenoh_arguments
     from smcspo.orchestrator.runtime.scenario import add_scenario_arguments
 
     p = subparsers.add_parser("orchestrate", help="run only the orchestrator of a run (participants join)",
@@ -28,6 +28,7 @@ def register(subparsers) -> None:
     rec = p.add_mutually_exclusive_group()
     rec.add_argument("--record", metavar="PATH", help="record to this .rrd file")
     rec.add_argument("--no-record", action="store_true", help="do not record")
+    add_view_arguments(p)
     add_zenoh_arguments(p)
     p.set_defaults(handler=handle)
 
@@ -35,7 +36,8 @@ def register(subparsers) -> None:
 def handle(args) -> int:
     from smcspo.orchestrator.commands.progress import wanted
     from smcspo.orchestrator.commands.run import (
-        Progress, finish, open_sink, orchestrator_config, recording_path, warn_if_exposed, zenoh_settings,
+        Progress, end_viewer, finish, open_sink, orchestrator_config, recording_path, start_viewer, warn_if_exposed,
+        zenoh_settings,
     )
     from smcspo.orchestrator.runtime.orchestrator import Orchestrator
     from smcspo.orchestrator.runtime.protocol import validate_run_id
@@ -48,10 +50,12 @@ def handle(args) -> int:
     realtime = bool(args.realtime or scn.realtime)
     settings = zenoh_settings(args, "orchestrator", scn)
     warn_if_exposed(settings, "orchestrate")
+    rec_path = recording_path(scn, args, run_id)
+    viewer = start_viewer(args, rec_path)
     transport = ZenohTransport(settings, default_listen=("tcp/127.0.0.1:7447",))
     try:
-        rec_path = recording_path(scn, args, run_id)
-        sink = open_sink(scn, rec_path, run_id, "orchestrate", realtime=realtime)
+        sink = open_sink(scn, rec_path, run_id, "orchestrate", realtime=realtime,
+                         live=getattr(args, "live_url", None))
         log = (lambda m: print(m, file=sys.stderr)) if not args.json else None
         pacer = None
         if realtime:  # as smcspo run --realtime: SCHED_FIFO etc. where permitted, an absolute-deadline pacer
@@ -62,9 +66,15 @@ def handle(args) -> int:
             freeze_heap()
         result = Orchestrator(transport, orchestrator_config(scn, run_id, realtime), sink=sink,
                               progress=Progress(wanted(args), scn.dt), log=log, pacer=pacer).run()
+    except BaseException:
+        if viewer is not None:
+            viewer.stop(keep_window=True)
+        raise
     finally:
         transport.close()
         if realtime:
             from smcspo.orchestrator.runtime.pacer import leave_realtime
             leave_realtime()
-    return finish(result, scn, rec_path, args, "orchestrate", realtime)
+    code = finish(result, scn, rec_path, args, "orchestrate", realtime)
+    end_viewer(viewer, args)
+    return code

@@ -94,8 +94,53 @@ def register(subparsers) -> None:
     p.add_argument("--run-id", help="run identifier (default: <scenario>-<random>)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address the orchestrator listens on when --listen is not given (default 127.0.0.1)")
+    add_view_arguments(p)
     add_zenoh_arguments(p)
     p.set_defaults(handler=handle)
+
+
+def add_view_arguments(p: argparse.ArgumentParser) -> None:
+    """``--view``, ``--web``, ``--web-port``: watch the run live in a Rerun viewer (run, orchestrate)."""
+    g = p.add_argument_group("watching live")
+    g.add_argument("--view", action="store_true",
+                   help="stream the run to a Rerun viewer while it runs (the recording is still written)")
+    g.add_argument("--web", action="store_true",
+                   help="with --view (implied): serve Rerun's web viewer on 127.0.0.1 and print the URL that "
+                        "shows the run; the viewer keeps serving after the run until Ctrl-C")
+    g.add_argument("--web-port", type=int, default=9090, help="--web: HTTP port of the web viewer (default 9090)")
+
+
+def start_viewer(args, rec_path: str | None):
+    """The :class:`LiveViewer` that ``--view`` / ``--web`` ask for (None without them); its gRPC
+    URL goes to the recorder as ``args.live_url``."""
+    if not (getattr(args, "view", False) or getattr(args, "web", False)):
+        return None
+    if rec_path is None:
+        raise ScenarioError("--view streams the run's recording to the viewer: drop --no-record "
+                            "(or set [recording] enabled = true, or pass --record PATH)")
+    from smcspo.orchestrator.recording.live import LiveViewer
+
+    viewer = LiveViewer(web=bool(args.web), web_port=args.web_port)
+    args.live_url = viewer.grpc_url
+    print(f"smcspo {args.command}: {viewer.describe()}", file=sys.stderr, flush=True)
+    return viewer
+
+
+def end_viewer(viewer, args) -> None:
+    """After the run: the web viewer keeps serving it until Ctrl-C; a native window stays open."""
+    if viewer is None:
+        return
+    if not viewer.web:
+        viewer.stop(keep_window=True)
+        return
+    print(f"smcspo {args.command}: the run stays in the web viewer at {viewer.url}; Ctrl-C stops it",
+          file=sys.stderr, flush=True)
+    try:
+        viewer.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.stop()
 
 
 # --------------------------------------------------------------------------- shared
@@ -117,7 +162,7 @@ def recording_path(scn, args, run_id: str) -> str | None:
 
 
 def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dict | None = None,
-              realtime: bool = False):
+              realtime: bool = False, live: str | None = None):
     """The recorder of this run behind a BackgroundSink, or None (orchestrator.recording.recorder.open_sink).
 
     ``realtime``: the recorder runs in a child process at the normal scheduler
@@ -125,7 +170,7 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
     against the loop that keeps the slots)."""
     from smcspo.orchestrator.recording.recorder import open_sink as _open_sink
 
-    return _open_sink(scn, path, run_id, mode, extra_metadata, own_process=realtime)
+    return _open_sink(scn, path, run_id, mode, extra_metadata, own_process=realtime, live=live)
 
 
 def Progress(enabled: bool, dt: float):
@@ -288,10 +333,23 @@ def _handle(args) -> int:
 
     progress = Progress(wanted(args), scn.dt)
 
+    viewer = start_viewer(args, rec_path)
+    try:
+        code = _run(scn, args, run_id, rec_path, progress, realtime)
+    except BaseException:
+        if viewer is not None:
+            viewer.stop(keep_window=True)
+        raise
+    end_viewer(viewer, args)
+    return code
+
+
+def _run(scn, args, run_id, rec_path, progress, realtime) -> int:
     notes = enter_realtime_mode(args.json) if realtime else None
     try:
         if args.in_process:
-            sink = open_sink(scn, rec_path, run_id, "in-process", realtime=realtime)
+            sink = open_sink(scn, rec_path, run_id, "in-process", realtime=realtime,
+                             live=getattr(args, "live_url", None))
             result = run_in_process_scenario(scn, run_id, sink, progress, realtime)
             return finish(result, scn, rec_path, args, "in-process", realtime,
                           {"realtime_notes": notes} if realtime else None)
@@ -362,7 +420,7 @@ def distributed_result(scn, args, run_id, rec_path, progress, realtime, *, parti
     sink = None
     try:
         sink = open_sink(scn, rec_path, run_id, "join" if args.join else "distributed", extra_metadata,
-                         realtime=realtime)
+                         realtime=realtime, live=getattr(args, "live_url", None))
         from smcspo.orchestrator.runtime.cpus import participant_cpus
 
         pins = {} if args.join else participant_cpus(scn, realtime)

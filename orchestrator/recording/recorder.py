@@ -180,6 +180,11 @@ class Recorder:
         Create the file exclusively (``O_EXCL``): if it exists, raise
         :class:`RecordingError` and leave it untouched (what ``smcspo run`` does:
         a recording is never overwritten).
+    live : str, optional
+        A Rerun gRPC proxy URL (``rerun+http://HOST:PORT/proxy``, a viewer's:
+        :class:`~orchestrator.recording.live.LiveViewer`): the same stream goes
+        there too while the run runs, sent by Rerun's own network thread; the
+        file gets exactly what it gets without it.
 
     Notes
     -----
@@ -213,6 +218,7 @@ class Recorder:
         robot_every: int = DEFAULT_ROBOT_EVERY,
         handle_signals: bool = True,
         exclusive: bool = False,
+        live: str | None = None,
     ) -> None:
         self._closed = True  # until fully opened (close() and the atexit hook check it)
         self._busy = False
@@ -279,10 +285,14 @@ class Recorder:
         self.started_utc = _utc_now()
         try:
             self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
-            self._rec.save(self.path, default_blueprint=build_blueprint(
+            blueprint = build_blueprint(
                 names, robot_name=self._tree.name if self._tree is not None else None,
                 robot_eye=robot_view_eye(self._tree) if self._tree is not None else None,
-                cost_unit=cost_unit_of(scenario_text)))
+                cost_unit=cost_unit_of(scenario_text))
+            if live:  # watched live: the same stream also goes to a viewer's gRPC proxy
+                self._rec.set_sinks(rr.FileSink(self.path), rr.GrpcSink(live), default_blueprint=blueprint)
+            else:
+                self._rec.save(self.path, default_blueprint=blueprint)
             self._rec.send_recording_name(f"{scenario_name} {self.started_utc}")
             self._send_properties(scenario_name, scenario_text, metadata)
             self._send_static()
@@ -703,7 +713,7 @@ class Recorder:
 
 
 def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dict | None = None,
-              own_process: bool = False):
+              own_process: bool = False, live: str | None = None):
     """A :class:`Recorder` of a run of ``scn`` to ``path`` behind a BackgroundSink (None when ``path`` is None).
 
     ``mode`` ("in-process", "distributed", ...) goes into the recording's run
@@ -711,6 +721,8 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
     recording and the changes there), the scenario's imperfections and faults.
     ``own_process`` (real-time runs): the recorder runs in a child process
     (:class:`~orchestrator.recording.process_sink.ProcessSink`), the same file.
+    ``live``: a Rerun gRPC proxy URL (:class:`~orchestrator.recording.live.LiveViewer`) the
+    recorder streams to as well, from its own thread or process, off the step path.
     """
     if path is None:
         return None
@@ -726,7 +738,7 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
     if scn.faults:
         meta["faults"] = [f.as_dict() for f in scn.faults]
     kwargs = dict(scenario_name=scn.name, scenario_text=scn.text, joint_names=tuple(scn.joint_names),
-                  dt=scn.dt, metadata=meta, urdf_path=scn.urdf_path, exclusive=True)
+                  dt=scn.dt, metadata=meta, urdf_path=scn.urdf_path, exclusive=True, live=live)
     faults = None
     if scn.faults:
         from smcspo.orchestrator.runtime.faults import fault_summary

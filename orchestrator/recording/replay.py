@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import shutil
 import subprocess
 import sys
 import tomllib
@@ -34,6 +33,8 @@ import numpy as np
 
 from smcspo.common.errors import RecordingError, ScenarioError, SmcspoError
 from smcspo.orchestrator.recording import RecordedRun
+from smcspo.orchestrator.recording.live import (check_port, free_port, has_display, rerun_executable,
+                                                 stop_process, web_viewer_url)
 
 _DEG = 180.0 / math.pi
 
@@ -41,26 +42,6 @@ _DEG = 180.0 / math.pi
 # --------------------------------------------------------------------------- #
 # Viewer
 # --------------------------------------------------------------------------- #
-def has_display(env: dict[str, str] | None = None) -> bool:
-    """True when a native window can be opened (X11/Wayland on Linux; always elsewhere)."""
-    env = os.environ if env is None else env
-    if sys.platform.startswith("linux"):
-        return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
-    return True
-
-
-def rerun_executable() -> list[str]:
-    """The ``rerun`` CLI of the installed rerun-sdk (on PATH, else ``python -m rerun``)."""
-    exe = shutil.which("rerun")
-    return [exe] if exe else [sys.executable, "-m", "rerun"]
-
-
-def web_viewer_url(bind: str, web_port: int) -> str:
-    """The address to open in a browser for ``rerun --web-viewer --bind BIND --web-viewer-port PORT``."""
-    host = "localhost" if bind in ("127.0.0.1", "::1", "localhost") else (
-        "<this host>" if bind in ("0.0.0.0", "::") else bind)
-    return f"http://{host}:{web_port}"
-
 
 def open_viewer(path: str | os.PathLike[str], *, web: bool = False, bind: str = "127.0.0.1",
                 web_port: int = 9090) -> int:
@@ -101,10 +82,12 @@ def open_rrd(path: str | os.PathLike[str], *, web: bool = False, bind: str = "12
         No display for the native viewer, or the viewer cannot be started.
     """
     cmd = rerun_executable()
+    grpc_port = None
     if web:
-        if not 0 <= int(web_port) <= 65535:
-            raise RecordingError(f"--web-port {web_port}: not a TCP port (0..65535)")
-        cmd += ["--web-viewer", "--bind", bind, "--web-viewer-port", str(int(web_port)), str(path)]
+        check_port(int(web_port), "--web-port")
+        grpc_port = free_port("127.0.0.1" if bind in ("0.0.0.0", "::", "localhost") else bind)
+        cmd += ["--web-viewer", "--bind", bind, "--port", str(grpc_port),
+                "--web-viewer-port", str(int(web_port)), str(path)]
     else:
         if not has_display():
             raise RecordingError(f"no display: $DISPLAY and $WAYLAND_DISPLAY are unset, so the Rerun viewer "
@@ -115,32 +98,12 @@ def open_rrd(path: str | os.PathLike[str], *, web: bool = False, bind: str = "12
     except OSError as exc:
         raise RecordingError(f"cannot start the Rerun viewer ({' '.join(cmd)}): {exc}") from exc
     if web:
-        print(f"Rerun web viewer for {path}: open {web_viewer_url(bind, int(web_port))} "
+        print(f"Rerun web viewer for {path}: open {web_viewer_url(bind, int(web_port), grpc_port)} "
               f"(listening on {bind}; Ctrl-C stops it)", file=sys.stderr, flush=True)
     try:
         return proc.wait()
     finally:
-        _stop(proc)
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
-    """Terminate the viewer (and, for the web viewer, its process group), then kill it if it lingers."""
-    import signal
-
-    if proc.poll() is not None:
-        return
-    try:
-        os.killpg(proc.pid, signal.SIGTERM)
-    except (OSError, AttributeError):
-        proc.terminate()
-    try:
-        proc.wait(timeout)
-    except subprocess.TimeoutExpired:
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (OSError, AttributeError):
-            proc.kill()
-        proc.wait()
+        stop_process(proc)
 
 
 # --------------------------------------------------------------------------- #

@@ -15,7 +15,7 @@ Layers, top to bottom (docs/architecture.md):
 A module may import its own package and any layer below it; packages on the
 same row do not import each other. Every import counts, also one inside a
 function. ``controller`` imports none of Zenoh, PyBullet, fmpy or Rerun, and
-only ``orchestrator.runtime`` imports Zenoh. Every part is a subpackage of the one
+only ``orchestrator.runtime`` imports Zenoh, only ``plant.mujoco_plant`` MuJoCo. Every part is a subpackage of the one
 installed package ``smcspo`` (``smcspo.controller``, ...); the layers below are named without
 that prefix, and a bare ``import controller`` (the old top-level names) is a violation.
 """
@@ -46,7 +46,9 @@ LAYERS: dict[str, int] = {
     "__main__": 8,  # `python -m smcspo` runs the CLI
 }
 PREFIX = "smcspo"
-FOREIGN_FORBIDDEN_IN_CONTROLLER = ("zenoh", "pybullet", "pybullet_data", "fmpy", "rerun")
+FOREIGN_FORBIDDEN_IN_CONTROLLER = ("zenoh", "pybullet", "pybullet_data", "fmpy", "rerun", "mujoco")
+#: Foreign APIs behind one chokepoint module each: the only module that may import them.
+CHOKEPOINTS = {"mujoco": "smcspo.plant.mujoco_plant"}
 
 
 def group_of(module: str) -> str:
@@ -120,6 +122,8 @@ def violations(files: dict[str, tuple[str, bool]]) -> list[str]:
                 bad.append(f"{mod}:{line} imports {name}: the controller core imports no foreign API")
             if top == "zenoh" and group_of(mod) != "orchestrator.runtime":
                 bad.append(f"{mod}:{line} imports zenoh outside orchestrator.runtime")
+            if top in CHOKEPOINTS and mod != CHOKEPOINTS[top]:
+                bad.append(f"{mod}:{line} imports {top} outside its chokepoint {CHOKEPOINTS[top]}")
             if not ours(name):
                 continue
             target = resolve(name, known)
@@ -178,6 +182,7 @@ def test_the_project_keeps_its_layers():
     ("smcspo.controller.es", "def f():\n    import smcspo.plant.base\n", "not below controller"),
     ("smcspo.controller.es", "import pybullet\n", "imports no foreign API"),
     ("smcspo.fmu.arm_build", "import zenoh\n", "zenoh outside orchestrator.runtime"),
+    ("smcspo.plant.pybullet_plant", "def f():\n    import mujoco\n", "mujoco outside its chokepoint"),
     ("smcspo.orchestrator.runtime.protocol", "from smcspo.orchestrator.recording import Recorder\n", "not below"),
     ("smcspo.orchestrator.bench.lockstep", "from smcspo.orchestrator.experiments import paper\n", "not below"),
     ("smcspo.orchestrator.commands.run", "import smcspo\n", "not below"),
@@ -188,7 +193,8 @@ def test_the_checker_catches_each_kind_of_violation(mod, src, expect):
              "smcspo.orchestrator.recording": ("", True), "smcspo.orchestrator.experiments.paper": ("", False),
              "smcspo.orchestrator.experiments": ("", True), "smcspo.controller.es": ("", False),
              "smcspo.fmu.arm_build": ("", False), "smcspo.orchestrator.bench.lockstep": ("", False),
-             "smcspo.orchestrator.commands.run": ("", False), "smcspo": ("", True)}
+             "smcspo.orchestrator.commands.run": ("", False), "smcspo": ("", True),
+             "smcspo.plant.pybullet_plant": ("", False)}
     files[mod] = (src, False)
     found = violations(files)
     assert any(expect in v for v in found), found

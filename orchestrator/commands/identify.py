@@ -14,7 +14,7 @@ from pathlib import Path
 from smcspo.common.errors import ScenarioError
 
 #: Same as plant.identify.PLANT_KINDS (not imported here: keep `smcspo --help` light).
-PLANT_KINDS = ("pybullet", "fmu")
+PLANT_KINDS = ("pybullet", "fmu", "mujoco")
 
 
 def register(subparsers) -> None:

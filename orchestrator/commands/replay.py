@@ -1,7 +1,7 @@
 """``smcspo replay FILE``: open a recording in the Rerun viewer, or re-drive a plant / controller with it.
 
 - ``smcspo replay FILE`` spawns the Rerun viewer (``--web`` serves the web viewer instead).
-- ``smcspo replay FILE --plant {pybullet,fmu} [--check]`` drives a fresh plant
+- ``smcspo replay FILE --plant {pybullet,fmu,mujoco} [--check]`` drives a fresh plant
   open loop with the recorded torques from the recorded initial state and
   prints the per-joint divergence from the recorded trajectory. On a plant
   other than the recorded one this diverges by design (nothing closes the
@@ -20,7 +20,7 @@ import argparse
 import json
 import sys
 
-PLANT_KINDS = ("pybullet", "fmu")
+PLANT_KINDS = ("pybullet", "fmu", "mujoco")
 
 
 def register(subparsers) -> None:
@@ -68,7 +68,7 @@ def _handler(args) -> int:
     from smcspo.orchestrator.recording import read_recording
 
     if args.check and not (args.plant or args.controller):
-        raise RecordingError("--check needs --plant {pybullet,fmu} or --controller")
+        raise RecordingError("--check needs --plant {pybullet,fmu,mujoco} or --controller")
     if not (args.plant or args.controller):
         return replay.open_viewer(args.file, web=args.web, bind=args.bind, web_port=args.web_port)
     run = read_recording(args.file)

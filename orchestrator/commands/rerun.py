@@ -28,7 +28,7 @@ def register(subparsers) -> None:
                               description=__doc__.split("\n\n", 1)[1].replace("``", ""),
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", metavar="FILE", help="an smcspo .rrd recording")
-    p.add_argument("--plant", choices=("pybullet", "fmu", "fake"), help="change plant.kind")
+    p.add_argument("--plant", choices=("pybullet", "fmu", "mujoco", "fake"), help="change plant.kind")
     p.add_argument("--robot", metavar="NAME|PATH.urdf",
                    help="change the robot: robot.name (kuka_iiwa, indy7) or robot.urdf (a path ending in .urdf)")
     p.add_argument("--controller", choices=("python", "fmu"),

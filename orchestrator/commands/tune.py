@@ -27,7 +27,7 @@ def register(subparsers) -> None:
     p.add_argument("--rule", choices=("paper", "final", "secant"), default="paper",
                    help="next initial gain: paper (previous maximum), final (previous last value), "
                         "secant (option past the paper, see docs/paper)")
-    p.add_argument("--plant", choices=("pybullet", "fmu"), help="override plant.kind")
+    p.add_argument("--plant", choices=("pybullet", "fmu", "mujoco"), help="override plant.kind")
     p.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE", help="override a scenario key")
     p.add_argument("--json", action="store_true",
                    help="print the result as JSON (several costs: a list, one result per cost)")

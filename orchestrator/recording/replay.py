@@ -240,14 +240,14 @@ def robot_of(run: RecordedRun) -> str:
 
 
 def make_plant(kind: str, robot: str, dt: float, run: RecordedRun | None = None):
-    """A fresh plant of ``kind`` (``"pybullet"`` | ``"fmu"``) for ``robot``.
+    """A fresh plant of ``kind`` (``"pybullet"`` | ``"fmu"`` | ``"mujoco"``) for ``robot``.
 
     When ``run`` is given and its scenario re-parses (:func:`recorded_scenario`)
     with the same robot, the plant gets the recorded scenario's physics
     options (gravity, damping, FMU friction...); otherwise the plant's defaults.
     """
-    if kind not in ("pybullet", "fmu"):
-        raise RecordingError(f"unknown plant {kind!r}; use pybullet or fmu")
+    if kind not in ("pybullet", "fmu", "mujoco"):
+        raise RecordingError(f"unknown plant {kind!r}; use pybullet, fmu or mujoco")
     if run is not None:
         try:
             scn = recorded_scenario(run)
@@ -265,6 +265,10 @@ def make_plant(kind: str, robot: str, dt: float, run: RecordedRun | None = None)
         from smcspo.plant.pybullet_plant import PyBulletPlant
 
         return PyBulletPlant(robot=robot, dt=dt)
+    if kind == "mujoco":
+        from smcspo.plant.mujoco_plant import MuJoCoPlant
+
+        return MuJoCoPlant(robot, dt=dt)
     from smcspo.fmu.arm_plant import arm_fmu_plant
 
     return arm_fmu_plant(robot, dt=dt)

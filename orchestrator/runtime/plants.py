@@ -1,4 +1,4 @@
-"""Built-in plants by kind name (``"pybullet"``, ``"fmu"``), for the CLI and the benchmarks.
+"""Built-in plants by kind name (``"pybullet"``, ``"fmu"``, ``"mujoco"``), for the CLI and the benchmarks.
 
 A scenario builds its plant from its own tables
 (:meth:`orchestrator.runtime.scenario.Scenario.build_plant`); this is the
@@ -11,15 +11,15 @@ from smcspo.common.errors import ScenarioError
 from smcspo.plant.base import Plant
 
 #: Plant kinds :func:`make_plant` builds.
-PLANT_KINDS = ("pybullet", "fmu")
+PLANT_KINDS = ("pybullet", "fmu", "mujoco")
 
 
 def make_plant(kind: str, robot: str, dt: float = 0.002, geared: bool = False) -> Plant:
-    """A plant of ``kind`` (``"pybullet"``, ``"fmu"``) for ``robot``, with its default options
+    """A plant of ``kind`` (``"pybullet"``, ``"fmu"``, ``"mujoco"``) for ``robot``, with its default options
     (``geared``: the robot's geared model, its armature and viscous friction from
     :mod:`plant.robots`, as scenarios select with ``[plant] armature = viscous = "robot"``).
 
-    Heavy imports (pybullet, fmpy) happen here. ``"fmu"`` is our arm FMU
+    Heavy imports (pybullet, fmpy, mujoco) happen here. ``"fmu"`` is our arm FMU
     (:func:`fmu.arm_plant.arm_fmu_plant`), built from source if missing.
     """
     if kind == "pybullet":
@@ -41,4 +41,13 @@ def make_plant(kind: str, robot: str, dt: float = 0.002, geared: bool = False) -
             info = get_robot(robot)
             return arm_fmu_plant(robot, dt=dt, armature=info.armature.tolist(), viscous=info.viscous.tolist())
         return arm_fmu_plant(robot, dt=dt)
+    if kind == "mujoco":
+        from smcspo.plant.mujoco_plant import MuJoCoOptions, MuJoCoPlant
+
+        if geared:
+            from smcspo.plant.robots import get_robot
+            info = get_robot(robot)
+            return MuJoCoPlant(robot, dt=dt, options=MuJoCoOptions(
+                armature=info.armature.tolist(), viscous=info.viscous.tolist()))
+        return MuJoCoPlant(robot, dt=dt)
     raise ScenarioError(f"plant kind must be one of {', '.join(PLANT_KINDS)}, got {kind!r}")

@@ -5,7 +5,7 @@ A scenario file has these tables (every key optional unless said; see
 
     [scenario]   name, description
     [robot]      name = "kuka_iiwa" | "indy7"
-    [plant]      kind = "pybullet" | "fmu", gravity (m/s^2); properties of the arm that
+    [plant]      kind = "pybullet" | "fmu" | "mujoco", gravity (m/s^2); properties of the arm that
                  apply to whichever plant runs: armature (kg m^2), viscous (N m s/rad),
                  coulomb (N m), coulomb_velocity_scale (rad/s) (friction
                  viscous qd + coulomb tanh(qd / coulomb_velocity_scale)); payload_mass (kg),
@@ -17,6 +17,8 @@ A scenario file has these tables (every key optional unless said; see
     [plant.fmu]  path (a user FMU; default: our arm FMU for the robot), the variable
                  mapping of plant.fmu_plant.FmuMapping (torque_inputs, ...), and for
                  our FMU: viscous, coulomb, armature, n_substeps
+    [plant.mujoco]  integrator = "RK4" | "implicitfast" | "implicit" | "Euler", n_substeps
+                 (plant.mujoco_plant; the [plant] keys above apply to it as they are)
     [time]       dt (s, default 0.002), duration (s)
     [initial]    q0 (rad) or q0_deg; qd0 (rad/s). Default: the robot's q_initial, at rest
     [trajectory] kind = "cubic" | "hold" | "cycles"; t_hold, t_move (s);
@@ -206,7 +208,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
 
     rb = _Reader(where, raw, "robot")
     pl = _Reader(where, raw, "plant")
-    plant_kind = pl.choice("kind", "pybullet", ("pybullet", "fmu", "fake"))
+    plant_kind = pl.choice("kind", "pybullet", ("pybullet", "fmu", "mujoco", "fake"))
     fmu = dict(pl.get("fmu", {}))
     pyb = dict(pl.get("pybullet", {}))
     # [plant] armature (reflected rotor inertia, kg m^2 per joint) is a property of
@@ -275,6 +277,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
                 if key in table:
                     raise pl.err(key, f"is given both in [plant] and in [plant.{sub}]; keep one")
             pyb[key] = fmu[key] = raw["plant"][key]
+    mjc = _mujoco_options(where, raw, pyb)
     if plant_kind == "fake":
         robot = rb.get("name", "fake3")
         if not (isinstance(robot, str) and robot.startswith("fake") and robot[4:].isdigit()):
@@ -486,7 +489,30 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         launcher_template=template, launcher_hosts=hosts, recording_enabled=rec_enabled,
         recording_path=rec_path, joint_names=joint_names, source=where, text=text,
         overrides=tuple(overrides), controller_fmu_path=controller_fmu_path,
-        imperfections=imperfections, faults=faults, security_dir=security_dir, robot_sha256=robot_sha)
+        imperfections=imperfections, faults=faults, security_dir=security_dir, robot_sha256=robot_sha,
+        mujoco_options=mjc)
+
+
+#: The [plant] keys that are properties of the arm, applied by every plant (their checks:
+#: _check_plant_options, on the copies in pybullet's and fmu's options).
+_ARM_KEYS = ("armature", "viscous", "coulomb", "coulomb_velocity_scale", "payload_mass", "payload_offset",
+             "payload_t_attach", "enforce_limits")
+
+
+def _mujoco_options(where: str, raw: dict, pyb: dict) -> dict:
+    """The MuJoCo plant's options (plant.mujoco_plant.MuJoCoOptions): the [plant] keys of the arm,
+    as resolved for the other plants ("robot" replaced by the robot's values), and [plant.mujoco]."""
+    plant = raw.get("plant", {})
+    out = {k: pyb[k] for k in _ARM_KEYS if k in plant}
+    mj = _Reader(where, plant, "mujoco")
+    mj.table = "plant.mujoco"
+    if "integrator" in mj.d:
+        from smcspo.plant.mujoco_plant import INTEGRATORS  # pure constants; mujoco itself is imported on build
+        out["integrator"] = mj.choice("integrator", None, INTEGRATORS)
+    if "n_substeps" in mj.d:
+        _integer(where, "plant.mujoco.n_substeps", mj.d["n_substeps"], 1)
+        out["n_substeps"] = mj.d["n_substeps"]
+    return out
 
 
 def _parse_imperfections(where: str, raw: dict, n: int):
@@ -624,7 +650,7 @@ def add_scenario_arguments(parser, positional: bool = True) -> None:
                             help="scenario name (shipped) or TOML file (default: default)")
     else:
         parser.add_argument("--scenario", default="default", help="scenario name or TOML file")
-    parser.add_argument("--plant", choices=("pybullet", "fmu", "fake"), help="override plant.kind")
+    parser.add_argument("--plant", choices=("pybullet", "fmu", "mujoco", "fake"), help="override plant.kind")
     parser.add_argument("--robot", metavar="NAME|PATH.urdf",
                         help="override the robot: a registry name (robot.name: kuka_iiwa, indy7) or any serial "
                              "revolute arm's URDF (robot.urdf: a path ending in .urdf, or pybullet_data:REL)")

@@ -52,7 +52,8 @@ SCHEMA: dict[str, Any] = {
                            "payload_offset", "payload_t_attach", "enforce_limits"),
               "fmu": ("path", "viscous", "coulomb", "coulomb_velocity_scale", "armature", "n_substeps",
                       "payload_mass", "payload_offset", "payload_t_attach", "enforce_limits")
-                     + _FMU_MAPPING_KEYS},
+                     + _FMU_MAPPING_KEYS,
+              "mujoco": ("integrator", "n_substeps")},
     "time": ("dt", "duration"),
     "initial": ("q0", "q0_deg", "qd0"),
     "trajectory": ("kind", "t_hold", "t_move", "q_goal", "q_goal_deg", "goal_offset_deg", "cycles"),
@@ -114,6 +115,7 @@ class Scenario:
     security_dir: str | None = None   # [security] dir, resolved (secure mode), or None
     robot_sha256: str = ""            # [robot] urdf: SHA-256 (hex) of the file; "" for a registry robot
     cycles: int = 1                   # trajectory kind "cycles": number of move-and-return cycles
+    mujoco_options: dict = field(default_factory=dict)   # plant.mujoco_plant.MuJoCoOptions fields
 
     @property
     def n_joints(self) -> int:
@@ -137,6 +139,7 @@ class Scenario:
             **({"urdf_sha256": self.robot_sha256} if self.robot_sha256 else {}),
             **({"imperfections": self.imperfections.as_dict()} if self.imperfections is not None else {}),
             **({"faults": [f.as_dict() for f in self.faults]} if self.faults else {}),
+            **({"mujoco_options": self.mujoco_options} if self.plant_kind == "mujoco" else {}),
         }
 
     def physics_json(self) -> bytes:
@@ -187,6 +190,10 @@ class Scenario:
                 return FmuPlant(path, mapping, dt=self.dt)
             return arm_fmu_plant(self.robot, dt=self.dt, gravity=self.gravity,
                                       fmu_path=path, **opts)
+        if self.plant_kind == "mujoco":
+            from smcspo.plant.mujoco_plant import MuJoCoOptions, MuJoCoPlant
+            return MuJoCoPlant(self.robot, dt=self.dt, gravity=self.gravity,
+                               options=MuJoCoOptions(**self.mujoco_options))
         if self.plant_kind == "fake":
             from smcspo.orchestrator.runtime.fakes import FakePlant
             return FakePlant(self.n_joints, self.dt)

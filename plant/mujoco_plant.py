@@ -246,7 +246,9 @@ class MuJoCoPlant(Plant):
             j.frictionloss = 0.0
         if self._payload is not None:
             flange = spec.joints[-1].parent
-            flange.add_body(name=PAYLOAD_BODY, pos=self._payload[1].tolist(), mass=0.0, inertia=[0.0, 0.0, 0.0])
+            # the point mass sits at the body's origin (ipos 0; MuJoCo would otherwise infer one)
+            flange.add_body(name=PAYLOAD_BODY, pos=self._payload[1].tolist(), ipos=[0.0, 0.0, 0.0],
+                            mass=0.0, inertia=[0.0, 0.0, 0.0], explicitinertial=True)
         try:
             self._model = spec.compile()
         except (ValueError, RuntimeError, mj.FatalError) as exc:

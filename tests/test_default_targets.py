@@ -1,4 +1,4 @@
-"""The default scenario meets its accuracy targets on both plants and on both robots.
+"""The default scenario meets its accuracy targets on every plant and on both robots.
 
 Targets (per joint, deg): RMSE over the run <= 0.1; max |e| during the start-up
 (t < t_hold) <= 1; max |e| after it <= 0.3; peak-to-peak error over the final 2 s
@@ -19,7 +19,8 @@ from smcspo.orchestrator.runtime.scenario import load_scenario
 
 TARGETS = {"rmse_deg": 0.1, "startup_max_abs_err_deg": 1.0, "max_abs_err_after_startup_deg": 0.3,
            "final_hold_pp_deg": 0.02}
-CONFIGS = {"pybullet": [], "fmu": ['plant.kind="fmu"'], "indy7": ['robot.name="indy7"']}
+CONFIGS = {"pybullet": [], "fmu": ['plant.kind="fmu"'], "indy7": ['robot.name="indy7"'],
+           "mujoco": ['plant.kind="mujoco"'], "mujoco-indy7": ['plant.kind="mujoco"', 'robot.name="indy7"']}
 
 
 def _check(joints):
@@ -43,7 +44,7 @@ def test_default_scenario_meets_the_targets(config):
         m["rmse_deg"] = float(np.sqrt(np.mean(err[:, j] ** 2)))
     _check(joints)
     # the move is a real one (every joint of the KUKA by 30 deg, the Indy-7 to home)
-    assert min(abs(a - b) for a, b in zip(mv["from_deg"], mv["to_deg"])) >= (29.9 if config != "indy7" else 0.0)
+    assert min(abs(a - b) for a, b in zip(mv["from_deg"], mv["to_deg"])) >= (29.9 if "indy7" not in config else 0.0)
 
 
 def test_run_json_reports_the_phases_and_the_move():

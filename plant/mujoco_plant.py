@@ -294,7 +294,7 @@ class MuJoCoPlant(Plant):
     def _check_coulomb_step(self) -> None:
         if not self._coulomb_on:
             return
-        M = self.mass_matrix(np.asarray(self.robot.q_initial, dtype=float))  # with the armature
+        M = self.mass_matrix(np.asarray(self.robot.q_initial, dtype=float)) + np.diag(self.armature)
         h = self.dt / self.n_substeps
         factor = h * (self.coulomb / self._vs) * np.diag(np.linalg.inv(M))
         if np.any(factor > 2.0):
@@ -405,10 +405,12 @@ class MuJoCoPlant(Plant):
         return p
 
     def mass_matrix(self, q) -> np.ndarray:
-        """MODEL ACCESS (not for the controller): ``M(q) + diag(armature)``, kg m^2, (n, n)."""
+        """MODEL ACCESS (not for the controller): the rigid-body mass matrix ``M(q)``, kg m^2, (n, n),
+        without the armature (as the PyBullet plant's); MuJoCo integrates ``M(q) + diag(armature)``."""
         p = self._probe_at(q, None)
         M = np.zeros((self.n_joints, self.n_joints))
         self._call("mj_fullM", self._model, p, M)
+        M[np.diag_indices_from(M)] -= self.armature
         return M
 
     def bias_torque(self, q, qd) -> np.ndarray:

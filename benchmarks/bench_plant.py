@@ -13,7 +13,7 @@ from smcspo.plant.robots import KNOWN_ROBOTS
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--kind", action="append", choices=PLANT_KINDS,
-                    help="plant kind (repeatable); default pybullet and fmu")
+                    help="plant kind (repeatable); default pybullet, fmu and mujoco")
     ap.add_argument("--robot", action="append", choices=KNOWN_ROBOTS,
                     help="robot (repeatable); default all")
     ap.add_argument("--steps", type=int, default=2000, help="steps per timing repeat")

@@ -189,6 +189,7 @@ class MuJoCoPlant(Plant):
         self.gravity = g
         self.joints = self.robot.joint_specs()
         self._tau_max = self.effort_limits
+        self._neg_tau_max = -self._tau_max
         self._lower = np.array([j.lower for j in self.joints])
         self._upper = np.array([j.upper for j in self.joints])
         self._vmax = np.array([j.velocity_limit for j in self.joints])
@@ -260,7 +261,6 @@ class MuJoCoPlant(Plant):
         self._data = self._call("MjData", m)
         self._probe = self._call("MjData", m)   # model access, never the simulated state
         self._payload_id = m.body(PAYLOAD_BODY).id if self._payload is not None else None
-        self._badqacc = int(mj.mjtWarning.mjWARN_BADQACC)
 
     def _per_joint(self, spec, name: str, unit: str) -> np.ndarray:
         n = self.n_joints
@@ -344,14 +344,18 @@ class MuJoCoPlant(Plant):
             raise PlantError(f"{self.robot.name} plant: call reset(q0, qd0) before step()")
         if self._model is None:
             raise PlantError(f"{self.robot.name} MuJoCo plant is closed")
-        tau = self.check_torque(tau)
+        # the checks of Plant.check_torque on Python floats (numpy ufuncs on 7-element arrays cost
+        # as much as MuJoCo's step itself); the standard message when they fail
+        tau = np.asarray(tau, dtype=float)
+        if tau.shape != (self.n_joints,) or not all(map(math.isfinite, tau.tolist())):
+            self.check_torque(tau)
         if self._payload is not None and not self._payload_on \
                 and self._k * self.dt >= self._payload[2] - 1e-9 * self.dt:
             self._set_payload(True)  # the first step with t_k >= payload_t_attach
             self._payload_on = True
-        applied = np.clip(tau, -self._tau_max, self._tau_max)
+        applied = np.minimum(np.maximum(tau, self._neg_tau_max), self._tau_max)
         m, d, mj = self._model, self._data, self._mj
-        warnings_before = d.warning[self._badqacc].number
+        t_before = d.time
         try:
             if self._coulomb_on:
                 for _ in range(self.n_substeps):
@@ -362,12 +366,14 @@ class MuJoCoPlant(Plant):
                 mj.mj_step(m, d, self.n_substeps)
         except (ValueError, RuntimeError, mj.FatalError) as exc:
             raise PlantError(f"{self.robot.name} MuJoCo plant, step {self._k}: mujoco.mj_step failed: {exc}") from None
-        q, qd = d.qpos.copy(), d.qvel.copy()
-        if d.warning[self._badqacc].number != warnings_before or not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        if not d.time > t_before:
+            # MuJoCo found a non-finite or huge position, velocity or acceleration, warned and
+            # reset the data (time 0): no further step from it
             t = self._k * self.dt
-            self._k = None  # MuJoCo reset the state: no further step from it
-            raise PlantError(f"{self.robot.name} MuJoCo plant, t = {t:g} s: the "
-                             "acceleration is not finite (the simulation diverged); lower the torque or dt")
+            self._k = None
+            raise PlantError(f"{self.robot.name} MuJoCo plant, t = {t:g} s: the state or the acceleration is "
+                             "not finite (the simulation diverged; MuJoCo reset it); lower the torque or dt")
+        q, qd = d.qpos.copy(), d.qvel.copy()
         self._k += 1
         if self._limits_on:
             q, qd = self._enforce_limits(q, qd)

@@ -3,9 +3,9 @@
 :func:`measure` times :meth:`plant.base.Plant.step` as the orchestrator calls
 it (torque validation and clipping, torque send, the physics step, the
 state read and the :class:`plant.base.PlantSample`), for every requested
-plant kind (``"pybullet"``, ``"fmu"``, see :func:`orchestrator.runtime.plants.make_plant`)
-and robot, and the ratio FMU / PyBullet per robot when both kinds are in the
-same run. The torque is a PD hold around ``q_initial`` (gains from the
+plant kind (``"pybullet"``, ``"fmu"``, ``"mujoco"``, see
+:func:`orchestrator.runtime.plants.make_plant`) and robot, and the ratios FMU / PyBullet and
+MuJoCo / PyBullet per robot when those kinds are in the same run. The torque is a PD hold around ``q_initial`` (gains from the
 interface-only probe of :mod:`plant.identify`), so every plant steps through
 the same kind of motion near its initial pose; the kinds of one robot are
 timed interleaved, repeat by repeat, and each keeps its best repeat. No timing
@@ -14,6 +14,7 @@ asserts anywhere: this is a measurement. ``smcspo bench`` can call :func:`measur
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Sequence
 
@@ -66,21 +67,22 @@ def measure(kinds: Sequence[str] | None = None, robots: Sequence[str] = KNOWN_RO
             n_steps: int = 2000, repeats: int = 3, dt: float = 0.002) -> dict:
     """Time one step of each plant kind for each robot, in this process, now.
 
-    ``kinds`` defaults to ``("pybullet", "fmu")``; a kind that cannot be
-    created (e.g. the FMU cannot be built here) gets a row with ``"error"``
-    instead of ``"step_us"`` and does not stop the others.
+    ``kinds`` defaults to ``("pybullet", "fmu", "mujoco")``; a kind that cannot be
+    created (e.g. the FMU cannot be built here, mujoco is not installed) gets a row
+    with ``"error"`` instead of ``"step_us"`` and does not stop the others.
 
     Returns
     -------
     dict
         ``{"rows": [{"kind", "robot", "n_joints", "step_us"}...],
         "ratios": [{"robot", "fmu_over_pybullet", "fmu_us", "pybullet_us"}...],
-        "n_steps", "repeats", "dt"}``; ``ratios`` only for robots measured
-        with both ``"fmu"`` and ``"pybullet"``.
+        "mujoco_ratios": [{"robot", "mujoco_over_pybullet", "mujoco_us", "pybullet_us"}...],
+        "n_steps", "repeats", "dt", "load_average_1min"}``; each ratio only for robots
+        measured with both kinds.
     """
     from smcspo.common.errors import SmcspoError
 
-    kinds = ("pybullet", "fmu") if kinds is None else tuple(kinds)
+    kinds = ("pybullet", "fmu", "mujoco") if kinds is None else tuple(kinds)
     rows = []
     for robot in robots:
         q0 = np.array(get_robot(robot).q_initial)
@@ -114,7 +116,11 @@ def measure(kinds: Sequence[str] | None = None, robots: Sequence[str] = KNOWN_RO
             ratios.append({"robot": robot, "fmu_us": by[("fmu", robot)],
                            "pybullet_us": by[("pybullet", robot)],
                            "fmu_over_pybullet": by[("fmu", robot)] / by[("pybullet", robot)]})
-    return {"rows": rows, "ratios": ratios, "n_steps": n_steps, "repeats": repeats, "dt": dt}
+    mujoco_ratios = [{"robot": robot, "mujoco_us": by[("mujoco", robot)], "pybullet_us": by[("pybullet", robot)],
+                      "mujoco_over_pybullet": by[("mujoco", robot)] / by[("pybullet", robot)]}
+                     for robot in robots if ("mujoco", robot) in by and ("pybullet", robot) in by]
+    return {"rows": rows, "ratios": ratios, "mujoco_ratios": mujoco_ratios, "n_steps": n_steps,
+            "repeats": repeats, "dt": dt, "load_average_1min": os.getloadavg()[0]}
 
 
 def format_table(result: dict) -> str:
@@ -130,4 +136,9 @@ def format_table(result: dict) -> str:
     for r in result["ratios"]:
         lines.append(f"ratio FMU / PyBullet, {r['robot']}: {r['fmu_over_pybullet']:.2f} "
                      f"({r['fmu_us']:.1f} us / {r['pybullet_us']:.1f} us)")
+    for r in result.get("mujoco_ratios", ()):
+        lines.append(f"ratio MuJoCo / PyBullet, {r['robot']}: {r['mujoco_over_pybullet']:.2f} "
+                     f"({r['mujoco_us']:.1f} us / {r['pybullet_us']:.1f} us)")
+    if result.get("load_average_1min") is not None:
+        lines.append(f"load average (1 min) at the end: {result['load_average_1min']:.2f}")
     return "\n".join(lines)

@@ -192,7 +192,7 @@ scenario = "default"
 set = ["time.duration=0.2", "trajectory.t_hold=0.05", "trajectory.t_move=0.15"]
 [grid]
 "robot.name" = ["kuka_iiwa", "indy7"]
-"plant.kind" = ["pybullet", "fmu"]
+"plant.kind" = ["pybullet", "fmu", "mujoco"]
 [random]
 samples = 1
 seed = 3
@@ -201,14 +201,14 @@ seed = 3
     out = tmp_path / "out"
     rc, summary = sweep_json(capsys, [str(spec), "--scheduler", cluster.address, "--out", str(out), "--record"])
     assert rc == 0, summary
-    assert summary["points"] == 4 and summary["completed"] == 4 and summary["failed"] == 0
+    assert summary["points"] == 6 and summary["completed"] == 6 and summary["failed"] == 0
     assert (out / "spec.toml").read_text() == spec.read_text()
     rows, meta = sweep.read_results(out)
     assert meta["keys"] == ["robot.name", "plant.kind", "controller.lambda_d_ini"]
     assert {r["worker"] for r in rows} <= {cluster.worker_address("w1"), cluster.worker_address("w2")}
     with open(out / "results.csv", newline="") as fh:
         csv_rows = list(csv.DictReader(fh))
-    assert len(csv_rows) == 4
+    assert len(csv_rows) == 6
     for r, c in zip(rows, csv_rows):
         assert r["status"] == "completed" and r["error"] is None
         # the point's own `smcspo run`: the same trajectory, bit for bit
@@ -232,13 +232,14 @@ seed = 3
         # --record: the point's recording, in DIR
         rec = read_recording(out / r["recording"])
         assert rec.n_steps == 100 and rec.status == "completed"
-    assert rows[0]["robot.name"] == "kuka_iiwa" and rows[2]["robot.name"] == "indy7"
-    assert len({r["trajectory_sha256"] for r in rows}) == 4
+    assert rows[0]["robot.name"] == "kuka_iiwa" and rows[3]["robot.name"] == "indy7"
+    assert [r["plant.kind"] for r in rows[:3]] == ["pybullet", "fmu", "mujoco"]
+    assert len({r["trajectory_sha256"] for r in rows}) == 6
 
     # the report: one PNG per figure and key, a markdown table with a row per point
     assert main(["sweep", "report", str(out)]) == 0
     md = (out / "report.md").read_text()
-    assert md.count("\n| ") == 1 + 4
+    assert md.count("\n| ") == 1 + 6
     pngs = sorted(p.name for p in (out / "plots").glob("*.png"))
     assert "rmse_deg--controller.lambda_d_ini.png" in pngs and "rmse_deg--robot.name.png" in pngs
     assert all((out / "plots" / p).stat().st_size > 1000 for p in pngs)

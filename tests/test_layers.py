@@ -48,7 +48,8 @@ LAYERS: dict[str, int] = {
 PREFIX = "smcspo"
 FOREIGN_FORBIDDEN_IN_CONTROLLER = ("zenoh", "pybullet", "pybullet_data", "fmpy", "rerun", "mujoco")
 #: Foreign APIs behind one chokepoint module each: the only module that may import them.
-CHOKEPOINTS = {"mujoco": "smcspo.plant.mujoco_plant"}
+CHOKEPOINTS = {"mujoco": "smcspo.plant.mujoco_plant", "mcap": "smcspo.orchestrator.recording.mcap_export",
+               "mcap_ros2": "smcspo.orchestrator.recording.mcap_export"}
 
 
 def group_of(module: str) -> str:

@@ -89,8 +89,9 @@ def register(subparsers) -> None:
     rec = p.add_mutually_exclusive_group()
     rec.add_argument("--record", metavar="PATH", help="record to this .rrd file")
     rec.add_argument("--no-record", action="store_true", help="do not record")
-    p.add_argument("--export", choices=("csv", "parquet"),
-                   help="also write the recording as a per-step table beside it (smcspo export)")
+    p.add_argument("--export", choices=("csv", "parquet", "mcap"),
+                   help="also write the recording as a per-step table (csv, parquet) or a ROS 2 bag (mcap) "
+                        "beside it (smcspo export)")
     p.add_argument("--run-id", help="run identifier (default: <scenario>-<random>)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address the orchestrator listens on when --listen is not given (default 127.0.0.1)")
@@ -236,7 +237,7 @@ def finish(result, scn, rec_path, args, mode: str, realtime: bool, extra: dict |
                                     "--record PATH records this run")
     if getattr(args, "export", None) and rec_path is not None:
         from smcspo.orchestrator.recording.export import export_recording
-        summary["table"] = str(export_recording(rec_path, args.export))
+        summary["bag" if args.export == "mcap" else "table"] = str(export_recording(rec_path, args.export))
     print_summary(summary, args.json)
     if summary["rejections"]:  # grouped by reason: a replayed run gives a few lines, not one per step
         print(f"smcspo: the orchestrator rejected {summary['rejected_messages']} messages:", file=sys.stderr)
@@ -282,7 +283,7 @@ def _handle(args) -> int:
     realtime = bool(args.realtime or scn.realtime)
     rec_path = recording_path(scn, args, run_id)
     if args.export and rec_path is None:
-        raise ScenarioError("--export writes a table of the recording: drop --no-record "
+        raise ScenarioError("--export writes a table or a bag of the recording: drop --no-record "
                             "(or set [recording] enabled = true)")
     from smcspo.orchestrator.commands.progress import wanted
 

@@ -42,6 +42,8 @@ from smcspo.common.errors import RecordingError
 
 #: Table formats :func:`write_table` writes, by file suffix.
 FORMATS = ("parquet", "csv")
+#: What :func:`export_recording` writes: the tables, and a ROS 2 bag in MCAP (:mod:`.mcap_export`).
+EXPORT_FORMATS = FORMATS + ("mcap",)
 
 #: Unit of each recorded signal (docs/recording.md); "" for dimensionless and bool.
 SIGNAL_UNITS: dict[str, str] = {
@@ -103,12 +105,18 @@ def recording_metadata(run) -> dict[str, Any]:
 def export_recording(rrd_path: str | os.PathLike[str], fmt: str, out: str | os.PathLike[str] | None = None) -> Path:
     """Write the recording ``rrd_path`` as a per-step table; return the table's path.
 
-    ``fmt`` is ``"parquet"`` or ``"csv"``; ``out`` defaults to the recording's
-    path with that suffix. Raises RecordingError (unreadable recording, bad
+    ``fmt`` is ``"parquet"`` or ``"csv"``, or ``"mcap"`` (a ROS 2 bag, not a table:
+    :func:`orchestrator.recording.mcap_export.export_mcap`); ``out`` defaults to the
+    recording's path with that suffix. Raises RecordingError (unreadable recording, bad
     format, unwritable output).
     """
     from smcspo.orchestrator.recording import read_recording
 
+    if fmt == "mcap":
+        from smcspo.orchestrator.recording.mcap_export import export_mcap
+        return export_mcap(rrd_path, out)
+    if fmt not in EXPORT_FORMATS:
+        raise RecordingError(f"export format {fmt!r}: must be one of {', '.join(EXPORT_FORMATS)}")
     fmt = check_format(fmt)
     src = Path(rrd_path)
     dst = Path(out) if out is not None else src.with_suffix(f".{fmt}")

@@ -462,7 +462,7 @@ def test_payload_and_friction_are_scenario_keys_of_both_plants():
 # --------------------------------------------------------------------------- joint limits
 
 
-@pytest.mark.parametrize("kind", ["pybullet", "fmu"])
+@pytest.mark.parametrize("kind", ["pybullet", "fmu", "mujoco"])
 def test_enforced_limits_cap_the_speed_and_stop_the_joint_at_its_position_limit(kind):
     """The wrist joint driven hard towards its upper limit, no gravity: its speed rises to the
     URDF limit and stays there exactly, then it stops exactly on the limit (qd = 0) and stays."""
@@ -474,6 +474,9 @@ def test_enforced_limits_cap_the_speed_and_stop_the_joint_at_its_position_limit(
     if kind == "pybullet":
         from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
         plant = PyBulletPlant("kuka_iiwa", dt=DT, gravity=0.0, options=PyBulletOptions(armature=A, enforce_limits=True))
+    elif kind == "mujoco":
+        from smcspo.plant.mujoco_plant import MuJoCoOptions, MuJoCoPlant
+        plant = MuJoCoPlant("kuka_iiwa", dt=DT, gravity=0.0, options=MuJoCoOptions(armature=A, enforce_limits=True))
     else:
         from smcspo.fmu.arm_plant import arm_fmu_plant
         plant = arm_fmu_plant("kuka_iiwa", dt=DT, gravity=0.0, armature=A, enforce_limits=True)

@@ -103,16 +103,18 @@ def test_reproduction_of_a_shorter_source(source):
     assert "DOES NOT reproduce" in format_reproduction(run, res) and "step 17" in format_reproduction(run, res)
 
 
-def test_rerun_on_the_fmu_equals_a_direct_fmu_run(source, tmp_path, capsys):
-    """rerun --plant fmu of a PyBullet recording is `smcspo run --plant fmu` of that scenario, bit for bit."""
-    _arm_fmu_or_skip()
-    rerun, direct = tmp_path / "rerun-fmu.rrd", tmp_path / "direct-fmu.rrd"
+@pytest.mark.parametrize("plant", ["fmu", "mujoco"])
+def test_rerun_on_another_plant_equals_a_direct_run_there(source, tmp_path, capsys, plant):
+    """rerun --plant P of a PyBullet recording is `smcspo run --plant P` of that scenario, bit for bit."""
+    if plant == "fmu":
+        _arm_fmu_or_skip()
+    rerun, direct = tmp_path / f"rerun-{plant}.rrd", tmp_path / f"direct-{plant}.rrd"
     capsys.readouterr()
-    assert main(["rerun", str(source), "--plant", "fmu", "--out", str(rerun), "--json"]) == 0
+    assert main(["rerun", str(source), "--plant", plant, "--out", str(rerun), "--json"]) == 0
     summary = _json(capsys)
     assert summary["physics_unchanged"] is False and summary["reproduction"] is None
-    assert summary["rerun_changes"] == ['plant.kind="fmu"']
-    assert main(["run", "--in-process", "--plant", "fmu", "--duration", DURATION, "--record", str(direct),
+    assert summary["rerun_changes"] == [f'plant.kind="{plant}"']
+    assert main(["run", "--in-process", "--plant", plant, "--duration", DURATION, "--record", str(direct),
                  "--json"]) == 0
     assert _json(capsys)["trajectory_sha256"] == summary["trajectory_sha256"]
     _assert_same_run(rerun, direct)
@@ -122,14 +124,14 @@ def test_rerun_on_the_fmu_equals_a_direct_fmu_run(source, tmp_path, capsys):
     assert got == want
     assert max(m.max_abs_err_deg for m in got) < 5.0
     meta = read_recording(rerun).metadata
-    assert meta["plant"] == "fmu" and meta["rerun_changes"] == ['plant.kind="fmu"']
+    assert meta["plant"] == plant and meta["rerun_changes"] == [f'plant.kind="{plant}"']
     # compare names the change, and sees the direct run as the same run
     assert main(["compare", str(source), str(rerun), str(direct), "--no-plots", "--json"]) == 0
     doc = _json(capsys)
-    on_fmu, same = doc["runs"]
-    assert [d["key"] for d in on_fmu["scenario_diff"]] == ["plant.kind"]
-    assert on_fmu["scenario_diff"][0]["reference"] == "pybullet" and on_fmu["scenario_diff"][0]["other"] == "fmu"
-    assert on_fmu["identical"] is False and on_fmu["signals"]["q"]["first_step"] is not None
+    on_other, same = doc["runs"]
+    assert [d["key"] for d in on_other["scenario_diff"]] == ["plant.kind"]
+    assert on_other["scenario_diff"][0]["reference"] == "pybullet" and on_other["scenario_diff"][0]["other"] == plant
+    assert on_other["identical"] is False and on_other["signals"]["q"]["first_step"] is not None
     assert [d["key"] for d in same["scenario_diff"]] == ["plant.kind"]
 
 

@@ -18,7 +18,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--out", type=Path, required=True, help="output folder (created)")
     p.add_argument("--quick", action="store_true", help="short scenarios and 2 iterations (tests)")
-    p.add_argument("--plant", choices=("pybullet", "fmu"), help="override both scenarios' plant.kind")
+    p.add_argument("--plant", choices=("pybullet", "fmu", "mujoco"), help="override both scenarios' plant.kind")
     p.add_argument("--max-iterations", type=int, default=30, help="iteration limit per cost (default 30)")
     p.add_argument("--costs", nargs="+", choices=("es", "ie", "ise", "tise"), default=["es", "ie", "ise", "tise"],
                    help="Table II columns to run (default all four)")

@@ -59,7 +59,7 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     ----------
     quick : bool
         Shortened scenarios (:func:`quick_overrides`) and 2 iterations: for tests.
-    plant : {"pybullet", "fmu"}, optional
+    plant : {"pybullet", "fmu", "mujoco"}, optional
         Override both scenarios' plant.
     costs : sequence of str
         Table II columns to run.

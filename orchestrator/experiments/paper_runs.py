@@ -106,7 +106,7 @@ def load_paper_scenario(name: str, *, plant: str | None = None, overrides: Seque
 
 def armature_of(scn) -> np.ndarray:
     """The scenario's armature, kg m^2 per joint (``[plant] armature``; zeros if absent)."""
-    opts = scn.pybullet_options if scn.plant_kind == "pybullet" else scn.fmu_options
+    opts = {"pybullet": scn.pybullet_options, "mujoco": scn.mujoco_options}.get(scn.plant_kind, scn.fmu_options)
     a = opts.get("armature", 0.0)
     return np.broadcast_to(np.asarray(a, dtype=float), (scn.n_joints,)).copy()
 

@@ -141,7 +141,7 @@ PROP_ENVIRONMENT = "environment"
 PROP_END = "end"
 
 
-_PACKAGES = ("smcspo-cosim", "numpy", "rerun-sdk", "pybullet", "fmpy", "eclipse-zenoh",
+_PACKAGES = ("smcspo-cosim", "numpy", "rerun-sdk", "pybullet", "mujoco", "fmpy", "eclipse-zenoh",
              "matplotlib", "scipy", "pin")
 
 

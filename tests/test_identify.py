@@ -132,3 +132,23 @@ def test_toml_round_trip(tmp_path):
     assert_allclose(J, [1.5, 0.25], rtol=0)
     assert_allclose(B, [0.1, 0.0], rtol=0)          # negative fit clamped in [controller]
     assert_allclose(meta["B_fit"], [0.1, -0.01], rtol=0)
+
+
+@pytest.mark.slow
+def test_mujoco_identification_is_the_committed_one_and_recovers_the_geared_model(tmp_path, capsys):
+    """`smcspo identify --plant mujoco --geared` on the Indy-7: the committed file; J = M_jj + A
+    within RTOL_J, and B the geared model's 0.5 N m s/rad within 0.1 on every joint (MuJoCo
+    integrates the damping inside its RK4 stages, so unlike PyBullet the wrist joints count too;
+    0.1 is the coupling's apparent damping bound of test_B_recovers_urdf_damping)."""
+    from smcspo.plant.robots import get_robot
+
+    out = tmp_path / "indy7-mujoco-geared.toml"
+    assert main(["identify", "--robot", "indy7", "--plant", "mujoco", "--geared", "--out", str(out)]) == 0
+    J, B, meta = load_identified(out)
+    assert meta["plant"] == "mujoco" and meta["plant_options"]["integrator"] == "RK4"
+    info = get_robot("indy7")
+    assert_allclose(J, np.array(meta["model_check"]["M_jj"]) + info.armature, rtol=RTOL_J)
+    assert_allclose(B, info.viscous, atol=0.1)
+    J_c, B_c, _ = load_identified(identified_path("indy7", "mujoco-geared"))
+    assert_allclose(J_c, J, rtol=1e-9)
+    assert_allclose(B_c, B, rtol=1e-9, atol=1e-12)

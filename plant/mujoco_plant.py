@@ -219,7 +219,7 @@ class MuJoCoPlant(Plant):
     # ------------------------------------------------------------------ #
     def _call(self, fn, *args):
         """Call ``mujoco.<fn>(*args)``; MuJoCo's exceptions become PlantError naming the call."""
-        if self._model is None and fn not in ("MjData",):
+        if self._model is None:
             raise PlantError(f"{self.robot.name} MuJoCo plant is closed")
         try:
             return getattr(self._mj, fn)(*args)

@@ -198,6 +198,11 @@ def test_enforce_limits_stops_a_joint_at_its_limit():
             s = p.step(tau)
         assert s.q[0] == info.upper[0] and s.qd[0] == 0.0
         assert np.all(np.abs(s.qd) <= info.velocity_limit)
+    with MuJoCoPlant("indy7") as p:       # off by default: no limit constraint acts, as on the arm FMU
+        p.reset(q0)
+        for _ in range(100):
+            s = p.step(tau)
+        assert s.q[0] > info.upper[0] + 0.1
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -62,9 +62,9 @@ def test_robot_goal_needs_a_registry_robot(tmp_path):
 
 
 def test_default_scenario_runs_every_robot_on_every_plant():
-    """The shipped default scenario loads for both robots and both plants (flags only)."""
+    """The shipped default scenario loads for both robots and every plant (flags only)."""
     for robot in ("kuka_iiwa", "indy7"):
-        for plant in ("pybullet", "fmu"):
+        for plant in ("pybullet", "fmu", "mujoco"):
             scn = load_scenario(None, overrides=[f'robot.name="{robot}"', f'plant.kind="{plant}"'])
             info = get_robot(robot)
             assert scn.joint_names == tuple(info.joint_names)

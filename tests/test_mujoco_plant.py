@@ -357,3 +357,17 @@ def test_distributed_run_equals_in_process_bit_for_bit(robot):
         assert out[mode]["mode"] == mode and out[mode]["steps"] == 200
     assert out["distributed"]["trajectory_sha256"] == out["in-process"]["trajectory_sha256"]
     assert out["distributed"]["joints"] == out["in-process"]["joints"]
+
+
+def test_a_mujoco_recording_replays_open_loop_bit_for_bit(tmp_path, capsys):
+    """`smcspo replay FILE --plant mujoco --check` rebuilds the recorded MuJoCo plant (with the
+    recorded scenario's options) and reproduces the recorded trajectory exactly."""
+    from smcspo.orchestrator.commands.cli import main
+
+    rrd = tmp_path / "m.rrd"
+    assert main(["run", "--in-process", "--plant", "mujoco", "--duration", "0.2", "--record", str(rrd),
+                 "--set", "plant.coulomb=0.2", "--set", "plant.mujoco.n_substeps=2"]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(rrd), "--plant", "mujoco", "--check", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["plant"] == "mujoco" and res["steps"] == 99 and res["max_abs_q_deg"] == 0.0

@@ -117,13 +117,28 @@ class MuJoCoOptions:
     enforce_limits: bool = False
 
 
+#: MuJoCo's latest warning text (its own warning handler would print it and append it to
+#: MUJOCO_LOG.TXT in the working directory; the plant reports it in its error instead).
+_last_warning: list[str] = []
+
+
+def _keep_warning(text: str) -> None:
+    _last_warning[:] = [str(text).strip()]
+
+
 def import_mujoco():
-    """The ``mujoco`` module, or a :class:`PlantError` saying how to install it."""
+    """The ``mujoco`` module, or a :class:`PlantError` saying how to install it.
+
+    Installs a warning handler (when none is set) that keeps MuJoCo's warning for the
+    plant's error message instead of printing it and writing ``MUJOCO_LOG.TXT``.
+    """
     try:
         import mujoco
     except ImportError as exc:
         raise PlantError(f"plant kind 'mujoco' needs the mujoco package ({exc}); "
                          "install it with `pip install mujoco`") from None
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_keep_warning)
     return mujoco
 
 
@@ -371,8 +386,9 @@ class MuJoCoPlant(Plant):
             # reset the data (time 0): no further step from it
             t = self._k * self.dt
             self._k = None
+            said = f" (MuJoCo: {_last_warning[0]})" if _last_warning else ""
             raise PlantError(f"{self.robot.name} MuJoCo plant, t = {t:g} s: the state or the acceleration is "
-                             "not finite (the simulation diverged; MuJoCo reset it); lower the torque or dt")
+                             f"not finite: the simulation diverged{said}; lower the torque or dt")
         q, qd = d.qpos.copy(), d.qvel.copy()
         self._k += 1
         if self._limits_on:

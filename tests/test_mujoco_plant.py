@@ -233,18 +233,21 @@ def test_bad_input_names_the_joint_or_the_call():
         p.reset(np.zeros(6))
 
 
-def test_a_diverging_simulation_stops_with_an_error_instead_of_mujoco_s_silent_reset():
-    """MuJoCo resets its data (to q = 0, t = 0) when the state blows up, and only prints a warning;
-    the plant raises instead of returning that state as the next sample."""
+def test_a_diverging_simulation_stops_with_an_error_instead_of_mujoco_s_silent_reset(tmp_path, monkeypatch):
+    """MuJoCo resets its data (to q = 0, t = 0) when the state blows up, and only warns; the plant
+    raises instead of returning that state as the next sample, with MuJoCo's warning in its message
+    (and MuJoCo writes no MUJOCO_LOG.TXT into the working directory)."""
+    monkeypatch.chdir(tmp_path)
     info = get_robot("kuka_iiwa")
     with MuJoCoPlant("kuka_iiwa") as p:
         p.reset(info.q_initial)
-        with pytest.raises(PlantError, match="diverged"):
+        with pytest.raises(PlantError, match=r"diverged \(MuJoCo: Nan, Inf or huge value"):
             for _ in range(1000):
                 s = p.step(info.effort_limit)   # 300 N m on a 1e-3 kg m^2 wrist: the speeds blow up
                 assert np.any(s.q != 0.0)
         with pytest.raises(PlantError, match="before step"):
             p.step(np.zeros(7))
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
 # --------------------------------------------------------------------------- scenarios and runs

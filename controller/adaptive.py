@@ -353,7 +353,7 @@ class AdaptiveController:
     - ``"native"`` (what ``"auto"``, the default, picks when gcc is available):
       :class:`controller.native.NativeStep`, the C core of the controller FMU
       (``fmu/smcspo_controller/sources/smcspo_core.c``) through ctypes, one foreign
-      call per step; bit-identical to ``"modular"`` (to rounding for ``window_samples > 1``)
+      call per step; bit-identical to ``"modular"`` (also for ``window_samples > 1``)
       and to the FMU, ~6x faster (docs/controller.md, Speed).
       If ``"auto"`` cannot build it, the controller warns and uses ``"modular"``;
       an explicit ``"native"`` raises :class:`~common.errors.SmcspoError` instead;

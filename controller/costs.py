@@ -77,16 +77,9 @@ class WindowedCost:
         self.N = int(window_samples)
         self.ring = np.zeros((self.N + 1, n))
         self.pos = 0
-        N = self.N
-        # Trapezoid weights over the ring, one row per position of the newest sample:
-        # 1/N for the interior, 1/(2N) for the newest and the oldest sample.
-        w = np.full((N + 1, N + 1), 1.0 / N)
-        for r in range(N + 1):
-            w[r, r] = 0.5 / N
-            w[r, (r + 1) % (N + 1)] = 0.5 / N
-        self._w = w
         self._half = np.full(n, 0.5)
         self._t = np.zeros(n)
+        self._acc = np.zeros(n)
 
     def reset(self) -> None:
         self.ring[...] = 0.0
@@ -117,9 +110,20 @@ class WindowedCost:
             tt.fill(t)
             np.multiply(g, tt, out=slot)
             np.multiply(slot, g, out=slot)
-        if self.N == 1:
+        N = self.N
+        if N == 1:
             np.add(self.ring[0], self.ring[1], out=out)
             np.multiply(out, self._half, out=out)
         else:
-            np.matmul(self._w[pos], self.ring, out=out)
-        self.pos = pos + 1 if pos < self.N else 0
+            # The trapezoid mean over [t_{k-N}, t_k] in the C kernel's order (smcspo_core.c), so the two
+            # agree bit for bit: the interior f(k-N+1) + ... + f(k-1) summed oldest first from 0.0, plus
+            # half the two ends f(k-N) + f(k), divided by N.
+            ring, acc = self.ring, self._acc
+            acc.fill(0.0)
+            for i in range(2, N + 1):
+                np.add(acc, ring[(pos + i) % (N + 1)], out=acc)
+            np.add(ring[(pos + 1) % (N + 1)], slot, out=out)
+            np.multiply(out, self._half, out=out)
+            np.add(acc, out, out=out)
+            np.divide(out, float(N), out=out)
+        self.pos = pos + 1 if pos < N else 0

@@ -57,7 +57,7 @@ from smcspo.common.errors import FmuError
 from smcspo.common.buildcache import build_root, file_lock
 
 #: Bump when the build recipe changes, so cached FMUs are rebuilt.
-BUILDER_VERSION = "1"
+BUILDER_VERSION = "2"
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 #: Root of all build output: ``$SMCSPO_BUILD_DIR`` if set, else ``<repo>/build``.
@@ -330,7 +330,7 @@ class ArmBuild:
 
 
 def build_arm_fmu(robot: str, out_dir: str | Path | None = None, *, fmi_version: str = "2.0",
-                  force: bool = False) -> ArmBuild:
+                  scalars: bool = False, force: bool = False) -> ArmBuild:
     """Generate the parameters of ``robot``'s arm FMU from its URDF and build it.
 
     Parameters
@@ -342,33 +342,50 @@ def build_arm_fmu(robot: str, out_dir: str | Path | None = None, *, fmi_version:
         Where the ``.fmu`` goes (default ``<build>/fmu``).
     fmi_version : "2.0" or "3.0"
         Interface of the FMU; the model is the same.
+    scalars : bool
+        FMI 3.0 only: every element a scalar variable (``q_1`` ...;
+        ``<robot>_arm_fmi3_scalars.fmu``) instead of one array per block
+        (``<robot>_arm_fmi3.fmu``), for masters without FMI 3.0 arrays.
     force : bool
         Rebuild even when the cache says it is up to date.
 
     Returns the ``.fmu`` path and the test-only dynamics library. Cached like
-    :func:`build_fmu`.
+    :func:`build_fmu`. The FMU carries its complete C sources under ``sources/``
+    (the generated ``arm_params.h`` included; FMI 2.0 lists them in
+    ``<SourceFiles>``, FMI 3.0 in ``sources/buildDescription.xml``), so a master
+    can build a binary for its own platform from them.
     """
-    from smcspo.fmu.arm_model import generate_arm_sources, load_chain
+    from smcspo.fmu.arm_model import (ARM_HEADERS, ARM_SOURCES, FMI3_SCALARS_SUFFIX, FMI3_SUFFIX,
+                                      generate_arm_sources, load_chain)
 
     if fmi_version not in ("2.0", "3.0"):
         raise FmuError(f"fmi_version must be '2.0' or '3.0', got {fmi_version!r}")
+    if scalars and fmi_version != "3.0":
+        raise FmuError("scalars: the scalar variant is an FMI 3.0 one (FMI 2.0 has only scalar variables)")
     urdf = arm_urdf_path(robot)
     if not urdf.is_file():
         raise FmuError(f"URDF of robot {robot!r} not found at {urdf}")
     base_id = arm_model_identifier(robot)
-    model_identifier = base_id if fmi_version == "2.0" else f"{base_id}_fmi3"
+    suffix = "" if fmi_version == "2.0" else FMI3_SCALARS_SUFFIX if scalars else FMI3_SUFFIX
+    model_identifier = f"{base_id}{suffix}"
     build_dir = DEFAULT_BUILD_ROOT / model_identifier
     gen_dir = DEFAULT_BUILD_ROOT / f"{base_id}-generated"
     with _locked_dir(DEFAULT_BUILD_ROOT, f"{base_id}-generated.lock"):
         generate_arm_sources(load_chain(urdf), base_id, gen_dir)
-    md = gen_dir / ("modelDescription.xml" if fmi_version == "2.0" else "modelDescription3.xml")
-    defs = {"ARM_GENERATED_DIR": str(gen_dir), "ARM_FMI_VERSION": fmi_version[0]}
+    tag = "" if fmi_version == "2.0" else "3s" if scalars else "3"
+    md = gen_dir / f"modelDescription{tag}.xml"
+    defs = {"ARM_GENERATED_DIR": str(gen_dir), "ARM_FMI_VERSION": fmi_version[0],
+            "ARM_FMI3_SCALARS": "ON" if scalars else "OFF"}
+    extra = {f"sources/{name}": (gen_dir if name == "arm_params.h" else ARM_SOURCE_DIR) / name
+             for name in ARM_SOURCES[fmi_version] + ARM_HEADERS[fmi_version]}
+    if fmi_version == "3.0":
+        extra["sources/buildDescription.xml"] = gen_dir / f"buildDescription{tag}.xml"
     lib = build_dir / "lib" / f"{model_identifier}_dynamics{_shared_lib_suffix()}"
     fmu = build_fmu(ARM_SOURCE_DIR, model_identifier, out_dir, model_description=md,
-                    extra_cmake_defs=defs, build_dir=build_dir, force=force)
+                    extra_cmake_defs=defs, extra_files=extra, build_dir=build_dir, force=force)
     if not lib.is_file():  # cached FMU from an older tree: rebuild once
         fmu = build_fmu(ARM_SOURCE_DIR, model_identifier, out_dir, model_description=md,
-                        extra_cmake_defs=defs, build_dir=build_dir, force=True)
+                        extra_cmake_defs=defs, extra_files=extra, build_dir=build_dir, force=True)
     return ArmBuild(fmu=fmu, dynamics_lib=lib)
 
 

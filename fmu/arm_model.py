@@ -308,29 +308,70 @@ def _variables(chain: ArmChain) -> list[_Var]:
     return v
 
 
-_UNITS = ("N.m", "rad", "rad/s", "rad/s2", "N.m.s/rad", "kg.m2", "m/s2", "s", "kg", "m")
+#: Units: name -> SI base-unit exponents (``<BaseUnit>``, so that masters comparing units, e.g.
+#: OMSimulator, accept the connections to the controller FMU, which declares the same).
+UNITS: dict[str, dict[str, int]] = {
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "m/s2": {"m": 1, "s": -2},
+    "s": {"s": 1},
+    "kg": {"kg": 1},
+    "m": {"m": 1},
+}
+
+#: C sources of the arm FMU (under ``fmu/arm``; ``arm_params.h`` is generated), as the FMUs carry them
+#: under ``sources/``.
+ARM_SOURCES = {"2.0": ("arm_fmi2.c", "arm_core.c", "arm_dynamics.c"),
+               "3.0": ("arm_fmi3.c", "arm_core.c", "arm_dynamics.c")}
+ARM_HEADERS = {"2.0": ("arm_core.h", "arm_dynamics.h", "arm_params.h"),
+               "3.0": ("arm_core.h", "arm_dynamics.h", "arm_params.h", "arm_fmi3_unsupported.inc")}
+#: Suffix of the model identifier of each FMI 3.0 variant (arrays, or scalars with ``--scalars``).
+FMI3_SUFFIX = "_fmi3"
+FMI3_SCALARS_SUFFIX = "_fmi3_scalars"
 
 
 def _esc(s: str) -> str:
     return s.replace("&", "&amp;").replace("<", "&lt;").replace('"', "&quot;")
 
 
-def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: str = "2.0") -> str:
+def scalar_name(name: str) -> str:
+    """The name of an FMI 2.0 element variable in the FMI 3.0 scalars variant: ``q[2]`` -> ``q_2``."""
+    return name.replace("[", "_").replace("]", "")
+
+
+def units_xml() -> str:
+    """The ``<Unit>`` elements (each with its ``<BaseUnit>``), same text in FMI 2.0 and 3.0."""
+    return "\n".join(f'    <Unit name="{u}"><BaseUnit {" ".join(f"{k}={chr(34)}{e}{chr(34)}" for k, e in x.items())}/>'
+                     f"</Unit>" for u, x in UNITS.items())
+
+
+def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: str = "2.0", *,
+                          scalars: bool = False) -> str:
     """Text of the co-simulation ``modelDescription.xml`` (FMI ``"2.0"`` or ``"3.0"``) for ``chain``.
 
     Both versions have the same variables and value references; FMI 3.0 adds the
     independent variable ``time`` (value reference ``ArmLayout.vr_n_substeps + 1``).
+    FMI 3.0 declares each block of per-joint values as one array, or with ``scalars`` every
+    element as its own scalar named ``q_1`` ... (value reference as in FMI 2.0), for masters
+    without FMI 3.0 arrays.
     """
     if fmi_version not in ("2.0", "3.0"):
         raise FmuError(f"fmi_version must be '2.0' or '3.0', got {fmi_version!r}")
+    if scalars and fmi_version != "3.0":
+        raise FmuError("the scalars variant is an FMI 3.0 one (FMI 2.0 has scalar variables only)")
     n = chain.n
     variables = _variables(chain)
-    guid = model_guid(chain, model_identifier if fmi_version == "2.0" else model_identifier.removesuffix("_fmi3"))
+    base_id = model_identifier.removesuffix(FMI3_SCALARS_SUFFIX).removesuffix(FMI3_SUFFIX)
+    guid = model_guid(chain, base_id)
     joints = ", ".join(j.name for j in chain.joints)
-    desc = (f"Rigid-body serial-chain dynamics of {_esc(chain.robot_name)} ({n} joints: {joints}) from "
-            f"{chain.urdf_path.name}; RNEA bias + CRBA mass matrix + Cholesky, viscous/Coulomb friction and "
-            f"armature, classical RK4 with n_substeps per doStep")
-    units = "\n".join(f'    <Unit name="{u}"/>' for u in _UNITS)
+    model_desc = (f"Rigid-body serial-chain dynamics of {_esc(chain.robot_name)} ({n} joints: {joints}) from "
+                  f"{chain.urdf_path.name}; RNEA bias + CRBA mass matrix + Cholesky, viscous/Coulomb friction and "
+                  f"armature, classical RK4 with n_substeps per doStep")
+    units = units_xml()
     tau_vrs = [x.vr for x in variables if x.causality == "input"]
 
     def deps_of(x: _Var) -> list[int]:
@@ -364,7 +405,7 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
   fmiVersion="2.0"
   modelName="{model_identifier}"
   guid="{guid}"
-  description="{desc}"
+  description="{model_desc}"
   generationTool="smcspo-cosim fmu/arm_model.py"
   variableNamingConvention="structured"
   numberOfEventIndicators="0">
@@ -373,7 +414,11 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
     canHandleVariableCommunicationStepSize="true"
     canGetAndSetFMUstate="true"
     canSerializeFMUstate="true"
-    canNotUseMemoryManagementFunctions="true"/>
+    canNotUseMemoryManagementFunctions="true">
+    <SourceFiles>
+{chr(10).join(f'      <File name="{f}"/>' for f in ARM_SOURCES["2.0"])}
+    </SourceFiles>
+  </CoSimulation>
   <UnitDefinitions>
 {units}
   </UnitDefinitions>
@@ -396,36 +441,57 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
     vr_time = ArmLayout(n).vr_n_substeps + 1
     lines.append(f'    <Float64 name="time" valueReference="{vr_time}" causality="independent" '
                  f'variability="continuous" unit="s" description="simulation time"/>')
-    blocks: dict[str, list[_Var]] = {}
-    for x in variables:
-        blocks.setdefault(x.name.split("[")[0], []).append(x)
-    first = chain.joints[0].name
-    for block, xs in blocks.items():
-        x = xs[0]
-        array = "[" in x.name
-        desc = ("gravity acceleration in the base frame (x, y, z)" if block == "gravity" else
-                x.description.replace(f"joint {first}", "each joint") if array else x.description)
-        attrs = (f'name="{block}" valueReference="{x.vr}" causality="{x.causality}" '
-                 f'variability="{"discrete" if x.integer and x.variability == "continuous" else x.variability}"' +
-                 (f' initial="{x.initial}"' if x.initial else "") + f' description="{_esc(desc)}"')
-        if x.integer:
-            lines.append(f'    <Int32 {attrs} start="{int(x.start)}" min="1"/>')
-            continue
-        start = " ".join(repr(float(y.start)) for y in xs) if x.start is not None else None
-        head = (f"    <Float64 {attrs}" + (f' unit="{x.unit}"' if x.unit else "") +
-                (f' start="{start}"' if start is not None else ""))
-        lines.append(head + (f'>\n      <Dimension start="{len(xs)}"/>\n    </Float64>' if array else "/>"))
-    tau0 = blocks["tau"][0].vr
-    out_blocks = [b for b, xs in blocks.items() if xs[0].causality == "output"]
-    out = "\n".join(f'    <Output valueReference="{blocks[b][0].vr}" dependencies="'
-                     f'{"" if b in ("q", "qd") else tau0}"/>' for b in out_blocks)
-    init = "\n".join(f'    <InitialUnknown valueReference="{blocks[b][0].vr}"/>' for b in out_blocks)
+    if scalars:
+        tau_of = {x.name.split("[")[1]: x.vr for x in variables if x.causality == "input"}
+        out_lines, init_lines = [], []
+        for x in variables:
+            attrs = (f'name="{scalar_name(x.name)}" valueReference="{x.vr}" causality="{x.causality}" '
+                     f'variability="{x.variability}"' + (f' initial="{x.initial}"' if x.initial else "") +
+                     f' description="{_esc(x.description)}"')
+            if x.integer:
+                lines.append(f'    <Int32 {attrs} start="{int(x.start)}" min="1"/>')
+                continue
+            lines.append(f"    <Float64 {attrs}" + (f' unit="{x.unit}"' if x.unit else "") +
+                         (f' start="{float(x.start)!r}"' if x.start is not None else "") + "/>")
+            if x.causality == "output":
+                block, index = x.name.split("[")
+                deps = ("" if block in ("q", "qd") else " ".join(str(v) for v in tau_of.values()) if block == "qdd"
+                        else str(tau_of[index]))
+                out_lines.append(f'    <Output valueReference="{x.vr}" dependencies="{deps}"/>')
+                init_lines.append(f'    <InitialUnknown valueReference="{x.vr}"/>')
+        out, init = "\n".join(out_lines), "\n".join(init_lines)
+    else:
+        blocks: dict[str, list[_Var]] = {}
+        for x in variables:
+            blocks.setdefault(x.name.split("[")[0], []).append(x)
+        first = chain.joints[0].name
+        for block, xs in blocks.items():
+            x = xs[0]
+            array = "[" in x.name
+            desc = ("gravity acceleration in the base frame (x, y, z)" if block == "gravity" else
+                    "payload position in the last link's frame (x, y, z)" if block == "payload_offset" else
+                    x.description.replace(f"joint {first}", "each joint") if array else x.description)
+            attrs = (f'name="{block}" valueReference="{x.vr}" causality="{x.causality}" '
+                     f'variability="{x.variability}"' +
+                     (f' initial="{x.initial}"' if x.initial else "") + f' description="{_esc(desc)}"')
+            if x.integer:
+                lines.append(f'    <Int32 {attrs} start="{int(x.start)}" min="1"/>')
+                continue
+            start = " ".join(repr(float(y.start)) for y in xs) if x.start is not None else None
+            head = (f"    <Float64 {attrs}" + (f' unit="{x.unit}"' if x.unit else "") +
+                    (f' start="{start}"' if start is not None else ""))
+            lines.append(head + (f'>\n      <Dimension start="{len(xs)}"/>\n    </Float64>' if array else "/>"))
+        tau0 = blocks["tau"][0].vr
+        out_blocks = [b for b, xs in blocks.items() if xs[0].causality == "output"]
+        out = "\n".join(f'    <Output valueReference="{blocks[b][0].vr}" dependencies="'
+                         f'{"" if b in ("q", "qd") else tau0}"/>' for b in out_blocks)
+        init = "\n".join(f'    <InitialUnknown valueReference="{blocks[b][0].vr}"/>' for b in out_blocks)
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="3.0"
   modelName="{model_identifier}"
   instantiationToken="{guid}"
-  description="{desc}"
+  description="{model_desc}{'; every element a scalar variable (q_1, ...)' if scalars else ''}"
   generationTool="smcspo-cosim fmu/arm_model.py"
   variableNamingConvention="structured">
   <CoSimulation
@@ -457,13 +523,33 @@ def _write_if_changed(path: Path, text: str) -> None:
         os.replace(tmp, path)  # atomic: concurrent builds never read a half-written file
 
 
+def build_description_xml(model_identifier: str, sources, definitions: dict[str, str] | None = None) -> str:
+    """Text of ``sources/buildDescription.xml`` (FMI 3.0 source FMU): one C99 source-file set."""
+    defs = "".join(f'\n      <PreprocessorDefinition name="{k}" value="{v}"/>' for k, v in (definitions or {}).items())
+    files = "".join(f'\n      <SourceFile name="{f}"/>' for f in sources)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiBuildDescription fmiVersion="3.0">
+  <BuildConfiguration modelIdentifier="{model_identifier}">
+    <SourceFileSet language="C99">{files}{defs}
+    </SourceFileSet>
+  </BuildConfiguration>
+</fmiBuildDescription>
+"""
+
+
 def generate_arm_sources(chain: ArmChain, model_identifier: str, out_dir: str | Path) -> Path:
-    """Write ``arm_params.h``, ``modelDescription.xml`` (FMI 2.0, ``model_identifier``) and
-    ``modelDescription3.xml`` (FMI 3.0, ``<model_identifier>_fmi3``) into ``out_dir``; return it."""
+    """Write ``arm_params.h``, ``modelDescription.xml`` (FMI 2.0, ``model_identifier``),
+    ``modelDescription3.xml`` (FMI 3.0, ``<model_identifier>_fmi3``, arrays),
+    ``modelDescription3s.xml`` (FMI 3.0, ``<model_identifier>_fmi3_scalars``) and the FMI 3.0
+    ``buildDescription3.xml`` / ``buildDescription3s.xml`` into ``out_dir``; return it."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    id3, id3s = f"{model_identifier}{FMI3_SUFFIX}", f"{model_identifier}{FMI3_SCALARS_SUFFIX}"
     _write_if_changed(out_dir / "arm_params.h", params_header(chain, model_identifier))
     _write_if_changed(out_dir / "modelDescription.xml", model_description_xml(chain, model_identifier, "2.0"))
-    _write_if_changed(out_dir / "modelDescription3.xml",
-                      model_description_xml(chain, f"{model_identifier}_fmi3", "3.0"))
+    _write_if_changed(out_dir / "modelDescription3.xml", model_description_xml(chain, id3, "3.0"))
+    _write_if_changed(out_dir / "modelDescription3s.xml", model_description_xml(chain, id3s, "3.0", scalars=True))
+    _write_if_changed(out_dir / "buildDescription3.xml", build_description_xml(id3, ARM_SOURCES["3.0"]))
+    _write_if_changed(out_dir / "buildDescription3s.xml",
+                      build_description_xml(id3s, ARM_SOURCES["3.0"], {"ARM_FMI3_SCALARS": "1"}))
     return out_dir

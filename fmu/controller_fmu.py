@@ -27,12 +27,12 @@ import numpy as np
 
 from smcspo.common.errors import FmuError, ParameterError
 from smcspo.fmu.controller_model import (CONTROLLER_SOURCE_DIR, HEADER_FILES, HEADER_FILES_FMI3, MAX_JOINTS, MODEL_IDENTIFIER,
-                                  MODEL_IDENTIFIER_FMI3, SOURCE_FILES, SOURCE_FILES_FMI3, code_of,
-                                  write_model_description)
+                                  MODEL_IDENTIFIER_FMI3, MODEL_IDENTIFIER_FMI3_SCALARS, SOURCE_FILES,
+                                  SOURCE_FILES_FMI3, code_of, write_build_description, write_model_description)
 
 
 def build_controller_fmu(out_dir: str | Path | None = None, *, force: bool = False,
-                         fmi_version: str = "2.0") -> Path:
+                         fmi_version: str = "2.0", scalars: bool = False) -> Path:
     """Build the controller FMU from source (cached); return the ``.fmu`` path.
 
     Parameters
@@ -45,12 +45,17 @@ def build_controller_fmu(out_dir: str | Path | None = None, *, force: bool = Fal
         FMI 2.0: ``smcspo_controller.fmu``, scalar variables ``q[1]`` ... FMI 3.0:
         ``smcspo_controller_fmi3.fmu``, the same controller with each per-joint
         variable as one array (``q``, 7 elements).
+    scalars : bool
+        FMI 3.0 only: ``smcspo_controller_fmi3_scalars.fmu``, every element its
+        own scalar variable ``q_1`` ... (FMI 2.0 value references), for masters
+        without FMI 3.0 arrays.
 
     Returns
     -------
     pathlib.Path
         The ``.fmu`` (co-simulation, binary for ``linux64`` / ``x86_64-linux``,
-        C sources under ``sources/``).
+        its complete C sources under ``sources/``: listed in ``<SourceFiles>`` (FMI 2.0)
+        or ``sources/buildDescription.xml`` (FMI 3.0)).
 
     Raises
     ------
@@ -61,16 +66,22 @@ def build_controller_fmu(out_dir: str | Path | None = None, *, force: bool = Fal
 
     if fmi_version not in ("2.0", "3.0"):
         raise FmuError(f"fmi_version must be '2.0' or '3.0', got {fmi_version!r}")
+    if scalars and fmi_version != "3.0":
+        raise FmuError("scalars: the scalar variant is an FMI 3.0 one (FMI 2.0 has only scalar variables)")
     fmi3 = fmi_version == "3.0"
-    ident = MODEL_IDENTIFIER_FMI3 if fmi3 else MODEL_IDENTIFIER
+    ident = MODEL_IDENTIFIER_FMI3_SCALARS if scalars else MODEL_IDENTIFIER_FMI3 if fmi3 else MODEL_IDENTIFIER
     build_dir = DEFAULT_BUILD_ROOT / ident
-    md = write_model_description(build_dir / "generated" / "modelDescription.xml", fmi_version)
+    md = write_model_description(build_dir / "generated" / "modelDescription.xml", fmi_version, scalars=scalars)
     src = CONTROLLER_SOURCE_DIR / "sources"
     names = SOURCE_FILES + HEADER_FILES + ((SOURCE_FILES_FMI3 + HEADER_FILES_FMI3) if fmi3 else ())
     extra = {f"sources/{name}": src / name for name in names}
+    if fmi3:
+        extra["sources/buildDescription.xml"] = write_build_description(
+            build_dir / "generated" / "buildDescription.xml", scalars=scalars)
     return build_fmu(CONTROLLER_SOURCE_DIR, ident, out_dir, model_description=md, extra_files=extra,
-                     extra_cmake_defs={"SMCSPO_FMI_VERSION": "3" if fmi3 else "2"}, build_dir=build_dir,
-                     force=force)
+                     extra_cmake_defs={"SMCSPO_FMI_VERSION": "3" if fmi3 else "2",
+                                       "SMCSPO_FMI3_SCALARS": "ON" if scalars else "OFF"},
+                     build_dir=build_dir, force=force)
 
 
 _isfinite = math.isfinite

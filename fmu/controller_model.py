@@ -31,6 +31,8 @@ MODEL_IDENTIFIER = "smcspo_controller"
 MAX_JOINTS = 7
 #: Model identifier of the FMI 3.0 variant (the same controller, array variables).
 MODEL_IDENTIFIER_FMI3 = "smcspo_controller_fmi3"
+#: Model identifier of the FMI 3.0 variant with scalar variables ``q_1`` ... (``--fmi3 --scalars``).
+MODEL_IDENTIFIER_FMI3_SCALARS = "smcspo_controller_fmi3_scalars"
 #: C sources listed in ``<SourceFiles>`` (under ``sources/`` in the FMU).
 SOURCE_FILES = ("fmi2_smcspo.c", "smcspo_core.c")
 HEADER_FILES = ("smcspo_core.h", "smcspo_vr.h")
@@ -392,24 +394,62 @@ def model_description_xml(defs: dict[str, str] | None = None) -> str:
 _FMI3_TYPE = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean"}
 
 
-def model_description_xml_fmi3(defs: dict[str, str] | None = None) -> str:
+def _fmi3_variability(v: Var) -> list[str]:
+    if v.causality == "parameter":
+        return ['variability="fixed"', 'initial="exact"']
+    if v.causality == "input":
+        return ['variability="continuous"' if v.kind == "Real" else 'variability="discrete"']
+    return ['variability="discrete"', 'initial="calculated"']
+
+
+def _fmi3_type_attrs(v: Var) -> list[str]:
+    out = [f'declaredType="{v.declared_type}"'] if v.declared_type else []
+    if v.min is not None:
+        out.append(f'min="{v.min}"')
+    if v.max is not None:
+        out.append(f'max="{v.max}"')
+    return out
+
+
+def fmi3_scalar_name(name: str) -> str:
+    """The FMI 3.0 scalars variant's name of an FMI 2.0 variable: ``q[2]`` -> ``q_2``."""
+    return name.replace("[", "_").replace("]", "")
+
+
+def build_description_xml(scalars: bool = False) -> str:
+    """``sources/buildDescription.xml`` of the FMI 3.0 controller (its C sources and definitions)."""
+    ident = MODEL_IDENTIFIER_FMI3_SCALARS if scalars else MODEL_IDENTIFIER_FMI3
+    files = "".join(f'\n      <SourceFile name="{f}"/>' for f in SOURCE_FILES_FMI3 + SOURCE_FILES)
+    define = '\n      <PreprocessorDefinition name="SMCSPO_FMI3_SCALARS" value="1"/>' if scalars else ""
+    return (f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+            f'  <BuildConfiguration modelIdentifier="{ident}">\n    <SourceFileSet language="C99">{files}{define}\n'
+            f'    </SourceFileSet>\n  </BuildConfiguration>\n</fmiBuildDescription>\n')
+
+
+def model_description_xml_fmi3(defs: dict[str, str] | None = None, *, scalars: bool = False) -> str:
     """The FMI 3.0 co-simulation ``modelDescription.xml``: each per-joint variable is one array.
 
     ``q`` is a Float64 array of :data:`MAX_JOINTS` elements with the value
     reference of its block (``VR_Q``); element ``j`` is the FMI 2.0 variable
     ``q[j]``. Scalars, units, start values and descriptions as in FMI 2.0.
+    With ``scalars`` every element is its own scalar variable ``q_j`` with the
+    FMI 2.0 value reference (:data:`MODEL_IDENTIFIER_FMI3_SCALARS`), for masters
+    without FMI 3.0 arrays.
     """
     defs = defs or read_vr_header()
+    ident = MODEL_IDENTIFIER_FMI3_SCALARS if scalars else MODEL_IDENTIFIER_FMI3
+    shape = "every per-joint value a scalar variable (q_1 ...)" if scalars else \
+        f"per-joint variables are arrays of {MAX_JOINTS}"
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
-        f'<fmiModelDescription fmiVersion="3.0" modelName="{MODEL_IDENTIFIER_FMI3}"',
+        f'<fmiModelDescription fmiVersion="3.0" modelName="{ident}"',
         f'  instantiationToken="{guid(defs)}"',
         '  description="SMCSPO (sliding mode control with sliding perturbation observer) joint-space controller '
         'whose gain lambda_d is tuned online by extremum seeking; sampled-data, period dt; '
-        f'up to {MAX_JOINTS} joints (n_joints); per-joint variables are arrays of {MAX_JOINTS}."',
+        f'up to {MAX_JOINTS} joints (n_joints); {shape}."',
         '  author="smcspo-cosim" version="1.0" generationTool="smcspo-cosim fmu/controller_model.py"',
         '  variableNamingConvention="structured">',
-        f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER_FMI3}" needsExecutionTool="false"',
+        f'  <CoSimulation modelIdentifier="{ident}" needsExecutionTool="false"',
         '    canHandleVariableCommunicationStepSize="false" canGetAndSetFMUState="true" canSerializeFMUState="true"',
         '    providesDirectionalDerivative="false" providesAdjointDerivatives="false" hasEventMode="false"',
         '    providesIntermediateUpdate="false" canReturnEarlyAfterIntermediateUpdate="false"/>',
@@ -433,25 +473,30 @@ def model_description_xml_fmi3(defs: dict[str, str] | None = None) -> str:
         'description="simulation time" declaredType="Time"/>',
     ]
     outputs: list[int] = []
-    for v in VARIABLES:
+    if scalars:
+        by_name = {v.name: v for v in VARIABLES}
+        for sv in scalar_variables(defs):
+            v = by_name[sv.base]
+            attrs = [f'name="{fmi3_scalar_name(sv.name)}"', f'valueReference="{sv.value_reference}"',
+                     f'description="{escape(sv.description)}"', f'causality="{sv.causality}"']
+            attrs += _fmi3_variability(v)
+            if v.causality == "output":
+                outputs.append(sv.value_reference)
+            attrs += _fmi3_type_attrs(v)
+            start = _start_literal(v, defs) if v.causality != "output" else None
+            if start is not None:
+                attrs.append(f'start="{start}"')
+            lines.append(f'    <{_FMI3_TYPE[v.kind]} {" ".join(attrs)}/>')
+    for v in () if scalars else VARIABLES:
         vr = int(defs[v.macro])
         description = v.description + (f"; Integer code: {codes_text(v.name)}" if v.name in CODES else "")
         description = description.replace(" of joint {j}", " per joint").replace("joint {j}", "each joint")
         attrs = [f'name="{v.name}"', f'valueReference="{vr}"', f'description="{escape(description)}"',
                  f'causality="{v.causality}"']
-        if v.causality == "parameter":
-            attrs += ['variability="fixed"', 'initial="exact"']
-        elif v.causality == "input":
-            attrs += ['variability="continuous"' if v.kind == "Real" else 'variability="discrete"']
-        else:
-            attrs += ['variability="discrete"', 'initial="calculated"']
+        attrs += _fmi3_variability(v)
+        if v.causality == "output":
             outputs.append(vr)
-        if v.declared_type:
-            attrs.append(f'declaredType="{v.declared_type}"')
-        if v.min is not None:
-            attrs.append(f'min="{v.min}"')
-        if v.max is not None:
-            attrs.append(f'max="{v.max}"')
+        attrs += _fmi3_type_attrs(v)
         start = _start_literal(v, defs) if v.causality != "output" else None
         if start is not None:
             attrs.append(f'start="{" ".join([start] * MAX_JOINTS) if v.per_joint else start}"')
@@ -469,13 +514,26 @@ def model_description_xml_fmi3(defs: dict[str, str] | None = None) -> str:
     return "\n".join(lines)
 
 
-def write_model_description(path: str | Path, fmi_version: str = "2.0") -> Path:
-    """Write the model description (FMI ``"2.0"`` or ``"3.0"``) to ``path`` (only if it changed); return the path."""
+def write_model_description(path: str | Path, fmi_version: str = "2.0", *, scalars: bool = False) -> Path:
+    """Write the model description (FMI ``"2.0"`` or ``"3.0"``, with ``scalars`` the FMI 3.0 scalars
+    variant) to ``path`` (only if it changed); return the path."""
     path = Path(path)
     if fmi_version not in ("2.0", "3.0"):
         raise FmuError(f"fmi_version must be '2.0' or '3.0', got {fmi_version!r}")
-    text = model_description_xml() if fmi_version == "2.0" else model_description_xml_fmi3()
+    text = (model_description_xml() if fmi_version == "2.0" else
+            model_description_xml_fmi3(scalars=scalars))
+    _write_text(path, text)
+    return path
+
+
+def write_build_description(path: str | Path, *, scalars: bool = False) -> Path:
+    """Write the FMI 3.0 ``buildDescription.xml`` to ``path`` (only if it changed); return the path."""
+    path = Path(path)
+    _write_text(path, build_description_xml(scalars))
+    return path
+
+
+def _write_text(path: Path, text: str) -> None:
     if not path.is_file() or path.read_text() != text:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
-    return path

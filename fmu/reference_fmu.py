@@ -62,7 +62,11 @@ def model_description_xml() -> str:
   numberOfEventIndicators="0">
   <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" needsExecutionTool="false"
     canHandleVariableCommunicationStepSize="false" canInterpolateInputs="false" maxOutputDerivativeOrder="0"
-    canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="false" canSerializeFMUstate="false"/>
+    canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="false" canSerializeFMUstate="false">
+    <SourceFiles>
+      <File name="reference.c"/>
+    </SourceFiles>
+  </CoSimulation>
   <UnitDefinitions>
     <Unit name="s"><BaseUnit s="1"/></Unit>
     <Unit name="rad"><BaseUnit rad="1"/></Unit>

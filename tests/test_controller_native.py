@@ -6,11 +6,8 @@ IEEE double, no FMA contraction, no fast-math), so on the same inputs the two
 must give the same bits, not just close numbers: ``assert_array_equal`` on every
 output of every step of 1500-step closed loops (ES moving, saturation, all four
 costs, ES per joint and shared, degrees and Hz units, ES off, a TISE clock that
-does not start at 0, 9 joints). The one documented exception is a cost window
-of N > 1 samples: ``WindowedCost`` sums the window as one BLAS dot product, the
-C core as a loop, so the two differ by rounding only; there the bound is
-rtol 1e-9 with an absolute floor of 1e-9 of each signal's largest magnitude,
-the issue's bound for the FMU (measured ~1e-13).
+does not start at 0, 9 joints, cost windows of N > 1 samples: ``WindowedCost``
+sums the window in the C core's order).
 """
 
 from __future__ import annotations
@@ -195,16 +192,16 @@ def test_tise_clock_is_the_callers_t():
     assert not np.array_equal(_run(c, cfg, 600)["cost"], rb["cost"])   # t matters
 
 
-@pytest.mark.parametrize("cost", ["ise", "tise"])
-def test_window_longer_than_one_sample_agrees_to_rounding(cost):
-    kw = dict(J=J7, B=0.05, cost=cost, window_samples=3)
+@pytest.mark.parametrize("window", [2, 5])
+@pytest.mark.parametrize("cost", ["ie", "ise", "tise"])
+def test_window_longer_than_one_sample_is_bit_identical(cost, window):
+    """The windowed trapezoid mean is summed in the C core's order: the same bits from step 0."""
+    kw = dict(J=J7, B=0.05, cost=cost, window_samples=window)
     cfg = ControllerConfig(**kw)
     a, b = _pair(**kw)
     ra, rb = _run(a, cfg, 1500), _run(b, cfg, 1500)
-    for f in FIELDS[3:] + ("tau", "tau_cmd"):
-        scale = float(np.max(np.abs(ra[f]))) or 1.0
-        assert_allclose(rb[f], ra[f], rtol=1e-9, atol=1e-9 * scale, err_msg=f)
-    assert_array_equal(rb["saturated"], ra["saturated"])
+    for f in FIELDS:
+        assert_array_equal(rb[f], ra[f], err_msg=f)
     assert np.ptp(ra["lambda_hat"], axis=0).min() > 1e-3
 
 

@@ -205,7 +205,7 @@ def test_validator_findings_warn_or_raise(tmp_path, kuka_fmu):
         for name in src.namelist():
             data = src.read(name)
             if name == "modelDescription.xml":
-                data = data.replace(b'<Unit name="rad/s2"/>', b"")
+                data = data.replace(b'<Unit name="rad/s2"><BaseUnit rad="1" s="-2"/></Unit>', b"")
             dst.writestr(name, data)
     with pytest.warns(FmuValidationWarning, match=r'unit "rad/s2" of variable "qdd\[1\]".*is not defined'):
         FmuPlant(fmu, _generic_mapping(7)).close()

@@ -39,12 +39,20 @@ static fmi3Status arm3_fail(fmi3Instance inst, const char *fn, const char *fmt, 
     return fmi3Error;
 }
 
-/* Elements of the Float64 variable with value reference vr (an array's first element), or 0 if none. */
+/* Elements of the Float64 variable with value reference vr (an array's first element), or 0 if none.
+ * Built with ARM_FMI3_SCALARS (the "--scalars" variant) every Float64 variable is a scalar whose value
+ * reference is the FMI 2.0 one. */
 static size_t arm3_extent(fmi3ValueReference vr) {
-    if (vr < ARM_VR_COULOMB_VSCALE && vr % ARM_N == 0) return ARM_N;
-    if (vr == ARM_VR_GRAVITY) return 3;
-    if (vr == ARM_VR_COULOMB_VSCALE || vr == ARM_VR_TIME) return 1;
+    if (vr == ARM_VR_TIME) return 1;
+#ifdef ARM_FMI3_SCALARS
+    return vr < ARM_N_REALS ? 1 : 0;
+#else
+    if (vr < ARM_VR_COULOMB_VSCALE) return vr % ARM_N == 0 ? ARM_N : 0;
+    if (vr == ARM_VR_GRAVITY || vr == ARM_VR_PAYLOAD_OFFSET) return 3;
+    if (vr == ARM_VR_COULOMB_VSCALE || vr == ARM_VR_PAYLOAD_MASS || vr == ARM_VR_PAYLOAD_T_ATTACH ||
+        vr == ARM_VR_ENFORCE_LIMITS) return 1;
     return 0;
+#endif
 }
 
 /* Check that the arrays named by vr[] have nv elements in all; 0 or -1 (logged). */
@@ -53,8 +61,12 @@ static int arm3_count(fmi3Instance inst, const char *fn, const fmi3ValueReferenc
     for (k = 0; k < nvr; ++k) {
         size_t e = arm3_extent(vr[k]);
         if (!e) {
-            arm3_fail(inst, fn, "unknown Float64 value reference %u (arrays are named by their first element)",
-                      (unsigned)vr[k]);
+            arm3_fail(inst, fn, "unknown Float64 value reference %u%s", (unsigned)vr[k],
+#ifdef ARM_FMI3_SCALARS
+                      "");
+#else
+                      " (arrays are named by their first element)");
+#endif
             return -1;
         }
         m += e;
@@ -178,7 +190,7 @@ fmi3Status fmi3GetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size
     if (!a) return fmi3Error;
     if (arm3_count(inst, "fmi3GetFloat64", vr, nvr, nv)) return fmi3Error;
     for (size_t k = 0; k < nvr; ++k) {
-        if (vr[k] == ARM_VR_QDD && !a->d.qdd_valid) {
+        if (vr[k] >= ARM_VR_QDD && vr[k] < ARM_VR_QDD + ARM_N && !a->d.qdd_valid) {
             char err[300];
             if (arm_core_refresh_qdd(&a->d, err, sizeof err)) return arm3_fail(inst, "fmi3GetFloat64", "%s", err);
             break;

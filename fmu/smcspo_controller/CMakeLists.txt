@@ -9,6 +9,7 @@ project(smcspo_controller_fmu C)
 set(FMI_MODEL_IDENTIFIER "" CACHE STRING "model identifier = library name")
 set(FMI_HEADERS_DIR "" CACHE PATH "directory of fmi2Functions.h (fmpy's c-code)")
 set(SMCSPO_FMI_VERSION "2" CACHE STRING "FMI major version of the interface: 2 or 3")
+option(SMCSPO_FMI3_SCALARS "FMI 3.0: every per-joint element a scalar variable (q_1, ...) instead of arrays" OFF)
 foreach(v FMI_MODEL_IDENTIFIER FMI_HEADERS_DIR)
   if(NOT ${v})
     message(FATAL_ERROR "${v} is not set (build with: smcspo fmu build --controller)")
@@ -34,6 +35,9 @@ target_include_directories(${FMI_MODEL_IDENTIFIER} PRIVATE ${CMAKE_CURRENT_SOURC
 # no fast-math (tests/test_controller_fmu*.py compare the two to 1e-9).
 target_compile_options(${FMI_MODEL_IDENTIFIER} PRIVATE -O2 -Wall -Wextra -ffp-contract=off -fno-fast-math)
 # Nothing but libc and libm at run time (libgcc linked statically).
+if(SMCSPO_FMI3_SCALARS)
+  target_compile_definitions(${FMI_MODEL_IDENTIFIER} PRIVATE SMCSPO_FMI3_SCALARS=1)
+endif()
 target_link_libraries(${FMI_MODEL_IDENTIFIER} PRIVATE m)
 target_link_options(${FMI_MODEL_IDENTIFIER} PRIVATE -static-libgcc -Wl,--no-undefined)
 set_target_properties(${FMI_MODEL_IDENTIFIER} PROPERTIES PREFIX "")

@@ -7,7 +7,8 @@ from ``fmu/reference``.
 ``smcspo fmu build [--robot NAME|PATH.urdf | --all] [--out DIR] [--force] [--fmi3]``
 generates the robot's parameters from its URDF and compiles ``fmu/arm`` with
 cmake + gcc into ``<DIR>/<robot>_arm.fmu`` (FMI 2.0; with ``--fmi3`` also
-``<robot>_arm_fmi3.fmu``; default DIR ``build/fmu``; a URDF arm's FMU is
+``<robot>_arm_fmi3.fmu``, with ``--fmi3 --scalars`` instead ``<robot>_arm_fmi3_scalars.fmu``
+whose variables are scalars ``q_1`` ...; default DIR ``build/fmu``; a URDF arm's FMU is
 ``<name>_<hash>_arm.fmu``, its name and the first 10 hex digits of the file's
 SHA-256), skipping the build when
 nothing changed. ``smcspo fmu check FILE`` reads an FMU the way the FMU
@@ -46,6 +47,10 @@ def register(subparsers) -> None:
     b.add_argument("--force", action="store_true", help="rebuild even when up to date")
     b.add_argument("--fmi3", action="store_true",
                    help="also build the FMI 3.0 variant <robot>_arm_fmi3.fmu (same model)")
+    b.add_argument("--scalars", action="store_true",
+                   help="with --fmi3: the FMI 3.0 variant with one scalar variable per element (q_1, q_2, ...; "
+                        "<robot>_arm_fmi3_scalars.fmu, smcspo_controller_fmi3_scalars.fmu) instead of arrays, "
+                        "for masters without FMI 3.0 array support")
     b.set_defaults(handler=_build)
     c = sub.add_parser("check", help="read and validate an FMU as the FMU plant would",
                        description="Check that FILE is a co-simulation FMU with a binary for this "
@@ -58,11 +63,17 @@ def register(subparsers) -> None:
 def _build(args: argparse.Namespace) -> int:
     from smcspo.fmu.arm_build import build_arm_fmu
 
+    if args.scalars and not args.fmi3:
+        raise FmuError("--scalars selects the FMI 3.0 variant with scalar variables: use it with --fmi3 "
+                       "(FMI 2.0 FMUs have scalar variables only)")
+    if args.reference and args.fmi3:
+        raise FmuError("--reference: the reference FMU is FMI 2.0 only; drop --fmi3")
     if args.controller:
         from smcspo.fmu.controller_fmu import build_controller_fmu
 
         for version in ("2.0", "3.0") if args.fmi3 else ("2.0",):
-            print(build_controller_fmu(args.out, force=args.force, fmi_version=version))
+            print(build_controller_fmu(args.out, force=args.force, fmi_version=version,
+                                       scalars=args.scalars and version == "3.0"))
         return 0
     if args.reference:
         from smcspo.fmu.reference_fmu import build_reference_fmu
@@ -84,7 +95,8 @@ def _build(args: argparse.Namespace) -> int:
             except PlantError as exc:
                 raise FmuError(f"--robot: {exc}") from None
         for version in ("2.0", "3.0") if args.fmi3 else ("2.0",):
-            result = build_arm_fmu(robot, args.out, fmi_version=version, force=args.force)
+            result = build_arm_fmu(robot, args.out, fmi_version=version, force=args.force,
+                                   scalars=args.scalars and version == "3.0")
             print(result.fmu)
     return 0
 

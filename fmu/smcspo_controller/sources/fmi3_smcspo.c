@@ -49,24 +49,82 @@ static fmi3Status smc3_unsupported(fmi3Instance inst, const char *fn) {
     return smc3_fail(inst, fn, "not supported by the controller FMU (co-simulation, Float64/Int32/Boolean only)");
 }
 
-/* The FMI 2.0 layer logs through this: forward to the FMI 3.0 callback. */
+/* The FMI 2.0 layer's messages name its own calls and terms; the FMI 3.0 master sees the FMI 3.0
+ * ones (longest names first, so that fmi2GetRealStatus is not read as fmi2GetReal + "Status"). */
+static const char *const RENAME[][2] = {
+    {"fmi2ExitInitializationMode", "fmi3ExitInitializationMode"},
+    {"fmi2EnterInitializationMode", "fmi3EnterInitializationMode"},
+    {"fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"},
+    {"fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"},
+    {"fmi2SerializeFMUstate", "fmi3SerializeFMUState"},
+    {"fmi2SetupExperiment", "fmi3EnterInitializationMode"},
+    {"fmi2GetRealStatus", "fmi3DoStep"},
+    {"fmi2FreeFMUstate", "fmi3FreeFMUState"},
+    {"fmi2GetFMUstate", "fmi3GetFMUState"},
+    {"fmi2SetFMUstate", "fmi3SetFMUState"},
+    {"fmi2Instantiate", "fmi3InstantiateCoSimulation"},
+    {"fmi2FreeInstance", "fmi3FreeInstance"},
+    {"fmi2GetInteger", "fmi3GetInt32"},
+    {"fmi2SetInteger", "fmi3SetInt32"},
+    {"fmi2GetBoolean", "fmi3GetBoolean"},
+    {"fmi2SetBoolean", "fmi3SetBoolean"},
+    {"fmi2GetString", "fmi3GetString"},
+    {"fmi2SetString", "fmi3SetString"},
+    {"fmi2Terminate", "fmi3Terminate"},
+    {"fmi2GetReal", "fmi3GetFloat64"},
+    {"fmi2SetReal", "fmi3SetFloat64"},
+    {"fmi2DoStep", "fmi3DoStep"},
+    {"fmi2Reset", "fmi3Reset"},
+    {"fmuType = fmi2CoSimulation", "fmi3InstantiateCoSimulation"},
+    {"Real value reference", "Float64 value reference"},
+    {"Integer value reference", "Int32 value reference"},
+    {"GUID", "instantiationToken"},
+};
+
+static void rename_fmi2(const char *in, char *out, size_t n) {
+    size_t o = 0;
+    while (*in && o + 1 < n) {
+        size_t r, done = 0;
+        for (r = 0; r < sizeof RENAME / sizeof RENAME[0]; r++) {
+            size_t lf = strlen(RENAME[r][0]);
+            if (strncmp(in, RENAME[r][0], lf) == 0) {
+                const char *t = RENAME[r][1];
+                while (*t && o + 1 < n) out[o++] = *t++;
+                in += lf;
+                done = 1;
+                break;
+            }
+        }
+        if (!done) out[o++] = *in++;
+    }
+    out[o] = '\0';
+}
+
+/* The FMI 2.0 layer logs through this: forward to the FMI 3.0 callback, in FMI 3.0 terms. */
 static void bridge_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
                           fmi2String message, ...) {
     smc3_instance *a = (smc3_instance *)env;
-    char buf[1024];
+    char buf[1024], out[1280];
     va_list ap;
     (void)name;
     if (!a || !a->log) return;
     va_start(ap, message);
     vsnprintf(buf, sizeof buf, message, ap);
     va_end(ap);
-    a->log(a->env, (fmi3Status)status, category, buf);
+    rename_fmi2(buf, out, sizeof out);
+    a->log(a->env, (fmi3Status)status, category, out);
 }
 
 static fmi3Status st3(fmi2Status s) { return (fmi3Status)s; }
 
-/* Per-joint blocks have a base value reference >= 100 that is a multiple of 100. */
+/* Per-joint blocks have a base value reference >= 100 that is a multiple of 100. Built with
+ * SMCSPO_FMI3_SCALARS (the "--scalars" variant) there are no arrays: every variable is the FMI 2.0
+ * scalar of the same value reference. */
+#ifdef SMCSPO_FMI3_SCALARS
+static int is_array(fmi3ValueReference vr) { (void)vr; return 0; }
+#else
 static int is_array(fmi3ValueReference vr) { return vr >= 100 && vr % 100 == 0 && vr != VR_TIME3; }
+#endif
 
 /* Expand FMI 3.0 value references into FMI 2.0 ones; returns the count or -1 (logged). */
 static long expand(fmi3Instance inst, const char *fn, const fmi3ValueReference vr[], size_t nvr, size_t nv,
@@ -192,23 +250,48 @@ fmi3Status fmi3Reset(fmi3Instance inst) {
 }
 
 fmi3Status fmi3GetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv) {
+    /* time (VR_TIME3) may come anywhere in the list, alone or with other variables. */
     smc3_instance *a = (smc3_instance *)inst;
     fmi2ValueReference vr2[MAX_EXPAND];
-    long m;
-    size_t k;
+    fmi3ValueReference rest[MAX_EXPAND];
+    fmi3Float64 vals[MAX_EXPAND], t = 0.0;
+    size_t k, nrest = 0, m = 0, got = 0;
+    long n2;
+    fmi2Status s;
     if (!a) return fmi3Error;
-    if (nvr == 1 && vr[0] == VR_TIME3 && nv == 1) return st3(fmi2GetRealStatus(a->c2, fmi2LastSuccessfulTime, v));
+    if (nvr > MAX_EXPAND) return smc3_fail(inst, "fmi3GetFloat64", "too many values in one call");
     for (k = 0; k < nvr; k++)
-        if (vr[k] == VR_TIME3) return smc3_fail(inst, "fmi3GetFloat64", "get time (value reference %d) alone", VR_TIME3);
-    if ((m = expand(inst, "fmi3GetFloat64", vr, nvr, nv, vr2)) < 0) return fmi3Error;
-    return st3(fmi2GetReal(a->c2, vr2, (size_t)m, v));
+        if (vr[k] != VR_TIME3) rest[nrest++] = vr[k];
+    if (nv < nvr - nrest)
+        return smc3_fail(inst, "fmi3GetFloat64", "nValues = %zu, but the value references name more values", nv);
+    if (nrest < nvr) {
+        s = fmi2GetRealStatus(a->c2, fmi2LastSuccessfulTime, &t);
+        if (s != fmi2OK) return st3(s);
+    }
+    if ((n2 = expand(inst, "fmi3GetFloat64", rest, nrest, nv - (nvr - nrest), vr2)) < 0) return fmi3Error;
+    if (n2 > 0 && (s = fmi2GetReal(a->c2, vr2, (size_t)n2, vals)) != fmi2OK) return st3(s);
+    for (k = 0; k < nvr; k++) {
+        if (vr[k] == VR_TIME3) { v[m++] = t; continue; }
+        if (is_array(vr[k])) {
+            int j;
+            for (j = 0; j < SMCSPO_MAX_JOINTS; j++) v[m++] = vals[got++];
+        } else {
+            v[m++] = vals[got++];
+        }
+    }
+    return fmi3OK;
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 v[], size_t nv) {
     smc3_instance *a = (smc3_instance *)inst;
     fmi2ValueReference vr2[MAX_EXPAND];
     long m;
+    size_t k;
     if (!a) return fmi3Error;
+    for (k = 0; k < nvr; k++)
+        if (vr[k] == VR_TIME3)
+            return smc3_fail(inst, "fmi3SetFloat64", "time (value reference %d) is the independent variable; "
+                             "it cannot be set", VR_TIME3);
     if ((m = expand(inst, "fmi3SetFloat64", vr, nvr, nv, vr2)) < 0) return fmi3Error;
     return st3(fmi2SetReal(a->c2, vr2, (size_t)m, v));
 }

@@ -1,0 +1,276 @@
+"""Every declared variable of every FMU we build, got and set through fmpy's low-level API.
+
+For each FMU (arm FMI 2.0, 3.0 arrays, 3.0 scalars; controller FMI 2.0, 3.0
+arrays, 3.0 scalars; reference FMI 2.0) this walks ``modelDescription.xml``
+and, in every state where the standard allows it (Initialization Mode, Step
+Mode before and after a step, Terminated; sets also in Instantiated):
+
+- gets each variable alone, then all variables of its type in one call in a
+  shuffled order, FMI 3.0 ``time`` among them, then each with ``time``; the
+  values of one call equal those got alone (bit for bit, NaN never);
+- sets each variable whose causality and variability allow it in that state
+  (FMI 2.0 section 3.2.3 / FMI 3.0 section 2.3.1: parameters with
+  ``initial = exact`` before Step Mode, inputs always), alone and all together,
+  to its start value.
+
+A master that gets ``payload_mass`` of the FMI 3.0 arm, or ``time`` together
+with other variables of the FMI 3.0 controller, failed before; so did every
+``<Unit>`` without ``<BaseUnit>`` (checked here too, for every FMU).
+"""
+
+from __future__ import annotations
+
+import random
+import shutil
+import zipfile
+from xml.etree import ElementTree
+
+import numpy as np
+import pytest
+
+from smcspo.common.errors import FmuError
+
+DT = 0.002
+VARIANTS = ["arm-2", "arm-3", "arm-3s", "controller-2", "controller-3", "controller-3s", "reference-2"]
+
+
+def build(variant: str):
+    """The FMU file of a variant (built from source, cached)."""
+    kind, version = variant.split("-")
+    try:
+        if kind == "arm":
+            from smcspo.fmu.arm_build import build_arm_fmu
+
+            return build_arm_fmu("kuka_iiwa", fmi_version="2.0" if version == "2" else "3.0",
+                                 scalars=version == "3s").fmu
+        if kind == "controller":
+            from smcspo.fmu.controller_fmu import build_controller_fmu
+
+            return build_controller_fmu(fmi_version="2.0" if version == "2" else "3.0", scalars=version == "3s")
+        from smcspo.fmu.reference_fmu import build_reference_fmu
+
+        return build_reference_fmu()
+    except FmuError as exc:  # pragma: no cover - no toolchain
+        pytest.skip(f"cannot build the FMUs here: {exc}")
+
+
+@pytest.fixture(scope="module", params=VARIANTS)
+def fmu(request):
+    return request.param, build(request.param)
+
+
+# --------------------------------------------------------------------------- the walk
+
+_TYPES2 = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean"}
+_TYPES3 = {"Float64": "Float64", "Int32": "Int32", "Boolean": "Boolean"}
+
+
+def _size(v) -> int:
+    n = 1
+    for d in getattr(v, "dimensions", None) or []:
+        n *= int(d.start)
+    return n
+
+
+def _start(v):
+    """The start value(s) of a variable as a list of Python values of its type."""
+    parts = str(v.start).split()
+    conv = {"Real": float, "Float64": float, "Integer": int, "Enumeration": int, "Int32": int,
+            "Boolean": lambda s: s in ("true", "1")}[v.type]
+    return [conv(p) for p in parts]
+
+
+class Walker:
+    """One instance of an FMU driven through its states, collecting what fails."""
+
+    def __init__(self, path, tmp_path, seed=0):
+        from fmpy import extract, read_model_description
+
+        self.md = read_model_description(str(path))
+        self.v3 = self.md.fmiVersion.startswith("3.")
+        self.dir = extract(str(path), unzipdir=str(tmp_path / "x"))
+        self.rng = random.Random(seed)
+        self.problems: list[str] = []
+        self.log: list[str] = []
+        kinds = _TYPES3 if self.v3 else _TYPES2
+        self.vars = [v for v in self.md.modelVariables if v.type in kinds]
+        other = [v.name for v in self.md.modelVariables if v.type not in kinds]
+        assert not other, f"variables of a type the walk does not cover: {other}"
+        self.time = next((v for v in self.vars if v.causality == "independent"), None)
+
+    def open(self):
+        ident = self.md.coSimulation.modelIdentifier
+        if self.v3:
+            from fmpy.fmi3 import FMU3Slave
+
+            self.fmu = FMU3Slave(guid=self.md.instantiationToken, unzipDirectory=self.dir,
+                                 modelIdentifier=ident, instanceName="walk")
+            self.fmu.instantiate(loggingOn=True, logMessage=lambda env, status, cat, msg: self.log.append(
+                msg.decode() if isinstance(msg, bytes) else str(msg)))
+        else:
+            from fmpy.fmi2 import FMU2Slave
+
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir, modelIdentifier=ident,
+                                 instanceName="walk")
+            self.fmu.instantiate()
+        return self
+
+    def _kind(self, v) -> str:
+        return (_TYPES3 if self.v3 else _TYPES2)[v.type]
+
+    def _get(self, kind, vs):
+        f = getattr(self.fmu, f"get{kind}")
+        vrs = [v.valueReference for v in vs]
+        if self.v3:
+            return list(f(vrs, nValues=sum(_size(v) for v in vs)))
+        return list(f(vrs))
+
+    def _set(self, kind, vs, values):
+        getattr(self.fmu, f"set{kind}")([v.valueReference for v in vs], values)
+
+    def get_all(self, state: str) -> None:
+        by_kind: dict[str, list] = {}
+        for v in self.vars:
+            by_kind.setdefault(self._kind(v), []).append(v)
+        alone = {}
+        for v in self.vars:
+            try:
+                alone[v.name] = self._get(self._kind(v), [v])
+            except Exception as exc:
+                self.problems.append(f"{state}: get {v.name} (vr {v.valueReference}) alone: {exc}")
+        for kind, vs in by_kind.items():
+            order = vs[:]
+            self.rng.shuffle(order)
+            groups = [("all", order)]
+            if self.time is not None and kind == "Float64":
+                groups += [(f"{v.name} with time", [v, self.time] if i % 2 else [self.time, v])
+                           for i, v in enumerate(vs) if v is not self.time]
+            for label, group in groups:
+                try:
+                    values = self._get(kind, group)
+                except Exception as exc:
+                    self.problems.append(f"{state}: get {kind} {label} ({len(group)} variables): {exc}")
+                    continue
+                m = 0
+                for v in group:
+                    got = values[m:m + _size(v)]
+                    m += _size(v)
+                    if v.name in alone and not np.array_equal(np.asarray(got, float), np.asarray(alone[v.name], float)):
+                        self.problems.append(f"{state}: {v.name} got with {label}: {got} != alone {alone[v.name]}")
+                    if kind in ("Float64", "Real") and not np.all(np.isfinite(got)):
+                        self.problems.append(f"{state}: {v.name} = {got} is not finite")
+
+    def settable(self, state: str):
+        """Variables the standard lets a master set in ``state`` (start value known)."""
+        out = []
+        for v in self.vars:
+            if v.start is None or v.causality == "independent":
+                continue
+            if v.causality == "input":
+                out.append(v)
+            elif v.causality == "parameter" and state != "step":
+                if v.variability in ("fixed", "tunable") and v.initial in (None, "exact", "approx"):
+                    out.append(v)
+            elif v.causality == "parameter" and state == "step" and v.variability == "tunable":
+                out.append(v)
+        return out
+
+    def set_all(self, state: str) -> None:
+        vs = self.settable(state)
+        for v in vs:
+            try:
+                self._set(self._kind(v), [v], _start(v))
+            except Exception as exc:
+                self.problems.append(f"{state}: set {v.name} (vr {v.valueReference}) alone: {exc}")
+        by_kind: dict[str, list] = {}
+        for v in vs:
+            by_kind.setdefault(self._kind(v), []).append(v)
+        for kind, group in by_kind.items():
+            self.rng.shuffle(group)
+            try:
+                self._set(kind, group, [x for v in group for x in _start(v)])
+            except Exception as exc:
+                self.problems.append(f"{state}: set {kind} all {len(group)} together: {exc}")
+
+    def run(self) -> list[str]:
+        f = self.fmu
+        self.set_all("instantiated")
+        if self.v3:
+            f.enterInitializationMode(startTime=0.0)
+        else:
+            f.setupExperiment(startTime=0.0)
+            f.enterInitializationMode()
+        self.set_all("initialization")
+        self.get_all("initialization")
+        f.exitInitializationMode()
+        self.get_all("step (before the first step)")
+        self.set_all("step")
+        f.doStep(currentCommunicationPoint=0.0, communicationStepSize=DT)
+        self.get_all("step (after a step)")
+        self.set_all("step")
+        f.doStep(currentCommunicationPoint=DT, communicationStepSize=DT)
+        f.terminate()
+        self.get_all("terminated")
+        return self.problems
+
+    def close(self):
+        try:
+            self.fmu.freeInstance()
+        finally:
+            shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def test_every_variable_can_be_got_and_set_alone_and_with_others(fmu, tmp_path):
+    variant, path = fmu
+    w = Walker(path, tmp_path).open()
+    try:
+        problems = w.run()
+    finally:
+        w.close()
+    assert not problems, f"{variant}: {len(problems)} problems:\n" + "\n".join(problems[:20])
+    assert len(w.vars) >= 15, variant
+
+
+def test_every_unit_has_its_base_unit(fmu):
+    variant, path = fmu
+    with zipfile.ZipFile(path) as zf:
+        root = ElementTree.fromstring(zf.read("modelDescription.xml"))
+    units = root.findall("UnitDefinitions/Unit")
+    assert units, variant
+    lacking = [u.get("name") for u in units if u.find("BaseUnit") is None]
+    assert not lacking, f"{variant}: <Unit> without <BaseUnit>: {lacking}"
+    used = {e.get("unit") for e in root.iter() if e.get("unit")}
+    assert used <= {u.get("name") for u in units}, (variant, used)
+
+
+def test_the_fmi3_arm_payload_and_limit_variables_work_with_arrays(tmp_path):
+    """payload_mass (1), payload_offset (3 values), payload_t_attach, enforce_limits: set, then got back."""
+    w = Walker(build("arm-3"), tmp_path).open()
+    try:
+        by = {v.name: v for v in w.vars}
+        f = w.fmu
+        names = ["payload_mass", "payload_offset", "payload_t_attach", "enforce_limits"]
+        vrs = [by[n].valueReference for n in names]
+        f.setFloat64(vrs, [1.5, 0.0, 0.0, 0.1, 0.25, 1.0])
+        f.enterInitializationMode(startTime=0.0)
+        assert f.getFloat64(vrs + [by["time"].valueReference], nValues=7) == [1.5, 0.0, 0.0, 0.1, 0.25, 1.0, 0.0]
+    finally:
+        w.close()
+
+
+def test_fmi3_controller_messages_name_fmi3_calls(tmp_path):
+    """A call in a wrong state is refused with a message naming the FMI 3.0 call, not its FMI 2.0 twin."""
+    from fmpy.fmi1 import FMICallException
+
+    w = Walker(build("controller-3"), tmp_path).open()
+    try:
+        w.fmu.enterInitializationMode(startTime=0.0)
+        with pytest.raises(FMICallException):
+            w.fmu.enterInitializationMode(startTime=0.0)
+        with pytest.raises(FMICallException):
+            w.fmu.getFloat64([123456])
+    finally:
+        w.close()
+    assert any("fmi3EnterInitializationMode" in m for m in w.log), w.log
+    assert any("fmi3GetFloat64: unknown Float64 value reference 123456" in m for m in w.log), w.log
+    assert not [m for m in w.log if "fmi2" in m], w.log

@@ -88,7 +88,7 @@ class Walker:
 
         self.md = read_model_description(str(path))
         self.v3 = self.md.fmiVersion.startswith("3.")
-        self.dir = extract(str(path), unzipdir=str(tmp_path / "x"))
+        self.dir = str(path) if path.is_dir() else extract(str(path), unzipdir=str(tmp_path / "x"))
         self.rng = random.Random(seed)
         self.problems: list[str] = []
         self.log: list[str] = []
@@ -213,6 +213,33 @@ class Walker:
         self.get_all("terminated")
         return self.problems
 
+    def trace(self, steps: int = 100) -> np.ndarray:
+        """Float outputs of ``steps`` steps under constant inputs ``0.01 m`` (m = 1, 2, ... over the
+        input elements; the reference moving to ``q_goal = 0.1`` from t = 0), shape (steps, outputs)."""
+        kind = "Float64" if self.v3 else "Real"
+        inputs = [v for v in self.vars if v.causality == "input" and self._kind(v) == kind]
+        outputs = [v for v in self.vars if v.causality == "output" and self._kind(v) == kind]
+        f = self.fmu
+        if self.v3:
+            f.enterInitializationMode(startTime=0.0)
+        else:
+            f.setupExperiment(startTime=0.0)
+            f.enterInitializationMode()
+        if inputs:
+            self._set(kind, inputs, [0.01 * (m + 1) for m in range(sum(_size(v) for v in inputs))])
+        for v in self.vars:  # the reference FMU has no inputs: make it move at once
+            if v.name.startswith("q_goal"):
+                self._set(kind, [v], [0.1] * _size(v))
+            elif v.name == "t_hold":
+                self._set(kind, [v], [0.0])
+        f.exitInitializationMode()
+        rows = []
+        for k in range(steps):
+            f.doStep(currentCommunicationPoint=k * DT, communicationStepSize=DT)
+            rows.append(self._get(kind, outputs))
+        f.terminate()
+        return np.array(rows)
+
     def close(self):
         try:
             self.fmu.freeInstance()
@@ -274,3 +301,39 @@ def test_fmi3_controller_messages_name_fmi3_calls(tmp_path):
     assert any("fmi3EnterInitializationMode" in m for m in w.log), w.log
     assert any("fmi3GetFloat64: unknown Float64 value reference 123456" in m for m in w.log), w.log
     assert not [m for m in w.log if "fmi2" in m], w.log
+
+
+@pytest.mark.slow
+def test_a_source_fmu_rebuilt_by_fmpy_runs_to_the_same_results(fmu, tmp_path):
+    """Each FMU carries its complete C sources: a copy without ``binaries/``, compiled by fmpy's
+    ``build_platform_binary`` from ``<SourceFiles>`` (FMI 2.0) or ``sources/buildDescription.xml``
+    (FMI 3.0) and nothing else of ours, gives the same outputs, bit for bit, over 100 steps."""
+    from fmpy.build import build_platform_binary
+
+    if shutil.which("cmake") is None:  # pragma: no cover - the toolchain builds our FMUs too
+        pytest.skip("cmake not found")
+    variant, path = fmu
+    src = tmp_path / "src"
+    with zipfile.ZipFile(path) as zf:
+        names = zf.namelist()
+        assert any(n.startswith("sources/") and n.endswith(".c") for n in names), (variant, names)
+        for name in names:
+            if not name.startswith("binaries/"):
+                zf.extract(name, src)
+    assert not (src / "binaries").exists()
+    build_dir = tmp_path / "build"
+    build_dir.mkdir()
+    build_platform_binary(src, build_dir=build_dir)
+    assert list((src / "binaries").rglob("*.so")), variant
+    runs = []
+    for p in (path, src):
+        w = Walker(p, tmp_path / f"run{len(runs)}").open()
+        try:
+            runs.append(w.trace())
+        finally:
+            if p is path:
+                w.close()
+            else:
+                w.fmu.freeInstance()
+    assert runs[0].shape[1] >= 3 and np.ptp(runs[0], axis=0).max() > 0, variant   # outputs that move
+    np.testing.assert_array_equal(runs[1], runs[0], err_msg=variant)

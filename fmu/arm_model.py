@@ -383,6 +383,19 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
         return [tau_vrs[int(x.name.split("[")[1][:-1]) - 1]]
 
     outputs = [x for x in variables if x.causality == "output"]
+    by_name = {x.name: x for x in variables}
+
+    def init_deps_of(x: _Var) -> list[str] | None:
+        """The knowns an output depends on in Initialization Mode (None: all of them). q and qd
+        follow q0 and qd0 there, not the torque: so a master sees no algebraic loop through the
+        controller when it initializes the closed loop (OMSimulator solves one otherwise)."""
+        block, index = x.name.split("[")
+        if block in ("q", "qd"):
+            return [f"{block}0[{index}"]
+        if block == "tau_applied":
+            return [f"tau[{index}", f"effort_limit[{index}"]
+        return None
+
     lines = []
     if fmi_version == "2.0":
         index = {x.name: k + 1 for k, x in enumerate(variables)}
@@ -399,7 +412,10 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
             lines.append(f"    <ScalarVariable {attrs}>\n      {inner}\n    </ScalarVariable>")
         out = "\n".join(f'      <Unknown index="{index[x.name]}" dependencies="'
                          f'{" ".join(str(vr_index[d]) for d in deps_of(x))}"/>' for x in outputs)
-        init = "\n".join(f'      <Unknown index="{index[x.name]}"/>' for x in outputs)
+        init = "\n".join(
+            f'      <Unknown index="{index[x.name]}"' +
+            ("" if init_deps_of(x) is None else f' dependencies="{" ".join(str(index[d]) for d in init_deps_of(x))}"')
+            + "/>" for x in outputs)
         return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="2.0"
@@ -458,7 +474,9 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
                 deps = ("" if block in ("q", "qd") else " ".join(str(v) for v in tau_of.values()) if block == "qdd"
                         else str(tau_of[index]))
                 out_lines.append(f'    <Output valueReference="{x.vr}" dependencies="{deps}"/>')
-                init_lines.append(f'    <InitialUnknown valueReference="{x.vr}"/>')
+                ideps = init_deps_of(x)
+                init_lines.append(f'    <InitialUnknown valueReference="{x.vr}"' + (
+                    "" if ideps is None else f' dependencies="{" ".join(str(by_name[d].vr) for d in ideps)}"') + "/>")
         out, init = "\n".join(out_lines), "\n".join(init_lines)
     else:
         blocks: dict[str, list[_Var]] = {}
@@ -485,7 +503,14 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
         out_blocks = [b for b, xs in blocks.items() if xs[0].causality == "output"]
         out = "\n".join(f'    <Output valueReference="{blocks[b][0].vr}" dependencies="'
                          f'{"" if b in ("q", "qd") else tau0}"/>' for b in out_blocks)
-        init = "\n".join(f'    <InitialUnknown valueReference="{blocks[b][0].vr}"/>' for b in out_blocks)
+        def init_deps3(b: str) -> str:
+            ideps = init_deps_of(blocks[b][0])
+            if ideps is None:
+                return ""
+            return f' dependencies="{" ".join(str(blocks[d.split("[")[0]][0].vr) for d in ideps)}"'
+
+        init = "\n".join(f'    <InitialUnknown valueReference="{blocks[b][0].vr}"{init_deps3(b)}/>'
+                         for b in out_blocks)
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="3.0"

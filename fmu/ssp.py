@@ -12,7 +12,9 @@ master can run with no code of ours::
 Parameter values are inline in the SSD (``ssd:ParameterValues`` holding one
 ``ssv:ParameterSet`` per component, all named :data:`PARAMETER_SET`); the
 default experiment carries the step size (``stepSize`` is not an SSP 1.0
-attribute, so also as libcosim's ``osp:FixedStepAlgorithm`` annotation).
+attribute, so as libcosim's ``osp:FixedStepAlgorithm`` annotation, and on the
+system as OMSimulator's ``org.openmodelica`` ``oms:FixedStepMaster``, without
+which OMSimulator 3.0 does not import the package).
 libcosim (``CosimExecution.from_ssp_file``) and ecos
 (``EcosSimulation(ssp_path=...)``, ``init(parameter_set="initialValues")``)
 load it unchanged. :func:`read_ssp` reads a package of that shape back (for
@@ -40,7 +42,11 @@ NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "https://opensimulationplatform.com/SSP/1.0",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
+#: The FMU variants a package can hold: FMI 2.0 (every master), or the FMI 3.0 plant and controller
+#: with scalar variables ``q_1`` ... (``smcspo fmu build --fmi3 --scalars``) beside the FMI 2.0 reference.
+VARIANTS = ("fmi2", "fmi3-scalars")
 #: The name of every component's parameter set (ecos applies a set by name at init).
 PARAMETER_SET = "initialValues"
 SSD_NAME = "SystemStructure.ssd"
@@ -75,17 +81,22 @@ class SspLoop:
     start_time: float
     stop_time: float
     components: dict[str, SspComponent]
+    variant: str = "fmi2"
 
 
-def loop_connections(n: int) -> list[tuple[str, str, str, str]]:
-    """``(start element, start connector, end element, end connector)`` of the loop for ``n`` joints."""
+def loop_connections(n: int, variant: str = "fmi2") -> list[tuple[str, str, str, str]]:
+    """``(start element, start connector, end element, end connector)`` of the loop for ``n`` joints
+    (``variant`` ``"fmi3-scalars"``: the plant's and the controller's variables are ``q_j``, ...)."""
+    if variant not in VARIANTS:
+        raise FmuError(f"SSP variant {variant!r}: one of {', '.join(VARIANTS)}")
+    el = (lambda b, j: f"{b}_{j}") if variant == "fmi3-scalars" else (lambda b, j: f"{b}[{j}]")
     out = []
     for j in range(1, n + 1):
-        out.append((PLANT, f"q[{j}]", CONTROLLER, f"q[{j}]"))
-        out.append((PLANT, f"qd[{j}]", CONTROLLER, f"qd[{j}]"))
+        out.append((PLANT, el("q", j), CONTROLLER, el("q", j)))
+        out.append((PLANT, el("qd", j), CONTROLLER, el("qd", j)))
         for b in ("q_ref", "qd_ref", "qdd_ref"):
-            out.append((REFERENCE, f"{b}[{j}]", CONTROLLER, f"{b}[{j}]"))
-        out.append((CONTROLLER, f"tau[{j}]", PLANT, f"tau[{j}]"))
+            out.append((REFERENCE, f"{b}[{j}]", CONTROLLER, el(b, j)))
+        out.append((CONTROLLER, el("tau", j), PLANT, el("tau", j)))
     return out
 
 
@@ -100,18 +111,31 @@ def _xml_value(value: Value) -> tuple[str, str]:
     return "Real", ("INF" if x > 0 else "-INF") if math.isinf(x) else repr(x)
 
 
+def ident_name(name: str) -> str:
+    """``name`` as an identifier (``paper-sim`` -> ``paper_sim``): OMSimulator refuses a model or
+    system name that is not one."""
+    out = re.sub(r"\W", "_", name, flags=re.ASCII)
+    return out if re.match(r"[A-Za-z_]", out) else f"_{out}"
+
+
+_VARIANT_TEXT = {"fmi2": "FMI 2.0 (plant, controller, reference)",
+                 "fmi3-scalars": "FMI 3.0 with scalar variables (plant, controller), FMI 2.0 (reference)"}
+
+
 def ssd_xml(loop: SspLoop) -> str:
     """The text of ``SystemStructure.ssd`` for ``loop`` (components at ``resources/<name>.fmu``)."""
-    conns = loop_connections(loop.n_joints)
+    conns = loop_connections(loop.n_joints, loop.variant)
     kinds: dict[str, dict[str, str]] = {c: {} for c in loop.components}
     for a, ca, b, cb in conns:
         kinds[a][ca] = "output"
         kinds[b][cb] = "input"
     xmlns = " ".join(f'xmlns:{k}="{v}"' for k, v in NS.items())
+    name = ident_name(loop.name)
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           f"<ssd:SystemStructureDescription {xmlns} name={quoteattr(loop.name)} version=\"1.0\">",
-           f"  <ssd:System name={quoteattr(loop.name)} "
-           'description="closed loop: reference -> controller; plant -> controller -> plant">',
+           f"<ssd:SystemStructureDescription {xmlns} name={quoteattr(name)} version=\"1.0\">",
+           f"  <ssd:System name={quoteattr(name)} "
+           'description="closed loop: reference -> controller; plant -> controller -> plant; FMU variant: '
+           f'{_VARIANT_TEXT[loop.variant]}">',
            "    <ssd:Elements>"]
     for name, comp in loop.components.items():
         out.append(f'      <ssd:Component name="{name}" source="resources/{name}.fmu" '
@@ -136,7 +160,15 @@ def ssd_xml(loop: SspLoop) -> str:
     out += ["    </ssd:Elements>", "    <ssd:Connections>"]
     out += [f'      <ssd:Connection startElement="{a}" startConnector="{ca}" endElement="{b}" endConnector="{cb}"/>'
             for a, ca, b, cb in conns]
-    out += ["    </ssd:Connections>", "  </ssd:System>",
+    out += ["    </ssd:Connections>",
+            "    <ssd:Annotations>",
+            '      <ssc:Annotation type="org.openmodelica">',
+            "        <oms:Annotations><oms:SimulationInformation>",
+            f'          <oms:FixedStepMaster description="oms-ma" stepSize="{loop.dt!r}"/>',
+            "        </oms:SimulationInformation></oms:Annotations>",
+            "      </ssc:Annotation>",
+            "    </ssd:Annotations>",
+            "  </ssd:System>",
             f'  <ssd:DefaultExperiment startTime="{loop.start_time!r}" stopTime="{loop.stop_time!r}">',
             "    <ssd:Annotations>",
             '      <ssc:Annotation type="com.opensimulationplatform">',
@@ -280,6 +312,10 @@ def read_ssp(path: str | Path, extract_dir: str | Path) -> SspLoop:
                 if pset is not None:
                     params.update(_parameter_set(pset, f"{where}: component {cname!r}"))
             ident = model_identifier(target)
+            if ident.startswith(f"{CONTROLLER_IDENTIFIER}_"):
+                raise FmuError(f"{where}: component {cname!r} is the controller FMU variant {ident}; "
+                               "smcspo run --ssp runs packages of FMI 2.0 FMUs (the other variants are for other "
+                               "masters): write one with smcspo ssp export SCENARIO OUT.ssp")
             role = {CONTROLLER_IDENTIFIER: CONTROLLER, REFERENCE_IDENTIFIER: REFERENCE}.get(ident, PLANT)
             if role in found:
                 raise FmuError(f"{where}: two {role} components ({_names_of(names, role)} and {cname!r}); "

@@ -34,12 +34,19 @@ def register(subparsers) -> None:
                        description="Build the three FMUs (cached) and write an SSP 1.0 package of the loop.")
     add_scenario_arguments(e)
     e.add_argument("out", type=Path, help="the .ssp file to write")
+    e.add_argument("--variant", choices=("fmi2", "fmi3-scalars"), default="fmi2",
+                   help="the FMUs the package holds: fmi2 (default; every master, and smcspo run --ssp) or "
+                        "fmi3-scalars (the FMI 3.0 plant and controller with scalar variables q_1 ..., for "
+                        "FMI 3.0 masters without array support; the reference stays FMI 2.0)")
     e.set_defaults(handler=_export)
     p.set_defaults(handler=lambda args: (p.print_help(), 0)[1])
 
 
-def loop_from_scenario(scn):
-    """The :class:`fmu.ssp.SspLoop` of a scenario (builds the three FMUs, cached)."""
+def loop_from_scenario(scn, variant: str = "fmi2"):
+    """The :class:`fmu.ssp.SspLoop` of a scenario (builds the three FMUs, cached).
+
+    ``variant`` ``"fmi3-scalars"`` packages the FMI 3.0 scalars variants of the arm and the
+    controller (variables ``q_1`` ...) with the FMI 2.0 reference."""
     from smcspo.fmu.arm_plant import arm_fmu_plant
     from smcspo.fmu.controller_fmu import build_controller_fmu, fmu_parameters
     from smcspo.fmu.reference_fmu import MAX_JOINTS as REF_MAX
@@ -73,13 +80,25 @@ def loop_from_scenario(scn):
     for j in range(n):
         rparams[f"q_start[{j + 1}]"] = float(scn.q0[j])
         rparams[f"q_goal[{j + 1}]"] = float(goal[j])
+    cparams = fmu_parameters(scn.controller_config())
+    controller_fmu = build_controller_fmu()
+    if variant == "fmi3-scalars":
+        from smcspo.fmu.arm_build import build_arm_fmu
+        from smcspo.fmu.arm_model import scalar_name
+
+        plant_fmu = build_arm_fmu(scn.robot, fmi_version="3.0", scalars=True).fmu
+        controller_fmu = build_controller_fmu(fmi_version="3.0", scalars=True)
+        pparams = {scalar_name(k): v for k, v in pparams.items()}
+        cparams = {scalar_name(k): v for k, v in cparams.items()}
+    elif variant != "fmi2":
+        raise ScenarioError(f"SSP variant {variant!r}: one of fmi2, fmi3-scalars")
     comps = {
         PLANT: SspComponent(PLANT, plant_fmu, pparams),
-        CONTROLLER: SspComponent(CONTROLLER, build_controller_fmu(), fmu_parameters(scn.controller_config())),
+        CONTROLLER: SspComponent(CONTROLLER, controller_fmu, cparams),
         REFERENCE: SspComponent(REFERENCE, build_reference_fmu(), rparams),
     }
     return SspLoop(name=scn.name, n_joints=n, dt=scn.dt, start_time=0.0, stop_time=scn.n_steps * scn.dt,
-                   components=comps)
+                   components=comps, variant=variant)
 
 
 def _export(args) -> int:
@@ -90,7 +109,7 @@ def _export(args) -> int:
     check_scenario_runs(scn)
     if args.out.suffix != ".ssp":
         raise ScenarioError(f"{args.out}: the package must end in .ssp")
-    print(write_ssp(args.out, loop_from_scenario(scn)))
+    print(write_ssp(args.out, loop_from_scenario(scn, args.variant)))
     return 0
 
 

@@ -213,11 +213,25 @@ class Walker:
         self.get_all("terminated")
         return self.problems
 
-    def trace(self, steps: int = 100) -> np.ndarray:
-        """Float outputs of ``steps`` steps under constant inputs ``0.01 m`` (m = 1, 2, ... over the
-        input elements; the reference moving to ``q_goal = 0.1`` from t = 0), shape (steps, outputs)."""
+    def trace_inputs(self):
+        """The inputs and parameters :meth:`trace` sets: ``[(variable, values)]``."""
         kind = "Float64" if self.v3 else "Real"
         inputs = [v for v in self.vars if v.causality == "input" and self._kind(v) == kind]
+        out, m = [], 0
+        for v in inputs:
+            out.append((v, [0.01 * (m + i + 1) for i in range(_size(v))]))
+            m += _size(v)
+        for v in self.vars:  # the reference FMU has no inputs: make it move at once
+            if v.name.startswith("q_goal"):
+                out.append((v, [0.1] * _size(v)))
+            elif v.name == "t_hold":
+                out.append((v, [0.0]))
+        return out
+
+    def trace(self, steps: int = 100) -> dict[str, np.ndarray]:
+        """Float outputs of ``steps`` steps under constant inputs ``0.01 m`` (m = 1, 2, ... over the
+        input elements; the reference moving to ``q_goal = 0.1`` from t = 0): ``{name: (steps, size)}``."""
+        kind = "Float64" if self.v3 else "Real"
         outputs = [v for v in self.vars if v.causality == "output" and self._kind(v) == kind]
         f = self.fmu
         if self.v3:
@@ -225,20 +239,20 @@ class Walker:
         else:
             f.setupExperiment(startTime=0.0)
             f.enterInitializationMode()
-        if inputs:
-            self._set(kind, inputs, [0.01 * (m + 1) for m in range(sum(_size(v) for v in inputs))])
-        for v in self.vars:  # the reference FMU has no inputs: make it move at once
-            if v.name.startswith("q_goal"):
-                self._set(kind, [v], [0.1] * _size(v))
-            elif v.name == "t_hold":
-                self._set(kind, [v], [0.0])
+        for v, values in self.trace_inputs():
+            self._set(kind, [v], values)
         f.exitInitializationMode()
         rows = []
-        for k in range(steps):
-            f.doStep(currentCommunicationPoint=k * DT, communicationStepSize=DT)
+        for k in range(steps):  # communication points k DT, as fmusim steps (its step sizes vary by ulps)
+            f.doStep(currentCommunicationPoint=k * DT, communicationStepSize=(k + 1) * DT - k * DT)
             rows.append(self._get(kind, outputs))
         f.terminate()
-        return np.array(rows)
+        rows = np.array(rows)
+        out, m = {}, 0
+        for v in outputs:
+            out[v.name] = rows[:, m:m + _size(v)]
+            m += _size(v)
+        return out
 
     def close(self):
         try:
@@ -335,5 +349,7 @@ def test_a_source_fmu_rebuilt_by_fmpy_runs_to_the_same_results(fmu, tmp_path):
                 w.close()
             else:
                 w.fmu.freeInstance()
-    assert runs[0].shape[1] >= 3 and np.ptp(runs[0], axis=0).max() > 0, variant   # outputs that move
-    np.testing.assert_array_equal(runs[1], runs[0], err_msg=variant)
+    assert len(runs[0]) >= 3 and max(np.ptp(x) for x in runs[0].values()) > 0, variant   # outputs that move
+    assert runs[1].keys() == runs[0].keys()
+    for name in runs[0]:
+        np.testing.assert_array_equal(runs[1][name], runs[0][name], err_msg=f"{variant}: {name}")

@@ -537,3 +537,22 @@ def _write_text(path: Path, text: str) -> None:
     if not path.is_file() or path.read_text() != text:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
+
+
+def readme_variable_table(defs: dict[str, str] | None = None) -> str:
+    """The variable table of ``fmu/smcspo_controller/README.md`` (one row per variable of
+    :data:`VARIABLES`, ``[j]`` for the per-joint ones); regenerate it with
+    ``python -m smcspo.fmu.controller_model``."""
+    defs = defs or read_vr_header()
+    rows = ["| variable | causality | type | unit | start | meaning |", "|---|---|---|---|---|---|"]
+    for v in VARIABLES:
+        unit = REAL_TYPES[v.declared_type][1] if v.declared_type else ""
+        start = _start_literal(v, defs) if v.causality != "output" else ""
+        text = v.description + (f"; code {codes_text(v.name)}" if v.name in CODES else "")
+        name = f"{v.name}[j]" if v.per_joint else v.name
+        rows.append(f"| `{name}` | {v.causality} | {v.kind} | {unit} | {start or ''} | {text.format(j='j')} |")
+    return "\n".join(rows) + "\n"
+
+
+if __name__ == "__main__":  # python -m smcspo.fmu.controller_model: print the README's variable table
+    print(readme_variable_table(), end="")

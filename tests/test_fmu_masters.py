@@ -10,7 +10,8 @@ plant = our arm FMU, controller = our controller FMU, run
   values of ``t_k``, which is that delay), with the reference set on the
   controller before each step (a master's override), and from the SSP package
   ``smcspo ssp export`` writes (the reference is then our reference FMU);
-- by our runtime from that SSP package (``smcspo run --ssp``).
+- by our runtime from that SSP package (``smcspo run --ssp``);
+- by ecos from the package of the FMI 3.0 scalars variant (``--variant fmi3-scalars``).
 
 Every joint must agree with the reference run to 1e-9 deg over the whole run.
 Nothing of ours runs inside the third-party masters: they load the .fmu files.
@@ -228,6 +229,16 @@ def test_run_ssp_is_our_runtime_with_delay_1(ssp_file, runtime_run, capsys):
     assert summary["trajectory_sha256"] == runtime_run.trajectory_sha256()
 
 
+def test_run_ssp_refuses_the_fmi3_variant_with_the_reason(scenario, tmp_path, capsys):
+    from smcspo.fmu.ssp import write_ssp
+    from smcspo.orchestrator.commands.cli import main
+    from smcspo.orchestrator.commands.ssp import loop_from_scenario
+
+    ssp = write_ssp(tmp_path / "v3.ssp", loop_from_scenario(scenario, "fmi3-scalars"))
+    assert main(["run", "--ssp", str(ssp), "--in-process"]) == 2
+    assert "smcspo_controller_fmi3_scalars" in capsys.readouterr().err
+
+
 def test_an_ssp_of_another_shape_is_refused_with_the_reason(ssp_file, tmp_path, capsys):
     import zipfile
 
@@ -264,9 +275,39 @@ def test_ssp_export_command_and_its_errors(tmp_path, capsys):
     with zipfile.ZipFile(out) as zf:
         assert set(zf.namelist()) == {SSD_NAME, "resources/plant.fmu", "resources/controller.fmu",
                                       "resources/reference.fmu"}
-        assert b'<ssv:Parameter name="n_joints"><ssv:Integer value="6"/>' in zf.read(SSD_NAME)
+        ssd = zf.read(SSD_NAME)
+        assert b'<ssv:Parameter name="n_joints"><ssv:Integer value="6"/>' in ssd
+        # OMSimulator takes the system's master from this annotation and wants identifier names
+        assert b'<oms:FixedStepMaster description="oms-ma" stepSize="0.002"/>' in ssd
+        assert b'<ssd:System name="default" ' in ssd and b"FMU variant: FMI 2.0" in ssd
+    out3 = tmp_path / "default3.ssp"
+    assert main(["ssp", "export", "paper-sim", str(out3), "--duration", "0.1", "--variant", "fmi3-scalars"]) == 0
+    with zipfile.ZipFile(out3) as zf:
+        ssd = zf.read(SSD_NAME)
+        assert b'<ssd:System name="paper_sim" ' in ssd and b"FMU variant: FMI 3.0 with scalar variables" in ssd
+        assert b'startConnector="tau_7" endElement="plant" endConnector="tau_7"' in ssd
+        assert b'<ssv:Parameter name="J_2">' in ssd and b'<ssv:Parameter name="armature_2">' in ssd
     assert main(["ssp", "export", "default", str(tmp_path / "x.zip")]) == 2
     assert "must end in .ssp" in capsys.readouterr().err
     assert main(["ssp", "export", "fake", str(tmp_path / "f.ssp")]) == 2
     assert "the fake plant is not an FMU" in capsys.readouterr().err
     assert not (tmp_path / "f.ssp").exists()
+
+
+def test_the_fmi3_scalars_ssp_runs_unchanged_in_ecos(scenario, runtime_run, tmp_path):
+    """``smcspo ssp export --variant fmi3-scalars``: the FMI 3.0 plant and controller with scalar
+    variables (``q_1`` ...), which ecos addresses (it cannot address FMI 3.0 array elements)."""
+    EcosSimulation, _ = _ecospy()
+    from smcspo.fmu.ssp import PARAMETER_SET, write_ssp
+    from smcspo.orchestrator.commands.ssp import loop_from_scenario
+
+    ssp = write_ssp(tmp_path / "paper-sim-fmi3.ssp", loop_from_scenario(scenario, "fmi3-scalars"))
+    n = scenario.n_joints
+    with EcosSimulation(ssp_path=str(ssp), step_size=scenario.dt) as sim:
+        sim.init(parameter_set=PARAMETER_SET)
+        q = []
+        for _ in range(scenario.n_steps):
+            q.append([sim.get_real(f"plant::q_{j + 1}") for j in range(n)])
+            sim.step()
+        sim.terminate()
+    _check(np.array(q), runtime_run, scenario, "ecos (SSP, FMI 3.0 scalars)")

@@ -353,3 +353,15 @@ def test_a_source_fmu_rebuilt_by_fmpy_runs_to_the_same_results(fmu, tmp_path):
     assert runs[1].keys() == runs[0].keys()
     for name in runs[0]:
         np.testing.assert_array_equal(runs[1][name], runs[0][name], err_msg=f"{variant}: {name}")
+
+
+def test_the_controller_readme_lists_every_variable():
+    """fmu/smcspo_controller/README.md's table is the one generated from the variable list."""
+    from smcspo.fmu.controller_model import CONTROLLER_SOURCE_DIR, VARIABLES, readme_variable_table
+
+    readme = (CONTROLLER_SOURCE_DIR / "README.md").read_text()
+    table = readme_variable_table()
+    assert table in readme, ("fmu/smcspo_controller/README.md's variable table is stale: replace it with the output "
+                             "of python -m smcspo.fmu.controller_model")
+    for v in VARIABLES:
+        assert f"| `{v.name}" in readme, v.name

@@ -365,3 +365,34 @@ def test_the_controller_readme_lists_every_variable():
                              "of python -m smcspo.fmu.controller_model")
     for v in VARIABLES:
         assert f"| `{v.name}" in readme, v.name
+
+
+def test_the_fmi3_arm_with_a_payload_and_limits_runs_like_the_fmi2_arm():
+    """Our FMU plant adapter on the FMI 3.0 arm with a payload and enforced limits (it failed at step 0):
+    the FMI 2.0 arm's numbers, bit for bit."""
+    from smcspo.fmu.arm_plant import arm_fmu_plant
+
+    build("arm-3")
+    runs = []
+    for version in ("2.0", "3.0"):
+        plant = arm_fmu_plant("kuka_iiwa", dt=DT, fmi_version=version, payload_mass=2.0,
+                              payload_offset=(0.0, 0.02, 0.1), payload_t_attach=0.01, enforce_limits=True)
+        try:
+            s = plant.reset(np.full(7, 0.1), np.zeros(7))
+            q = [s.q.copy()]
+            for k in range(30):
+                q.append(plant.step(np.full(7, 0.5 * np.sin(k))).q.copy())
+        finally:
+            plant.close()
+        runs.append(np.array(q))
+    np.testing.assert_array_equal(runs[1], runs[0])
+    assert np.abs(runs[0][-1] - runs[0][0]).max() > 1e-4
+
+
+def test_the_fmi3_model_descriptions_describe_the_model_not_a_variable():
+    from fmpy import read_model_description
+
+    texts = {v: read_model_description(str(build(v))).description for v in ("arm-2", "arm-3", "arm-3s")}
+    assert texts["arm-2"].startswith("Rigid-body serial-chain dynamics of"), texts
+    for v in ("arm-3", "arm-3s"):
+        assert texts[v].startswith(texts["arm-2"]), (v, texts[v])

@@ -396,3 +396,18 @@ def test_the_fmi3_model_descriptions_describe_the_model_not_a_variable():
     assert texts["arm-2"].startswith("Rigid-body serial-chain dynamics of"), texts
     for v in ("arm-3", "arm-3s"):
         assert texts[v].startswith(texts["arm-2"]), (v, texts[v])
+
+
+def test_fmu_build_scalars_flag(capsys):
+    from smcspo.orchestrator.commands.cli import main
+
+    build("arm-3s"), build("controller-3s")
+    assert main(["fmu", "build", "--robot", "kuka_iiwa", "--fmi3", "--scalars"]) == 0
+    out = capsys.readouterr().out.split()
+    assert [p.rsplit("/", 1)[1] for p in out] == ["kuka_iiwa_arm.fmu", "kuka_iiwa_arm_fmi3_scalars.fmu"]
+    assert main(["fmu", "build", "--controller", "--fmi3", "--scalars"]) == 0
+    assert capsys.readouterr().out.split()[1].endswith("smcspo_controller_fmi3_scalars.fmu")
+    assert main(["fmu", "build", "--controller", "--scalars"]) == 2
+    assert "--scalars selects the FMI 3.0 variant" in capsys.readouterr().err
+    assert main(["fmu", "build", "--reference", "--fmi3"]) == 2
+    assert "FMI 2.0 only" in capsys.readouterr().err

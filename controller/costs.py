@@ -79,7 +79,9 @@ class WindowedCost:
         self.pos = 0
         self._half = np.full(n, 0.5)
         self._t = np.zeros(n)
-        self._acc = np.zeros(n)
+        # ring rows of the window's interior f(k-N+1) ... f(k-1), oldest first, for each position of f(k)
+        self._inner = [np.array([(r + i) % (self.N + 1) for i in range(2, self.N + 1)], dtype=np.intp)
+                       for r in range(self.N + 1)]
 
     def reset(self) -> None:
         self.ring[...] = 0.0
@@ -118,10 +120,9 @@ class WindowedCost:
             # The trapezoid mean over [t_{k-N}, t_k] in the C kernel's order (smcspo_core.c), so the two
             # agree bit for bit: the interior f(k-N+1) + ... + f(k-1) summed oldest first from 0.0, plus
             # half the two ends f(k-N) + f(k), divided by N.
-            ring, acc = self.ring, self._acc
-            acc.fill(0.0)
-            for i in range(2, N + 1):
-                np.add(acc, ring[(pos + i) % (N + 1)], out=acc)
+            # (np.add.accumulate is sequential by definition; np.add.reduce may sum pairwise.)
+            ring = self.ring
+            acc = np.add.accumulate(ring[self._inner[pos]], axis=0)[-1]
             np.add(ring[(pos + 1) % (N + 1)], slot, out=out)
             np.multiply(out, self._half, out=out)
             np.add(acc, out, out=out)

@@ -192,11 +192,12 @@ def test_tise_clock_is_the_callers_t():
     assert not np.array_equal(_run(c, cfg, 600)["cost"], rb["cost"])   # t matters
 
 
-@pytest.mark.parametrize("window", [2, 5])
+@pytest.mark.parametrize("joints,window", [(7, 2), (7, 5), (1, 12)])
 @pytest.mark.parametrize("cost", ["ie", "ise", "tise"])
-def test_window_longer_than_one_sample_is_bit_identical(cost, window):
-    """The windowed trapezoid mean is summed in the C core's order: the same bits from step 0."""
-    kw = dict(J=J7, B=0.05, cost=cost, window_samples=window)
+def test_window_longer_than_one_sample_is_bit_identical(cost, joints, window):
+    """The windowed trapezoid mean is summed in the C core's order: the same bits from step 0
+    (one joint and 12 samples: where a numpy sum over the window would go pairwise)."""
+    kw = dict(J=J7[:joints], B=0.05, cost=cost, window_samples=window)
     cfg = ControllerConfig(**kw)
     a, b = _pair(**kw)
     ra, rb = _run(a, cfg, 1500), _run(b, cfg, 1500)

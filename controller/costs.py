@@ -120,7 +120,7 @@ class WindowedCost:
             # The trapezoid mean over [t_{k-N}, t_k] in the C kernel's order (smcspo_core.c), so the two
             # agree bit for bit: the interior f(k-N+1) + ... + f(k-1) summed oldest first from 0.0, plus
             # half the two ends f(k-N) + f(k), divided by N.
-            # (np.add.accumulate is sequential by definition; np.add.reduce may sum pairwise.)
+            # (np.add.accumulate is sequential by definition; np.add.reduce sums one joint's window pairwise.)
             ring = self.ring
             acc = np.add.accumulate(ring[self._inner[pos]], axis=0)[-1]
             np.add(ring[(pos + 1) % (N + 1)], slot, out=out)

@@ -14,8 +14,12 @@ Mode before and after a step, Terminated; sets also in Instantiated):
   to its start value.
 
 A master that gets ``payload_mass`` of the FMI 3.0 arm, or ``time`` together
-with other variables of the FMI 3.0 controller, failed before; so did every
-``<Unit>`` without ``<BaseUnit>`` (checked here too, for every FMU).
+with other variables of the FMI 3.0 controller, failed before. Also here: every
+``<Unit>`` has its ``<BaseUnit>``; each FMU, stripped of its binaries and rebuilt
+by fmpy from its own ``sources/``, gives the same outputs bit for bit; the three
+variants of the arm and of the controller give the same bits; the FMI 3.0
+controller's messages name FMI 3.0 calls; the controller README lists every
+variable; ``smcspo fmu build --fmi3 --scalars`` and its errors.
 """
 
 from __future__ import annotations
@@ -411,3 +415,18 @@ def test_fmu_build_scalars_flag(capsys):
     assert "--scalars selects the FMI 3.0 variant" in capsys.readouterr().err
     assert main(["fmu", "build", "--reference", "--fmi3"]) == 2
     assert "FMI 2.0 only" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["arm", "controller"])
+def test_the_three_variants_give_the_same_bits(kind, tmp_path):
+    """FMI 2.0, FMI 3.0 arrays and FMI 3.0 scalars of one FMU: the same outputs under the same inputs."""
+    runs = {}
+    for version in ("2", "3", "3s"):
+        w = Walker(build(f"{kind}-{version}"), tmp_path / version).open()
+        try:
+            runs[version] = np.hstack(list(w.trace(50).values()))   # block-major columns in every variant
+        finally:
+            w.close()
+    assert runs["2"].shape[1] >= 28
+    np.testing.assert_array_equal(runs["3"], runs["2"])
+    np.testing.assert_array_equal(runs["3s"], runs["2"])

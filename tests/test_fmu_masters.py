@@ -11,7 +11,8 @@ plant = our arm FMU, controller = our controller FMU, run
   controller before each step (a master's override), and from the SSP package
   ``smcspo ssp export`` writes (the reference is then our reference FMU);
 - by our runtime from that SSP package (``smcspo run --ssp``);
-- by ecos from the package of the FMI 3.0 scalars variant (``--variant fmi3-scalars``).
+- by ecos from the package of the FMI 3.0 scalars variant (``--variant fmi3-scalars``);
+- by a plain Gauss-Seidel master over fmpy: controller first is our ``--delay 0`` run.
 
 Every joint must agree with the reference run to 1e-9 deg over the whole run.
 Nothing of ours runs inside the third-party masters: they load the .fmu files.
@@ -311,3 +312,76 @@ def test_the_fmi3_scalars_ssp_runs_unchanged_in_ecos(scenario, runtime_run, tmp_
             sim.step()
         sim.terminate()
     _check(np.array(q), runtime_run, scenario, "ecos (SSP, FMI 3.0 scalars)")
+
+
+class _Fmu2:
+    """One FMU of the loop under fmpy's FMU2Slave, with the package's parameter values set."""
+
+    def __init__(self, comp, tmp):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        md = read_model_description(str(comp.fmu))
+        self.vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+        self.f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(comp.fmu), unzipdir=str(tmp / comp.name)),
+                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName=comp.name)
+        self.f.instantiate()
+        self.f.setupExperiment(startTime=0.0)
+        self.f.enterInitializationMode()
+        for name, value in comp.parameters.items():
+            vr, kind = self.vr[name]
+            {"Real": self.f.setReal, "Integer": self.f.setInteger, "Boolean": self.f.setBoolean}[kind]([vr], [value])
+
+    def get(self, names):
+        return self.f.getReal([self.vr[x][0] for x in names])
+
+    def set(self, names, values):
+        self.f.setReal([self.vr[x][0] for x in names], list(values))
+
+
+def _gauss_seidel(loop, n_steps, order, tmp):
+    """A plain master: the FMUs step one after the other in ``order`` ("C", "P", "R"), each with its
+    inputs set from the latest outputs right before its step; q(t_k) of every step."""
+    from smcspo.fmu.ssp import CONTROLLER, PLANT, REFERENCE
+
+    n, dt = loop.n_joints, loop.dt
+    fmus = {r: _Fmu2(loop.components[r], tmp) for r in (PLANT, CONTROLLER, REFERENCE)}
+    P, C, R = fmus[PLANT], fmus[CONTROLLER], fmus[REFERENCE]
+    q_names = [f"{b}[{j}]" for b in ("q", "qd") for j in range(1, n + 1)]
+    ref_names = [f"{b}[{j}]" for b in ("q_ref", "qd_ref", "qdd_ref") for j in range(1, n + 1)]
+    tau_names = [f"tau[{j}]" for j in range(1, n + 1)]
+    feed = {"C": lambda: (C.set(ref_names, R.get(ref_names)), C.set(q_names, P.get(q_names))),
+            "P": lambda: P.set(tau_names, C.get(tau_names)), "R": lambda: None}
+    by = {"C": C, "P": P, "R": R}
+    try:
+        feed["C"](), feed["P"]()   # initialization: the loop's values of t_0
+        for f in fmus.values():
+            f.f.exitInitializationMode()
+        q = [P.get(q_names[:n])]
+        for k in range(n_steps - 1):
+            for name in order:
+                feed[name]()
+                by[name].f.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+            q.append(P.get(q_names[:n]))
+    finally:
+        for f in fmus.values():
+            f.f.freeInstance()
+    return np.array(q)
+
+
+@pytest.mark.slow
+def test_step_order_of_a_gauss_seidel_master(scenario, loop, runtime_run, tmp_path):
+    """docs/fmi.md, "Step order and delay": controller first is our --delay 0 bit for bit; plant
+    first is not the one-step delay (it stays near --delay 0, the controller's clock one sample behind)."""
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+
+    delay0 = load_scenario("paper-sim", [o for o in OVERRIDES if "delay" not in o] + ["runtime.actuation_delay_steps=0"])
+    run0 = run_in_process_scenario(delay0, "gauss-seidel-reference")
+    assert run0.ok, run0.error
+    controller_first = _gauss_seidel(loop, scenario.n_steps, "CPR", tmp_path / "cpr")
+    np.testing.assert_array_equal(controller_first, run0.q)
+    plant_first = _gauss_seidel(loop, scenario.n_steps, "PRC", tmp_path / "prc")
+    to0 = np.rad2deg(np.abs(plant_first - run0.q)).max()
+    to1 = np.rad2deg(np.abs(plant_first - runtime_run.q)).max()
+    assert 1e-6 < to0 < 0.01 < to1, (to0, to1)

@@ -10,7 +10,9 @@ plant = our arm FMU, controller = our controller FMU, run
   values of ``t_k``, which is that delay), with the reference set on the
   controller before each step (a master's override), and from the SSP package
   ``smcspo ssp export`` writes (the reference is then our reference FMU);
-- by our runtime from that SSP package (``smcspo run --ssp``).
+- by our runtime from that SSP package (``smcspo run --ssp``);
+- by ecos from the package of the FMI 3.0 scalars variant (``--variant fmi3-scalars``);
+- by a plain Gauss-Seidel master over fmpy: controller first is our ``--delay 0`` run.
 
 Every joint must agree with the reference run to 1e-9 deg over the whole run.
 Nothing of ours runs inside the third-party masters: they load the .fmu files.
@@ -228,6 +230,16 @@ def test_run_ssp_is_our_runtime_with_delay_1(ssp_file, runtime_run, capsys):
     assert summary["trajectory_sha256"] == runtime_run.trajectory_sha256()
 
 
+def test_run_ssp_refuses_the_fmi3_variant_with_the_reason(scenario, tmp_path, capsys):
+    from smcspo.fmu.ssp import write_ssp
+    from smcspo.orchestrator.commands.cli import main
+    from smcspo.orchestrator.commands.ssp import loop_from_scenario
+
+    ssp = write_ssp(tmp_path / "v3.ssp", loop_from_scenario(scenario, "fmi3-scalars"))
+    assert main(["run", "--ssp", str(ssp), "--in-process"]) == 2
+    assert "smcspo_controller_fmi3_scalars" in capsys.readouterr().err
+
+
 def test_an_ssp_of_another_shape_is_refused_with_the_reason(ssp_file, tmp_path, capsys):
     import zipfile
 
@@ -264,9 +276,112 @@ def test_ssp_export_command_and_its_errors(tmp_path, capsys):
     with zipfile.ZipFile(out) as zf:
         assert set(zf.namelist()) == {SSD_NAME, "resources/plant.fmu", "resources/controller.fmu",
                                       "resources/reference.fmu"}
-        assert b'<ssv:Parameter name="n_joints"><ssv:Integer value="6"/>' in zf.read(SSD_NAME)
+        ssd = zf.read(SSD_NAME)
+        assert b'<ssv:Parameter name="n_joints"><ssv:Integer value="6"/>' in ssd
+        # OMSimulator takes the system's master from this annotation and wants identifier names
+        assert b'<oms:FixedStepMaster description="oms-ma" stepSize="0.002"/>' in ssd
+        assert b'<ssd:System name="default" ' in ssd and b"FMU variant: FMI 2.0" in ssd
+    out3 = tmp_path / "default3.ssp"
+    assert main(["ssp", "export", "paper-sim", str(out3), "--duration", "0.1", "--variant", "fmi3-scalars"]) == 0
+    with zipfile.ZipFile(out3) as zf:
+        ssd = zf.read(SSD_NAME)
+        assert b'<ssd:System name="paper_sim" ' in ssd and b"FMU variant: FMI 3.0 with scalar variables" in ssd
+        assert b'startConnector="tau_7" endElement="plant" endConnector="tau_7"' in ssd
+        assert b'<ssv:Parameter name="J_2">' in ssd and b'<ssv:Parameter name="armature_2">' in ssd
     assert main(["ssp", "export", "default", str(tmp_path / "x.zip")]) == 2
     assert "must end in .ssp" in capsys.readouterr().err
     assert main(["ssp", "export", "fake", str(tmp_path / "f.ssp")]) == 2
     assert "the fake plant is not an FMU" in capsys.readouterr().err
     assert not (tmp_path / "f.ssp").exists()
+
+
+def test_the_fmi3_scalars_ssp_runs_unchanged_in_ecos(scenario, runtime_run, tmp_path):
+    """``smcspo ssp export --variant fmi3-scalars``: the FMI 3.0 plant and controller with scalar
+    variables (``q_1`` ...), which ecos addresses (it cannot address FMI 3.0 array elements)."""
+    EcosSimulation, _ = _ecospy()
+    from smcspo.fmu.ssp import PARAMETER_SET, write_ssp
+    from smcspo.orchestrator.commands.ssp import loop_from_scenario
+
+    ssp = write_ssp(tmp_path / "paper-sim-fmi3.ssp", loop_from_scenario(scenario, "fmi3-scalars"))
+    n = scenario.n_joints
+    with EcosSimulation(ssp_path=str(ssp), step_size=scenario.dt) as sim:
+        sim.init(parameter_set=PARAMETER_SET)
+        q = []
+        for _ in range(scenario.n_steps):
+            q.append([sim.get_real(f"plant::q_{j + 1}") for j in range(n)])
+            sim.step()
+        sim.terminate()
+    _check(np.array(q), runtime_run, scenario, "ecos (SSP, FMI 3.0 scalars)")
+
+
+class _Fmu2:
+    """One FMU of the loop under fmpy's FMU2Slave, with the package's parameter values set."""
+
+    def __init__(self, comp, tmp):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        md = read_model_description(str(comp.fmu))
+        self.vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+        self.f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(comp.fmu), unzipdir=str(tmp / comp.name)),
+                           modelIdentifier=md.coSimulation.modelIdentifier, instanceName=comp.name)
+        self.f.instantiate()
+        self.f.setupExperiment(startTime=0.0)
+        self.f.enterInitializationMode()
+        for name, value in comp.parameters.items():
+            vr, kind = self.vr[name]
+            {"Real": self.f.setReal, "Integer": self.f.setInteger, "Boolean": self.f.setBoolean}[kind]([vr], [value])
+
+    def get(self, names):
+        return self.f.getReal([self.vr[x][0] for x in names])
+
+    def set(self, names, values):
+        self.f.setReal([self.vr[x][0] for x in names], list(values))
+
+
+def _gauss_seidel(loop, n_steps, order, tmp):
+    """A plain master: the FMUs step one after the other in ``order`` ("C", "P", "R"), each with its
+    inputs set from the latest outputs right before its step; q(t_k) of every step."""
+    from smcspo.fmu.ssp import CONTROLLER, PLANT, REFERENCE
+
+    n, dt = loop.n_joints, loop.dt
+    fmus = {r: _Fmu2(loop.components[r], tmp) for r in (PLANT, CONTROLLER, REFERENCE)}
+    P, C, R = fmus[PLANT], fmus[CONTROLLER], fmus[REFERENCE]
+    q_names = [f"{b}[{j}]" for b in ("q", "qd") for j in range(1, n + 1)]
+    ref_names = [f"{b}[{j}]" for b in ("q_ref", "qd_ref", "qdd_ref") for j in range(1, n + 1)]
+    tau_names = [f"tau[{j}]" for j in range(1, n + 1)]
+    feed = {"C": lambda: (C.set(ref_names, R.get(ref_names)), C.set(q_names, P.get(q_names))),
+            "P": lambda: P.set(tau_names, C.get(tau_names)), "R": lambda: None}
+    by = {"C": C, "P": P, "R": R}
+    try:
+        feed["C"](), feed["P"]()   # initialization: the loop's values of t_0
+        for f in fmus.values():
+            f.f.exitInitializationMode()
+        q = [P.get(q_names[:n])]
+        for k in range(n_steps - 1):
+            for name in order:
+                feed[name]()
+                by[name].f.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+            q.append(P.get(q_names[:n]))
+    finally:
+        for f in fmus.values():
+            f.f.freeInstance()
+    return np.array(q)
+
+
+@pytest.mark.slow
+def test_step_order_of_a_gauss_seidel_master(scenario, loop, runtime_run, tmp_path):
+    """docs/fmi.md, "Step order and delay": controller first is our --delay 0 bit for bit; plant
+    first is not the one-step delay (it stays near --delay 0, the controller's clock one sample behind)."""
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+
+    delay0 = load_scenario("paper-sim", [o for o in OVERRIDES if "delay" not in o] + ["runtime.actuation_delay_steps=0"])
+    run0 = run_in_process_scenario(delay0, "gauss-seidel-reference")
+    assert run0.ok, run0.error
+    controller_first = _gauss_seidel(loop, scenario.n_steps, "CPR", tmp_path / "cpr")
+    np.testing.assert_array_equal(controller_first, run0.q)
+    plant_first = _gauss_seidel(loop, scenario.n_steps, "PRC", tmp_path / "prc")
+    to0 = np.rad2deg(np.abs(plant_first - run0.q)).max()
+    to1 = np.rad2deg(np.abs(plant_first - runtime_run.q)).max()
+    assert 1e-6 < to0 < 0.01 < to1, (to0, to1)

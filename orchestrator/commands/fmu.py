@@ -7,7 +7,8 @@ from ``fmu/reference``.
 ``smcspo fmu build [--robot NAME|PATH.urdf | --all] [--out DIR] [--force] [--fmi3]``
 generates the robot's parameters from its URDF and compiles ``fmu/arm`` with
 cmake + gcc into ``<DIR>/<robot>_arm.fmu`` (FMI 2.0; with ``--fmi3`` also
-``<robot>_arm_fmi3.fmu``; default DIR ``build/fmu``; a URDF arm's FMU is
+``<robot>_arm_fmi3.fmu``, with ``--fmi3 --scalars`` instead ``<robot>_arm_fmi3_scalars.fmu``
+whose variables are scalars ``q_1`` ...; default DIR ``build/fmu``; a URDF arm's FMU is
 ``<name>_<hash>_arm.fmu``, its name and the first 10 hex digits of the file's
 SHA-256), skipping the build when
 nothing changed. ``smcspo fmu check FILE`` reads an FMU the way the FMU
@@ -17,6 +18,7 @@ plant does and prints fmpy's validation findings.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from smcspo.common.errors import FmuError
@@ -47,6 +49,10 @@ def register(subparsers) -> None:
     b.add_argument("--force", action="store_true", help="rebuild even when up to date")
     b.add_argument("--fmi3", action="store_true",
                    help="also build the FMI 3.0 variant <robot>_arm_fmi3.fmu (same model)")
+    b.add_argument("--scalars", action="store_true",
+                   help="with --fmi3: the FMI 3.0 variant with one scalar variable per element (q_1, q_2, ...; "
+                        "<robot>_arm_fmi3_scalars.fmu, smcspo_controller_fmi3_scalars.fmu) instead of arrays, "
+                        "for masters without FMI 3.0 array support")
     b.set_defaults(handler=_build)
     c = sub.add_parser("check", help="read and validate an FMU as the FMU plant would",
                        description="Check that FILE is a co-simulation FMU with a binary for this "
@@ -59,15 +65,24 @@ def register(subparsers) -> None:
 def _build(args: argparse.Namespace) -> int:
     from smcspo.fmu.arm_build import build_arm_fmu
 
+    if args.scalars and not args.fmi3:
+        raise FmuError("--scalars selects the FMI 3.0 variant with scalar variables: use it with --fmi3 "
+                       "(FMI 2.0 FMUs have scalar variables only)")
+    if args.reference and args.fmi3 and not (args.all or args.robot or args.controller):
+        raise FmuError("--reference: the reference FMU is FMI 2.0 only; drop --fmi3")
     # --controller and --reference add to the arm FMUs of --robot / --all (alone: only them)
     if args.controller:
         from smcspo.fmu.controller_fmu import build_controller_fmu
 
         for version in ("2.0", "3.0") if args.fmi3 else ("2.0",):
-            print(build_controller_fmu(args.out, force=args.force, fmi_version=version))
+            print(build_controller_fmu(args.out, force=args.force, fmi_version=version,
+                                       scalars=args.scalars and version == "3.0"))
     if args.reference:
         from smcspo.fmu.reference_fmu import build_reference_fmu
 
+        if args.fmi3:
+            print("smcspo fmu build: the reference FMU is FMI 2.0 only (--fmi3 applies to the others)",
+                  file=sys.stderr)
         print(build_reference_fmu(args.out, force=args.force))
     if (args.controller or args.reference) and not (args.all or args.robot):
         return 0
@@ -86,7 +101,8 @@ def _build(args: argparse.Namespace) -> int:
             except PlantError as exc:
                 raise FmuError(f"--robot: {exc}") from None
         for version in ("2.0", "3.0") if args.fmi3 else ("2.0",):
-            result = build_arm_fmu(robot, args.out, fmi_version=version, force=args.force)
+            result = build_arm_fmu(robot, args.out, fmi_version=version, force=args.force,
+                                   scalars=args.scalars and version == "3.0")
             print(result.fmu)
     return 0
 

@@ -105,10 +105,26 @@ def _read_url(stream, pattern: str, timeout: float = 120.0) -> tuple[str, list[s
     raise AssertionError(f"no viewer address printed: {''.join(lines)}")
 
 
-def _stop(proc):
+def _listeners(port: int) -> set[int]:
+    out = subprocess.run(["ss", "-ltnpH", f"sport = :{port}"], capture_output=True, text=True).stdout
+    return {int(p) for p in re.findall(r"pid=(\d+)", out)}
+
+
+def _stop(proc, *ports: int):
+    """Ctrl-C (smcspo stops its viewer), then kill whatever is left, the viewer on ``ports`` too."""
     if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    for port in ports:  # a viewer left behind would be the failure; do not let it outlive the test
+        for pid in _listeners(port):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +153,8 @@ def test_replay_web_prints_an_address_that_shows_the_recording_in_a_browser(reco
     finally:
         if browser is not None:
             browser.close()
-        _stop(proc)
+        _stop(proc, port, *([_grpc_port(url)] if "url" in locals() else []))
+    assert not _listeners(port), "the web viewer outlived smcspo replay"
 
 
 @pytest.mark.slow
@@ -169,7 +186,8 @@ def test_run_view_web_streams_a_realtime_distributed_run_to_a_browser_and_still_
     finally:
         if browser is not None:
             browser.close()
-        _stop(proc)
+        _stop(proc, port, *([_grpc_port(url)] if "url" in locals() else []))
+    assert not _listeners(port), "the web viewer outlived smcspo run"
     from smcspo.orchestrator.recording import read_recording
 
     assert read_recording(rec).n_steps == 3000

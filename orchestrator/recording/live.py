@@ -32,7 +32,16 @@ START_TIMEOUT_S = 20.0
 
 
 def rerun_executable() -> list[str]:
-    """The ``rerun`` CLI of the installed rerun-sdk (beside this Python, on PATH, else ``python -m rerun``)."""
+    """The ``rerun`` CLI of the installed rerun-sdk: its binary itself (the ``rerun_cli`` package's,
+    so that stopping or losing our child stops the viewer, not a wrapper script), else the ``rerun``
+    beside this Python or on PATH, else ``python -m rerun``."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        binary = os.path.join(os.path.dirname(spec.origin), "rerun")
+        if os.access(binary, os.X_OK):
+            return [binary]
     beside = os.path.join(os.path.dirname(sys.executable), "rerun")
     if os.access(beside, os.X_OK):
         return [beside]
@@ -108,6 +117,18 @@ def wait_for_port(host: str, port: int, proc: subprocess.Popen, timeout: float, 
         time.sleep(0.05)
 
 
+def die_with_parent() -> None:
+    """``preexec_fn`` of a web viewer: Linux ends it (SIGTERM) when the process that started it dies,
+    also by SIGKILL, so a killed ``smcspo`` never leaves a server behind. A no-op elsewhere."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+
+
 def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> None:
     """Terminate a viewer started in its own session (its whole process group), then kill it if it lingers."""
     import signal
@@ -166,7 +187,8 @@ class LiveViewer:
             cmd += ["--port", str(self.grpc_port)]
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                         stderr=subprocess.DEVNULL, start_new_session=True)
+                                         stderr=subprocess.DEVNULL, start_new_session=True,
+                                         preexec_fn=die_with_parent if self.web else None)
         except OSError as exc:
             raise RecordingError(f"cannot start the Rerun viewer ({' '.join(cmd)}): {exc}") from exc
         try:

@@ -33,8 +33,8 @@ import numpy as np
 
 from smcspo.common.errors import RecordingError, ScenarioError, SmcspoError
 from smcspo.orchestrator.recording import RecordedRun
-from smcspo.orchestrator.recording.live import (check_port, free_port, has_display, rerun_executable,
-                                                 stop_process, web_viewer_url)
+from smcspo.orchestrator.recording.live import (check_port, die_with_parent, free_port, has_display,
+                                                 rerun_executable, stop_process, web_viewer_url)
 
 _DEG = 180.0 / math.pi
 
@@ -94,7 +94,7 @@ def open_rrd(path: str | os.PathLike[str], *, web: bool = False, bind: str = "12
                                  f"cannot open a window here for {path}; serve the web viewer instead (--web)")
         cmd += [str(path)]
     try:
-        proc = subprocess.Popen(cmd, start_new_session=web)
+        proc = subprocess.Popen(cmd, start_new_session=web, preexec_fn=die_with_parent if web else None)
     except OSError as exc:
         raise RecordingError(f"cannot start the Rerun viewer ({' '.join(cmd)}): {exc}") from exc
     if web:

@@ -255,8 +255,8 @@ def test_unknown_key_is_rejected_with_file_key_and_suggestion(tmp_path):
     (["runtime.actuation_delay_steps=2"], r"runtime\.actuation_delay_steps: must be 0 or 1"),
     (["nodot=1"], r"must look like table\.key=value"),
     (['launcher.template="ssh {host}"'], r"launcher\.template: must be a string containing \{command\}"),
-    (['controller.implementation="cpp"'], r"default\.toml: controller\.implementation: must be one of "
-                                          r"\['python', 'fmu'\]"),
+    (['controller.implementation="cpp"'], r'^--set controller\.implementation="cpp": controller\.implementation: '
+                                          r"must be one of \['python', 'fmu'\]"),
     (["runtime.report_every=17"], r"runtime\.report_every: must be an integer in 1\.\.grant_window \(16\)"),
     (["runtime.report_every=0"], r"runtime\.report_every: must be an integer"),
     (['runtime.pin_cpus="first"'], r'runtime\.pin_cpus: must be "auto", "off" or \[plant_cpu, controller_cpu\]'),
@@ -282,6 +282,19 @@ def test_bad_overrides_are_rejected_before_anything_starts(overrides, match):
     (["plant.fmu.coulomb=inf"], r"plant\.fmu\.coulomb: must be a finite number >= 0"),
     (["plant.fmu.n_substeps=0"], r"plant\.fmu\.n_substeps: must be an integer >= 1"),
     (["launcher.hosts.plant=5"], r"launcher\.hosts\.plant: must be a host name"),
+    # values the plant used to refuse only once it was built (exit 1, named options.payload_mass)
+    (["plant.payload_mass=-1"], r"^smcspo run: error: --set plant\.payload_mass=-1: plant\.payload_mass: must be a "
+                                r"finite number >= 0 \(kg\), got -1$"),
+    (["plant.payload_t_attach=nan"], r"--set plant\.payload_t_attach=nan: plant\.payload_t_attach: must be a finite"),
+    (["plant.payload_offset=[0, 1]"], r"plant\.payload_offset: must be 3 finite numbers"),
+    (['plant.enforce_limits="yes"'], r"plant\.enforce_limits: must be true or false, got 'yes'"),
+    # a [plant] key is named as [plant] (it used to be named plant.fmu.viscous)
+    (["plant.viscous=inf"], r"--set plant\.viscous=inf: plant\.viscous: must be a finite number >= 0 or 7"),
+    (["plant.coulomb=-1"], r"plant\.coulomb: must be a finite number >= 0"),
+    (["plant.fmu.viscous=1"], r"--set plant\.fmu\.viscous=1: plant\.fmu\.viscous: is also given in \[plant\]"),
+    (["imperfections.encoder_counts_per_rev=0"], r"imperfections\.encoder_counts_per_rev: must be whole numbers >= 1"),
+    (["imperfections.encoder_counts_per_rev=100.5"], r"encoder_counts_per_rev: must be whole numbers >= 1"),
+    (["time.durtion=1"], r"^smcspo run: error: --set time\.durtion=1: unknown key 'time\.durtion'"),
     (['plant.kind="fmu"', "plant.fmu.path=ZIP"], r"plant\.fmu\.path: .* is not an FMU: the archive has no "
                                                   r"modelDescription\.xml"),
     (['plant.kind="fmu"', "plant.fmu.path=TEXT"], r"plant\.fmu\.path: .* is not an FMU: not a zip archive"),
@@ -315,7 +328,7 @@ def test_cli_reports_bad_input_without_traceback(capsys):
     err = capsys.readouterr().err
     assert "no such file and no shipped scenario" in err and "Traceback" not in err
     assert main(["run", "--duration", "-3", "--in-process"]) == 2
-    assert "time.duration: must be > 0" in capsys.readouterr().err
+    assert "error: --duration -3.0: time.duration: must be > 0" in capsys.readouterr().err  # the flag, not the file
     assert main(["plant", "--run-id", "bad/id"]) == 2
     assert "run id" in capsys.readouterr().err
     assert main(["run", "fake", "--connect", "localhost:7447"]) == 2

@@ -190,8 +190,51 @@ def load_scenario(name_or_path: str | None = None, overrides: list[str] | tuple[
         raise ScenarioError(f"{where}: not valid TOML: {exc}") from exc
     raw = copy.deepcopy(raw)
     for o in overrides:
-        apply_override(raw, o, where)
-    return parse_scenario(raw, where, text, tuple(overrides), base=path.parent)
+        apply_override(raw, o, _flag_of(o))
+    try:
+        return parse_scenario(raw, where, text, tuple(overrides), base=path.parent)
+    except ScenarioError as exc:
+        raise _blame_flag(exc, where, overrides) from exc
+
+
+class FlagOverride(str):
+    """A ``table.key=value`` override set by a command-line flag; ``flag`` is that flag as typed
+    (``--duration -3.0``), so that an error about its key names the flag, not the scenario file."""
+
+    flag: str | None
+
+    def __new__(cls, text: str, flag: str | None = None):
+        obj = super().__new__(cls, text)
+        obj.flag = flag
+        return obj
+
+
+def _flag_of(override: str) -> str:
+    """How the user gave ``override``: its flag, or ``--set table.key=value``."""
+    return getattr(override, "flag", None) or f"--set {override}"
+
+
+def _blame_flag(exc: ScenarioError, where: str, overrides) -> ScenarioError:
+    """``exc`` with the flag that set the key it names in place of the file ``where``.
+
+    Messages of :func:`parse_scenario` read ``WHERE: table.key: reason`` (or ``WHERE:
+    [controller]: key reason`` for the controller's own checks); when an override set that
+    key, the last one that did is named instead of the file."""
+    import re
+
+    msg, prefix = str(exc), f"{where}: "
+    if not overrides or not msg.startswith(prefix):
+        return exc
+    rest = msg[len(prefix):]
+    m = (re.match(r"\[(\w+)\]: (\w+)\b", rest) or re.match(r"([\w.]+): ", rest)
+         or re.match(r"unknown key '([\w.]+)'", rest))
+    if m is None:
+        return exc
+    key = f"{m.group(1)}.{m.group(2)}" if m.lastindex == 2 else m.group(1)
+    for o in reversed(tuple(overrides)):
+        if o.partition("=")[0].strip() == key:
+            return ScenarioError(f"{_flag_of(o)}: {rest}")
+    return exc
 
 
 def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, ...] = (),
@@ -209,6 +252,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     plant_kind = pl.choice("kind", "pybullet", ("pybullet", "fmu", "fake"))
     fmu = dict(pl.get("fmu", {}))
     pyb = dict(pl.get("pybullet", {}))
+    user_fmu = plant_kind == "fmu" and "path" in fmu and any(k in fmu for k in _FMU_MAPPING_KEYS)
     # [plant] armature (reflected rotor inertia, kg m^2 per joint) is a property of
     # the arm, so it applies to whichever plant runs: PyBullet adds it exactly
     # (PyBulletOptions.armature), our FMU natively (its armature parameters).
@@ -251,30 +295,40 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         from smcspo.plant.robots import get_robot as _get
         return [float(x) for x in getattr(_get(robot_key), key)]
 
+    # your own FMU (plant.fmu.path with its variable mapping) is its own model of the arm: the
+    # arm properties of [plant] describe the arm PyBullet and our arm FMU simulate, and do not
+    # reach it (a shipped scenario's geared model stays with those plants); set by a flag, a
+    # property that would change something is refused, naming where your FMU takes it instead
+    if user_fmu:
+        _check_user_fmu_options(where, raw.get("plant", {}), fmu, overrides)
+    fmu_shared = {} if user_fmu else fmu  # where the [plant] arm properties go for the FMU plant
     if "armature" in raw.get("plant", {}):
         for sub, table in (("pybullet", pyb), ("fmu", fmu)):
             if "armature" in table:
-                raise pl.err("armature", f"is given both in [plant] and in [plant.{sub}]; keep one")
+                raise ScenarioError(f"{where}: plant.{sub}.armature: is also given in [plant] (plant.armature); "
+                                    "keep one")
         value = raw["plant"]["armature"]
         if value == "robot":
             value, geared = _geared("armature"), True
-        pyb["armature"] = fmu["armature"] = value
+        pyb["armature"] = fmu_shared["armature"] = value
     # friction is the arm's too, the same model on both plants (PyBulletOptions.viscous/coulomb)
     for key in ("viscous", "coulomb", "coulomb_velocity_scale"):
         if key in raw.get("plant", {}):
             for sub, table in (("pybullet", pyb), ("fmu", fmu)):
                 if key in table:
-                    raise pl.err(key, f"is given both in [plant] and in [plant.{sub}]; keep one")
+                    raise ScenarioError(f"{where}: plant.{sub}.{key}: is also given in [plant] (plant.{key}); "
+                                        "keep one")
             value = raw["plant"][key]
             if key == "viscous" and value == "robot":
                 value = _geared("viscous")
-            pyb[key] = fmu[key] = value
+            pyb[key] = fmu_shared[key] = value
     for key in ("payload_mass", "payload_offset", "payload_t_attach", "enforce_limits"):
         if key in raw.get("plant", {}):
             for sub, table in (("pybullet", pyb), ("fmu", fmu)):
                 if key in table:
-                    raise pl.err(key, f"is given both in [plant] and in [plant.{sub}]; keep one")
-            pyb[key] = fmu[key] = raw["plant"][key]
+                    raise ScenarioError(f"{where}: plant.{sub}.{key}: is also given in [plant] (plant.{key}); "
+                                        "keep one")
+            pyb[key] = fmu_shared[key] = raw["plant"][key]
     if plant_kind == "fake":
         robot = rb.get("name", "fake3")
         if not (isinstance(robot, str) and robot.startswith("fake") and robot[4:].isdigit()):
@@ -293,6 +347,9 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         effort = np.asarray(info.effort_limit, dtype=float)
         if plant_kind == "fmu" and fmu.get("joint_names"):
             joint_names = tuple(fmu["joint_names"])
+        elif (user_fmu and isinstance(fmu.get("torque_inputs"), list)
+              and len(fmu["torque_inputs"]) != len(joint_names)):
+            joint_names = tuple(str(x) for x in fmu["torque_inputs"])  # as FmuPlant names them
     n = len(joint_names)
     gravity = pl.number("gravity", 9.81)
     if plant_kind == "fmu" and "path" in fmu:
@@ -315,7 +372,22 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     elif "q0_deg" in ini.d:
         q0 = ini.vector("q0_deg", n, scale=math.pi / 180.0)
     else:
+        if len(q_initial) != n:  # your FMU has another number of joints than the robot
+            raise ini.err("q0", f"your FMU (plant.fmu.path) has {n} joints, the robot {robot!r} whose q_initial "
+                                f"is the default has {len(q_initial)}: set initial.q0 (rad) or initial.q0_deg, "
+                                f"{n} values")
         q0 = tuple(float(x) for x in q_initial)
+    if user_fmu:
+        for key, bad in (("lower", lambda q, b: q < b), ("upper", lambda q, b: q > b)):
+            bound = fmu.get(key)
+            if isinstance(bound, (int, float)) and not isinstance(bound, bool):
+                bound = [bound] * n
+            if isinstance(bound, list) and len(bound) == n and all(_is_number(b) for b in bound):
+                out = [i for i, (q, b) in enumerate(zip(q0, bound)) if bad(q, b)]
+                if out:
+                    raise ini.err("q0" if "q0" in ini.d or "q0_deg" not in ini.d else "q0_deg",
+                                  f"joints {[joint_names[i] for i in out]} start outside plant.fmu.{key} "
+                                  f"({[bound[i] for i in out]} rad): q0 = {list(q0)} rad")
     qd0 = ini.vector("qd0", n) if "qd0" in ini.d else (0.0,) * n
 
     tr = _Reader(where, raw, "trajectory")
@@ -337,6 +409,10 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         # scenario serves every robot: `--robot indy7` is a flag, not a file
         if robot_goal is None:
             raise tr.err("q_goal", '"robot" needs a registry robot (kuka_iiwa, indy7) or a URDF arm, not a fake plant')
+        if len(robot_goal) != n:
+            raise tr.err("q_goal", f'"robot" is the goal of {robot!r} ({len(robot_goal)} joints), your FMU '
+                                   f"(plant.fmu.path) has {n}: set trajectory.q_goal, q_goal_deg or "
+                                   f"goal_offset_deg, {n} values")
         q_goal = robot_goal
     elif goals[0] == "q_goal":
         q_goal = tr.vector("q_goal", n)
@@ -409,6 +485,12 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
             controller.setdefault(key, int(steps))
     if "J" not in controller:
         raise ct.err("J", "is required (decoupled inertia per joint, kg m^2): give J and B or identified = FILE")
+    if "tau_max" not in controller and len(effort) != n:
+        limit = fmu.get("effort_limit")
+        if not user_fmu or limit is None:
+            raise ct.err("tau_max", f"the robot {robot!r}'s effort limits ({len(effort)} joints) do not fit your "
+                                    f"FMU's {n} joints: set controller.tau_max (N m) or plant.fmu.effort_limit")
+        effort = np.broadcast_to(np.asarray(limit, dtype=float), (n,))
     controller.setdefault("tau_max", [float(x) for x in effort])
     if plant_kind == "fake":
         controller.setdefault("B", 0.1)
@@ -467,7 +549,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         p = Path(security_dir).expanduser()
         security_dir = str(p if p.is_absolute() else (base / p if (base / p).is_dir() else Path.cwd() / p).resolve())
 
-    _check_plant_options(where, pyb, fmu, n, armature_in_plant="armature" in raw.get("plant", {}))
+    _check_plant_options(where, pyb, fmu, n, shared=set(raw.get("plant", {})))
     if plant_kind == "fmu" and "path" in fmu:
         _check_fmu_file(where, fmu)
 
@@ -501,7 +583,11 @@ def _parse_imperfections(where: str, raw: dict, n: int):
                       ("torque_rate_limit", "N m/s")):
         if key in im.d:
             v = im.vector(key, n)
-            if any(x < 0 for x in v):
+            if key == "encoder_counts_per_rev":
+                if any(x < 1 or x != int(x) for x in v):
+                    raise im.err(key, f"must be whole numbers >= 1 ({unit}; leave the key out for an ideal "
+                                      f"sensor), got {im.d[key]!r}")
+            elif any(x < 0 for x in v):
                 raise im.err(key, f"must be >= 0 ({unit}; 0 = off), got {list(v)}")
             vectors[key] = v
     seed = im.get("seed", 0)
@@ -515,51 +601,116 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _per_joint(where: str, key: str, v, n: int, *, positive: bool = False) -> None:
-    """``v`` must be one finite number >= 0 (> 0 with ``positive``) or ``n`` of them."""
+def _finite(x) -> bool:
+    return _is_number(x) and math.isfinite(x)
+
+
+def _per_joint_rule(positive: bool = False, unit: str = ""):
+    """A rule: one finite number >= 0 (> 0 with ``positive``) or ``n`` of them."""
     rule = "> 0" if positive else ">= 0"
-    values = v if isinstance(v, list) else [v]
-    if (isinstance(v, list) and len(v) != n) or not values or not all(
-            _is_number(x) and math.isfinite(x) and (x > 0 if positive else x >= 0) for x in values):
-        raise ScenarioError(f"{where}: {key}: must be a finite number {rule} or {n} of them (one per joint), "
-                            f"got {v!r}")
+
+    def check(v, n):
+        values = v if isinstance(v, list) else [v]
+        if (isinstance(v, list) and len(v) != n) or not values or not all(
+                _finite(x) and (x > 0 if positive else x >= 0) for x in values):
+            return f"must be a finite number {rule} or {n} of them (one per joint{', ' + unit if unit else ''})"
+        return None
+    return check
 
 
-def _integer(where: str, key: str, v, minimum: int) -> None:
-    if not isinstance(v, int) or isinstance(v, bool) or v < minimum:
-        raise ScenarioError(f"{where}: {key}: must be an integer >= {minimum}, got {v!r}")
+def _number_rule(rule: str, unit: str):
+    """A rule: one finite number ``> 0`` or ``>= 0``."""
+    def check(v, n):
+        if not _finite(v) or not (v > 0 if rule == "> 0" else v >= 0):
+            return f"must be a finite number {rule} ({unit})"
+        return None
+    return check
 
 
-def _check_plant_options(where: str, pyb: dict, fmu: dict, n: int, armature_in_plant: bool) -> None:
-    """Every physics option of [plant.pybullet] and [plant.fmu]: type, finite, sign (NaN, inf,
-    a negative damping or a string fail here, before anything starts, not inside the plant)."""
+def _integer_rule(minimum: int):
+    def check(v, n):
+        if not isinstance(v, int) or isinstance(v, bool) or v < minimum:
+            return f"must be an integer >= {minimum}"
+        return None
+    return check
+
+
+def _vector3(v, n):
+    if not (isinstance(v, list) and len(v) == 3 and all(_finite(x) for x in v)):
+        return "must be 3 finite numbers (m, in the last link's frame)"
+    return None
+
+
+def _boolean(v, n):
+    return None if isinstance(v, bool) else "must be true or false"
+
+
+def _joint_damping(v, n):
+    if v in ("none", "urdf"):
+        return None
+    if isinstance(v, str):
+        return f'must be "none", "urdf", a finite number >= 0 or {n} of them (N m s/rad)'
+    return _per_joint_rule()(v, n)
+
+
+#: Every physics option of [plant], [plant.pybullet] and [plant.fmu]: key -> rule (value, n joints)
+#: -> the reason it is refused, or None. Checked here, before anything starts, not inside the plant.
+_PLANT_RULES = {
+    "armature": _per_joint_rule(unit="kg m^2"),
+    "viscous": _per_joint_rule(unit="N m s/rad"),
+    "coulomb": _per_joint_rule(unit="N m"),
+    "coulomb_velocity_scale": _number_rule("> 0", "rad/s"),
+    "payload_mass": _number_rule(">= 0", "kg"),
+    "payload_offset": _vector3,
+    "payload_t_attach": _number_rule(">= 0", "s"),
+    "enforce_limits": _boolean,
+    "link_damping": _number_rule(">= 0", "PyBullet's per-link damping"),
+    "joint_damping": _joint_damping,
+    "num_solver_iterations": _integer_rule(1),
+    "num_substeps": _integer_rule(0),
+    "n_substeps": _integer_rule(1),
+}
+
+
+def _check_plant_options(where: str, pyb: dict, fmu: dict, n: int, shared: set) -> None:
+    """Every physics option of [plant.pybullet] and [plant.fmu] against :data:`_PLANT_RULES` (NaN,
+    inf, a negative damping or a string fail here, before anything starts). A key given in
+    [plant] (``shared``: copied into both tables) is named ``plant.KEY``, else ``plant.TABLE.KEY``."""
     for table, opts in (("plant.pybullet", pyb), ("plant.fmu", fmu)):
-        if "armature" in opts:
-            _per_joint(where, "plant.armature" if armature_in_plant else f"{table}.armature", opts["armature"], n)
-    if "link_damping" in pyb:
-        v = pyb["link_damping"]
-        if not (_is_number(v) and math.isfinite(v) and v >= 0):
-            raise ScenarioError(f"{where}: plant.pybullet.link_damping: must be a finite number >= 0, got {v!r}")
-    if "joint_damping" in pyb and pyb["joint_damping"] not in ("none", "urdf"):
-        v = pyb["joint_damping"]
-        if isinstance(v, str):
-            raise ScenarioError(f'{where}: plant.pybullet.joint_damping: must be "none", "urdf", a finite number '
-                                f">= 0 or {n} of them (N m s/rad), got {v!r}")
-        _per_joint(where, "plant.pybullet.joint_damping", v, n)
-    if "num_solver_iterations" in pyb:
-        _integer(where, "plant.pybullet.num_solver_iterations", pyb["num_solver_iterations"], 1)
-    if "num_substeps" in pyb:
-        _integer(where, "plant.pybullet.num_substeps", pyb["num_substeps"], 0)
-    for k in ("viscous", "coulomb"):
-        if k in fmu:
-            _per_joint(where, f"plant.fmu.{k}", fmu[k], n)
-    if "coulomb_velocity_scale" in fmu:
-        v = fmu["coulomb_velocity_scale"]
-        if not (_is_number(v) and math.isfinite(v) and v > 0):
-            raise ScenarioError(f"{where}: plant.fmu.coulomb_velocity_scale: must be a finite number > 0 (rad/s), "
-                                f"got {v!r}")
-    if "n_substeps" in fmu:
-        _integer(where, "plant.fmu.n_substeps", fmu["n_substeps"], 1)
+        for key, value in opts.items():
+            rule = _PLANT_RULES.get(key)
+            reason = rule(value, n) if rule is not None else None
+            if reason is not None:
+                name = f"plant.{key}" if key in shared else f"{table}.{key}"
+                raise ScenarioError(f"{where}: {name}: {reason}, got {value!r}")
+
+
+#: The [plant] properties of the arm that PyBullet and our arm FMU simulate (not a user FMU).
+_ARM_KEYS = ("armature", "viscous", "coulomb", "coulomb_velocity_scale", "payload_mass", "payload_offset",
+             "payload_t_attach", "enforce_limits")
+
+
+def _is_off(v) -> bool:
+    """A value of an arm property that changes nothing: 0, false, a list of zeros, [0, 0, 0]."""
+    values = v if isinstance(v, list) else [v]
+    return all(x is False or (_is_number(x) and x == 0) for x in values)
+
+
+def _check_user_fmu_options(where: str, plant: dict, fmu: dict, overrides) -> None:
+    """Your own FMU: [plant.fmu] keys of our arm FMU, and [plant] arm properties set by a flag to
+    anything but "off", are refused, naming where your FMU takes such a value."""
+    for key in (*_ARM_KEYS, "n_substeps"):
+        if key in fmu:
+            raise ScenarioError(f"{where}: plant.fmu.{key}: applies to our arm FMU only, not to your FMU "
+                                f"(plant.fmu.path with its variable mapping); set your FMU's own parameter in "
+                                f"plant.fmu.parameters = {{ name = value }}")
+    flagged = {o.partition("=")[0].strip(): o for o in overrides}
+    for key in _ARM_KEYS:
+        o = flagged.get(f"plant.{key}")
+        if o is not None and key in plant and not _is_off(plant[key]):
+            raise ScenarioError(f"{_flag_of(o)}: plant.{key}: PyBullet and our arm FMU apply it, your FMU "
+                                f"(plant.fmu.path) models its own arm; set your FMU's own parameter in "
+                                f"plant.fmu.parameters = {{ name = value }}")
 
 
 def _check_fmu_file(where: str, fmu: dict) -> None:
@@ -586,29 +737,30 @@ def close_controller(controller) -> None:
 
 def scenario_overrides_from_args(args) -> list[str]:
     """``table.key=value`` strings from the common flags (``--plant``, ``--robot``, ``--duration``,
-    ``--dt``, ``--realtime``, ``--delay``, ``--deadline``, ``--set``)."""
+    ``--dt``, ``--realtime``, ``--delay``, ``--deadline``, ``--set``), each a :class:`FlagOverride`
+    naming its flag (what an error about that key names)."""
     out: list[str] = []
     if getattr(args, "plant", None):
-        out.append(f'plant.kind="{args.plant}"')
+        out.append(FlagOverride(f'plant.kind="{args.plant}"', f"--plant {args.plant}"))
     if getattr(args, "robot", None):
         from smcspo.plant.robots import PYBULLET_DATA_PREFIX, is_urdf_spec  # pure, light
         if is_urdf_spec(args.robot):
             spec = args.robot if args.robot.startswith(PYBULLET_DATA_PREFIX) else str(Path(args.robot).resolve())
-            out.append(f"robot.urdf={_toml_string(spec)}")
+            out.append(FlagOverride(f"robot.urdf={_toml_string(spec)}", f"--robot {args.robot}"))
         else:
-            out.append(f'robot.name="{args.robot}"')
+            out.append(FlagOverride(f'robot.name="{args.robot}"', f"--robot {args.robot}"))
     if getattr(args, "duration", None) is not None:
-        out.append(f"time.duration={args.duration!r}")
+        out.append(FlagOverride(f"time.duration={args.duration!r}", f"--duration {args.duration!r}"))
     if getattr(args, "dt", None) is not None:
-        out.append(f"time.dt={args.dt!r}")
+        out.append(FlagOverride(f"time.dt={args.dt!r}", f"--dt {args.dt!r}"))
     if getattr(args, "realtime", False):
-        out.append("runtime.realtime=true")
+        out.append(FlagOverride("runtime.realtime=true", "--realtime"))
     if getattr(args, "delay", None) is not None:
-        out.append(f"runtime.actuation_delay_steps={args.delay}")
+        out.append(FlagOverride(f"runtime.actuation_delay_steps={args.delay}", f"--delay {args.delay}"))
     if getattr(args, "deadline", None) is not None:
-        out.append(f"runtime.step_deadline_s={args.deadline!r}")
+        out.append(FlagOverride(f"runtime.step_deadline_s={args.deadline!r}", f"--deadline {args.deadline!r}"))
     if getattr(args, "controller", None) in ("python", "fmu"):
-        out.append(f'controller.implementation="{args.controller}"')
+        out.append(FlagOverride(f'controller.implementation="{args.controller}"', f"--controller {args.controller}"))
     out.extend(getattr(args, "set", None) or [])
     return out
 

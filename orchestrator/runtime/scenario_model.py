@@ -183,7 +183,7 @@ class Scenario:
                 if opts:
                     raise ScenarioError(
                         f"{self.source}: [plant.fmu] {sorted(opts)} apply only to our arm FMU (no path); "
-                        "for your own FMU set its parameters in [plant.fmu] parameters = {{name = value}}")
+                        "for your own FMU set its parameters in plant.fmu.parameters = { name = value }")
                 return FmuPlant(path, mapping, dt=self.dt)
             return arm_fmu_plant(self.robot, dt=self.dt, gravity=self.gravity,
                                       fmu_path=path, **opts)

@@ -335,12 +335,38 @@ def test_cli_reports_bad_input_without_traceback(capsys):
     assert "proto/address" in capsys.readouterr().err
 
 
-def test_participant_that_cannot_start_fails_the_run_at_once(procs):
-    p = procs.start(["run", "fake", "--json", "--no-record", "--set", 'launcher.template="false {command}"'])
+def _strict(text):
+    """json.loads that refuses NaN and Infinity, as strict JSON parsers do."""
+    def refuse(name):
+        raise ValueError(f"not strict JSON: {name}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_participant_that_cannot_start_fails_the_run_at_once(procs, tmp_path, capsys):
+    """The failed start prints strict JSON (no NaN, no hash of nothing), and its recording of 0 steps
+    reads back: `smcspo report` says how the run ended, exit 0."""
+    rec = tmp_path / "failed.rrd"
+    p = procs.start(["run", "fake", "--json", "--record", str(rec), "--set", 'launcher.template="false {command}"'])
     out, err = p.communicate(timeout=60)
     assert p.returncode == 1
-    s = json.loads(out)
+    s = _strict(out)
     assert s["steps"] == 0 and "process exited with code 1" in s["error"]
+    assert s["trajectory_sha256"] is None and s["joints"] == [] and s["steps_per_s"] is None
+    assert main(["report", str(rec)]) == 0
+    text = capsys.readouterr().out
+    assert "0 steps (the run ended before its first step), status aborted: " in text
+    assert "process exited with code 1" in text
+
+
+def test_a_failed_start_prints_the_error_what_was_done_and_the_recording(procs, tmp_path):
+    rec = tmp_path / "failed.rrd"
+    p = procs.start(["run", "fake", "--record", str(rec), "--set", 'launcher.template="false {command}"'])
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 1
+    assert "nan" not in out and "e3b0c442" not in out and "trajectory_sha256" not in out, out
+    assert out.splitlines()[0].startswith("run failed after 0 of 500 steps (0.000 s simulated"), out
+    assert f"recording: {rec} (its 0 steps and how the run ended: smcspo report {rec})" in out
+    assert "smcspo: run failed: run fake-" in err and "could not start" in err
 
 
 # The C controller FMU runs the same discrete-time update (docs/conventions.md) as the Python

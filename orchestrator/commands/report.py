@@ -32,15 +32,17 @@ def _handler(args) -> int:
 
     run = read_recording(args.file)
     warn_if_unfinished(run)
-    metrics = report.run_metrics(run)
+    metrics = report.run_metrics(run) if run.n_steps else []  # a run that ended before step 0
     plots = {}
-    if not args.no_plots:
+    if not args.no_plots and run.n_steps:
         out = args.out if args.out is not None else run.path.with_name(run.path.stem + "-report")
         plots = report.write_plots(run, out)
     if args.json:
         print(json.dumps(report.report_dict(run, metrics, plots), indent=2))
     else:
-        print(report.format_report(run, metrics))
+        print(report.format_report(run, metrics) if run.n_steps else
+              f"{run.path}: scenario {run.scenario_name!r}, 0 steps (the run ended before its first step), "
+              f"status {run.status if run.complete else 'INCOMPLETE (the run was killed before closing its recording)'}")
         for name, path in plots.items():
             print(f"  {name:<9} {path}")
     return 0

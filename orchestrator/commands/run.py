@@ -183,14 +183,52 @@ def launch_command(template: str, host: str | None, cmd: list[str]) -> list[str]
     return shlex.split(text)
 
 
+def strict_json(value):
+    """``value`` with every NaN or infinite float replaced by None: what ``--json`` prints is
+    strict JSON (``null``, never ``NaN``/``Infinity``, which strict parsers refuse)."""
+    import math
+
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    return value
+
+
+def failed_summary(summary: dict) -> dict:
+    """A failed run's summary: nothing computed from steps it does not have. With no step there
+    is no trajectory (``trajectory_sha256`` None, not the hash of nothing) and no joint metrics."""
+    if summary.get("steps"):
+        return summary
+    return {**summary, "trajectory_sha256": None, "joints": [], "steps_per_s": None}
+
+
+def _cell(x, fmt: str) -> str:
+    """One table cell: ``-`` where a metric has no samples (a phase the run did not reach)."""
+    import math
+
+    return format(x, fmt) if isinstance(x, (int, float)) and math.isfinite(x) else format("-", ">" + fmt.split(".")[0])
+
+
 def print_summary(summary: dict, as_json: bool, out=None) -> None:
     out = sys.stdout if out is None else out  # looked up at call time, not import time
     if as_json:
-        json.dump(summary, out, indent=2, allow_nan=True)
+        json.dump(strict_json(summary), out, indent=2, allow_nan=False)
         out.write("\n")
         return
-    print(f"{summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.3f} s simulated in "
-          f"{summary['wall_time_s']:.2f} s wall ({summary['steps_per_s']:,.0f} steps/s)", file=out)
+    if summary.get("error") is not None:  # a failed run: what was completed and where it is
+        n_steps = summary.get("n_steps")
+        of = f" of {n_steps}" if n_steps else ""
+        print(f"run failed after {summary['steps']}{of} steps ({summary['sim_time_s']:.3f} s simulated, "
+              f"{summary['wall_time_s']:.2f} s wall)", file=out)
+        if not summary["steps"]:
+            _print_outputs(summary, out)
+            return
+    else:
+        print(f"{summary['status']}: {summary['steps']} steps, {summary['sim_time_s']:.3f} s simulated in "
+              f"{summary['wall_time_s']:.2f} s wall ({summary['steps_per_s']:,.0f} steps/s)", file=out)
     mv = summary.get("move")
     if mv:
         deg = lambda v: "[" + ", ".join(f"{x:.4g}" for x in v) + "]"  # noqa: E731
@@ -204,11 +242,12 @@ def print_summary(summary: dict, as_json: bool, out=None) -> None:
         head += f" {'start':>9} {'after':>9} {'final pp':>9}"
     print(head + f" {'lambda_d':>9}   (deg, 1/s)", file=out)
     for j in summary["joints"]:
-        line = f"{j['name']:<20} {j['rmse_deg']:9.4f} {j['max_abs_err_deg']:9.4f} {j['mean_abs_err_deg']:9.4f}"
+        line = (f"{j['name']:<20} {_cell(j['rmse_deg'], '9.4f')} {_cell(j['max_abs_err_deg'], '9.4f')} "
+                f"{_cell(j['mean_abs_err_deg'], '9.4f')}")
         if phases:
-            line += (f" {j['startup_max_abs_err_deg']:9.4f} {j['max_abs_err_after_startup_deg']:9.4f}"
-                     f" {j['final_hold_pp_deg']:9.4f}")
-        print(line + f" {j['lambda_d_final']:9.3f}", file=out)
+            line += (f" {_cell(j['startup_max_abs_err_deg'], '9.4f')} "
+                     f"{_cell(j['max_abs_err_after_startup_deg'], '9.4f')} {_cell(j['final_hold_pp_deg'], '9.4f')}")
+        print(line + f" {_cell(j['lambda_d_final'], '9.3f')}", file=out)
     if phases:
         print("start: max |e| before the move starts (t < t_hold); after: max |e| from then on; "
               "final pp: peak-to-peak e over the last 2 s (or the final hold if shorter)", file=out)
@@ -220,8 +259,17 @@ def print_summary(summary: dict, as_json: bool, out=None) -> None:
               + "/".join(f"{tm['grant_jitter_s'][p] * 1e6:.0f}" for p in ("p50", "p99", "max")) + " us",
               file=out)
     print(f"trajectory_sha256 {summary['trajectory_sha256']}", file=out)
+    _print_outputs(summary, out)
+
+
+def _print_outputs(summary: dict, out) -> None:
+    """Where the run's recording and table are (or why there is no recording)."""
     if summary.get("recording"):
-        print(f"recording: {summary['recording']}", file=out)
+        note = ""
+        if summary.get("error") is not None:
+            note = (f" (its {summary['steps']} steps and how the run ended: "
+                    f"smcspo report {shlex.quote(str(summary['recording']))})")
+        print(f"recording: {summary['recording']}{note}", file=out)
     elif summary.get("recording_off"):
         print(f"recording: off ({summary['recording_off']})", file=out)
     if summary.get("table"):
@@ -230,6 +278,8 @@ def print_summary(summary: dict, as_json: bool, out=None) -> None:
 
 def finish(result, scn, rec_path, args, mode: str, realtime: bool, extra: dict | None = None) -> int:
     summary = run_summary(result, scn, mode, rec_path, realtime, extra)
+    if not result.ok:
+        summary = failed_summary({**summary, "n_steps": scn.n_steps})
     if rec_path is None:
         summary["recording_off"] = ("--no-record" if getattr(args, "no_record", False) else
                                     f"scenario {scn.name!r} has [recording] enabled = false; "
@@ -237,15 +287,14 @@ def finish(result, scn, rec_path, args, mode: str, realtime: bool, extra: dict |
     if getattr(args, "export", None) and rec_path is not None:
         from smcspo.orchestrator.recording.export import export_recording
         summary["table"] = str(export_recording(rec_path, args.export))
+    if not result.ok:  # the error first, then what was completed and where it is
+        print(f"smcspo: run failed: {result.error}", file=sys.stderr, flush=True)
     print_summary(summary, args.json)
     if summary["rejections"]:  # grouped by reason: a replayed run gives a few lines, not one per step
         print(f"smcspo: the orchestrator rejected {summary['rejected_messages']} messages:", file=sys.stderr)
         for d in summary["rejections"]:
             print(f"  {d['count']} x {d['reason']} (e.g. {'; '.join(d['examples'])})", file=sys.stderr)
-    if not result.ok:
-        print(f"smcspo: run failed: {result.error}", file=sys.stderr)
-        return 1
-    return 0
+    return 0 if result.ok else 1
 
 
 # --------------------------------------------------------------------------- handler

@@ -199,6 +199,8 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
         keep = np.isin(steps, common, assume_unique=True)
         vals = vals[keep]
         if j is None:
+            if not vals.shape[0]:  # a run that ended before step 0: no row, no width
+                vals = np.empty((0, n))
             if vals.shape[1] != n:
                 raise RecordingError(f"{p}: {path} has {vals.shape[1]} values per step, expected {n} joints")
             signals[name] = vals.astype(bool) if name in _BOOL_FIELDS else vals

@@ -81,3 +81,24 @@ def test_progress_bars_are_off_with_quiet_json_or_without_a_terminal(monkeypatch
 
     for argv in (["paper", "--out", "x"], ["identify"], ["tune", "paper-sim"], ["run"]):
         assert build_parser().parse_args(argv + ["--quiet"]).quiet, argv
+
+
+def test_help_texts_have_no_restructuredtext_markup():
+    """Module docstrings reused as --help lose their ``literal`` and :role:`target` markup."""
+    import argparse
+    import re
+
+    from smcspo.orchestrator.commands.cli import build_parser
+
+    def walk(parser, name):
+        yield name, parser.format_help()
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub_name, sub in action.choices.items():
+                    yield from walk(sub, f"{name} {sub_name}")
+
+    helps = dict(walk(build_parser(), "smcspo"))
+    assert len(helps) > 20
+    bad = {name: re.findall(r"``[^`]*``|:\w+:`[^`]*`", text) for name, text in helps.items()}
+    assert not {k: v for k, v in bad.items() if v}
+    assert "smcspo run [SCENARIO]: run a scenario" in helps["smcspo run"]

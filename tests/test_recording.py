@@ -544,3 +544,20 @@ def test_log_steps_rejects_a_gap_and_a_bad_field(tmp_path):
             rec.log_steps(bad)
         rec.log_steps(_block(records[8:20]))
         assert rec.steps_logged == 20
+
+
+def test_a_record_path_under_a_file_is_named_as_such(tmp_path):
+    """The parent "folder" is a file: said so (it used to say "already exists")."""
+    (tmp_path / "notes.md").write_text("a file")
+    with pytest.raises(RecordingError, match=r"notes\.md is a file, not a folder; pass a --record PATH in a folder"):
+        _record(tmp_path / "notes.md" / "run.rrd", synthetic_records(3, 2))
+
+
+def test_a_truncated_recording_is_sent_to_smcspo_recover_not_migrate(tmp_path):
+    path = tmp_path / "run.rrd"
+    _record(path, synthetic_records(400, 3))
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size - 2000])
+    with pytest.raises(RecordingError, match=r"cut short .*`smcspo recover .*cut\.rrd` rewrites it") as info:
+        recording.read_recording(cut)
+    assert "migrate" not in str(info.value)

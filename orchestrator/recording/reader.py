@@ -122,6 +122,11 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
     except RecordingError:
         raise
     except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint
+        if _is_rrd_of_this_rerun(p):  # our Rerun's file, cut short (a killed writer, a copy cut off)
+            raise RecordingError(
+                f"Rerun {rr.__version__} cannot read {p}: {exc}. The file is a Rerun 0.41 recording cut short "
+                f"(its writer was killed, or the copy is incomplete): `smcspo recover {p}` rewrites it with every "
+                "intact step") from exc
         raise RecordingError(
             f"Rerun {rr.__version__} cannot read {p}: {exc}. It is not an .rrd file, or it was written by an "
             f"incompatible Rerun version (this smcspo reads files of Rerun 0.41; `rerun rrd migrate {p}` "
@@ -224,6 +229,17 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
         faults={ep.removeprefix(FAULTS_PATH + "/").removesuffix("/active"): (s, v[:, 0])
                 for ep, (s, v) in ((ep, gather(ep)) for ep in series
                                    if ep.startswith(FAULTS_PATH + "/") and ep.endswith("/active"))})
+
+def _is_rrd_of_this_rerun(p: Path) -> bool:
+    """The file starts as Rerun 0.41 writes a recording: the ``RRF2`` magic and a header whose
+    version bytes are ours (another version's file goes to ``rerun rrd migrate``)."""
+    try:
+        with open(p, "rb") as f:
+            head = f.read(8)
+    except OSError:
+        return False
+    return head[:4] == b"RRF2" and head[4:6] == bytes((0, 41))
+
 
 # --------------------------------------------------------------------------- #
 # Recovery

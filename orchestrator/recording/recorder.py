@@ -242,6 +242,11 @@ class Recorder:
         self._steps_written = 0
         self._checked_first = False
 
+        blocking = next((a for a in (self.path.parent, *self.path.parent.parents)
+                         if a.exists() and not a.is_dir()), None)
+        if blocking is not None:
+            raise RecordingError(f"cannot create recording file {self.path}: {blocking} is a file, not a folder; "
+                                 "pass a --record PATH in a folder (or --no-record)")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             with open(self.path, "xb" if exclusive else "wb"):

@@ -23,8 +23,9 @@ import rerun as rr
 
 import smcspo.orchestrator.recording as recording
 from smcspo.common.errors import RecordingError
-from smcspo.orchestrator.recording import (ERROR_PATH, MULTI_JOINT_FIELDS, SCHEMA_VERSION, Recorder, joint_path,
-                                    read_recording)
+from smcspo.orchestrator.recording import (EXACT_FIELDS, EXACT_PATH, FLOAT32_FIELDS, FLOAT32_PATH,
+                                           FLOAT32_STEP_FIELDS, SCHEMA_VERSION, VIEW_FIELDS, VIEW_PATH, Recorder,
+                                           read_recording)
 from smcspo.orchestrator.bench.recording import FLOAT_FIELDS, synthetic_records
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,15 +42,21 @@ def _record(path, records, *, flush_every=100, **kw):
     return rec
 
 
+def _stored(name, values):
+    """What the recording keeps of a field: float64 bit for bit, or its float32 rounding."""
+    values = np.asarray(values, dtype=float)
+    return values.astype(np.float32).astype(float) if name in FLOAT32_FIELDS + FLOAT32_STEP_FIELDS else values
+
+
 def _assert_same(run, records):
     assert run.n_steps == len(records)
     assert_array_equal(run.k, [r.k for r in records])
     for name in FLOAT_FIELDS:
-        assert_array_equal(run.signals[name], np.array([getattr(r, name) for r in records]), err_msg=name)
+        assert_array_equal(run.signals[name], _stored(name, [getattr(r, name) for r in records]), err_msg=name)
     assert_array_equal(run.saturated, np.array([r.saturated for r in records]))
     assert_array_equal(run.t, [r.t for r in records])
-    assert_array_equal(run.exchange_latency_s, [r.exchange_latency_s for r in records])
-    assert_array_equal(run.step_wall_s, [r.step_wall_s for r in records])
+    assert_array_equal(run.exchange_latency_s, _stored("exchange_latency_s", [r.exchange_latency_s for r in records]))
+    assert_array_equal(run.step_wall_s, _stored("step_wall_s", [r.step_wall_s for r in records]))
     assert_array_equal(run.error, run.q - run.q_ref)
 
 
@@ -77,7 +84,7 @@ def test_round_trip_every_step_and_value(tmp_path):
     assert "git_commit" in run.environment and "python" in run.environment
     rebuilt = run.step_record(17)
     for name in FLOAT_FIELDS:
-        assert_array_equal(getattr(rebuilt, name), getattr(records[17], name))
+        assert_array_equal(getattr(rebuilt, name), _stored(name, getattr(records[17], name)))
     proc = _verify(path)
     assert proc.returncode == 0, proc.stderr
 
@@ -90,40 +97,44 @@ def test_entity_layout_matches_docs(tmp_path):
     reader = rr.chunk.RrdReader(path)
     assert [s.application_id for s in reader.recordings()] == [recording.APPLICATION_ID]
     assert len(reader.blueprints()) == 1  # the default blueprint travels with the file
-    rows: dict[str, int] = {}
-    widths: dict[str, set] = {}
+    n = len(JOINTS)
+    cols: dict[tuple[str, str], list] = {}
     timelines: dict[str, set] = {}
-    per_joint_lambda_hat = []
     for chunk in reader.stream():
         if chunk.is_static:
             continue
         rb = chunk.to_record_batch()
-        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
-        lengths = np.diff(rb.column("Scalars:scalars").offsets.to_numpy())
-        widths.setdefault(chunk.entity_path, set()).update(lengths.tolist())
         timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
-        if chunk.entity_path.startswith("/joints/") and chunk.entity_path.rsplit("/", 1)[1] == "lambda_hat":
-            steps = rb.column("step").to_numpy()
-            vals = np.array(rb.column("Scalars:scalars").to_pylist())[:, 0]
-            j = JOINTS.index(chunk.entity_path.split("/")[2])
-            per_joint_lambda_hat.append((steps, vals, j))
-    # the per-joint ES entities carry the record's own values
-    assert per_joint_lambda_hat
-    for steps, vals, j in per_joint_lambda_hat:
-        assert_array_equal(vals, [records[int(k)].lambda_hat[j] for k in steps])
-    expected = {path: len(JOINTS) for _, path in MULTI_JOINT_FIELDS}
-    expected[ERROR_PATH] = len(JOINTS)
-    expected.update({joint_path(j, f): 1 for j in JOINTS for f in ("q", "q_ref", "lambda_d", "lambda_hat", "cost")})
-    expected.update({p: 1 for p in ("/timing/t", "/timing/exchange_latency_s", "/timing/step_wall_s")})
-    assert set(rows) == set(expected)
-    for ep, width in expected.items():
-        assert rows[ep] == 300, ep
-        assert widths[ep] == {width}, ep
-        assert timelines[ep] == {"step", "sim_time"}, ep
+        for name in rb.schema.names:
+            if ":" in name and not name.startswith("rerun."):
+                cols.setdefault((chunk.entity_path, name), []).append((rb.column("step").to_numpy(), rb.column(name)))
+    # the entities and components, their widths and types, as docs/recording.md says
+    expected = {(EXACT_PATH, "Scalars:scalars"): (len(EXACT_FIELDS) * n + 1, "double", 300),
+                (FLOAT32_PATH, "smcspo:float32"): (len(FLOAT32_FIELDS) * n + len(FLOAT32_STEP_FIELDS), "float", 300),
+                (FLOAT32_PATH, "smcspo:saturated"): (n, "bool", 300),
+                (VIEW_PATH, "Scalars:scalars"): (len(VIEW_FIELDS) * n, "double", 300 // recording.DEFAULT_ROBOT_EVERY)}
+    assert set(cols) == set(expected)
+    for key, (width, value_type, n_rows) in expected.items():
+        parts = cols[key]
+        assert sum(len(c) for _, c in parts) == n_rows, key
+        assert {int(x) for _, c in parts for x in np.diff(c.offsets.to_numpy())} == {width}, key
+        assert {str(c.type.value_type) for _, c in parts} == {value_type}, key
+        assert timelines[key[0]] == {"step", "sim_time"}, key
+    # instance i * n + j of /exact is field i of joint j; the last one is t
+    steps, col = cols[(EXACT_PATH, "Scalars:scalars")][0]
+    row = np.asarray(col[5].as_py())
+    r = records[int(steps[5])]
+    assert_array_equal(row, np.concatenate([getattr(r, f) for f in EXACT_FIELDS] + [[r.t]]))
+    # the viewer's copies: positions and errors in deg, every robot_every steps
+    steps, col = cols[(VIEW_PATH, "Scalars:scalars")][0]
+    assert list(steps[:3]) == [0, recording.DEFAULT_ROBOT_EVERY, 2 * recording.DEFAULT_ROBOT_EVERY]
+    row = np.asarray(col[1].as_py())
+    r = records[int(steps[1])]
+    view = {"q": np.rad2deg(r.q), "q_ref": np.rad2deg(r.q_ref), "error": np.rad2deg(r.q - r.q_ref)}
+    assert_array_equal(row, np.concatenate([view.get(f, getattr(r, f, None)) for f, _ in VIEW_FIELDS]))
     doc = (ROOT / "docs" / "recording.md").read_text()
-    for ep in expected:
-        shown = ep if not ep.startswith("/joints/") else "/joints/<joint>/" + ep.rsplit("/", 1)[1]
-        assert f"`{shown}`" in doc, f"{shown} is not documented in docs/recording.md"
+    for path, component in expected:
+        assert f"`{path}`" in doc and f"`{component}`" in doc, f"{path} {component} is not documented"
 
 
 def test_steps_must_be_contiguous_and_shapes_checked(tmp_path):
@@ -176,7 +187,7 @@ def test_schema_version_mismatch_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setattr(recording.recorder, "SCHEMA_VERSION", 999)  # what the writer stamps
     _record(path, synthetic_records(5, len(JOINTS)))
     monkeypatch.undo()
-    with pytest.raises(RecordingError, match=r"schema version 999, this smcspo reads version 1"):
+    with pytest.raises(RecordingError, match=r"schema version 999, this smcspo reads version 2"):
         read_recording(path)
 
 
@@ -258,24 +269,36 @@ def test_urdf_robot_transforms_match_rerun_urdf_helper(tmp_path):
     assert ("+ /robot/**", "- /robot/lbr_iiwa/collision_geometries/**") in queries
     assert "robot (lbr_iiwa)" in view_names
     for j in names:
-        assert (joint_path(j, "q"), joint_path(j, "q_ref")) in queries
+        assert f"{j}: q vs q_ref (deg)" in view_names
         # one ES panel per joint: lambda_d with lambda_hat, and the cost, with units in the titles
-        assert (joint_path(j, "lambda_d"), joint_path(j, "lambda_hat")) in queries
-        assert (joint_path(j, "cost"),) in queries
         assert f"{j}: lambda_d, lambda_hat (1/s)" in view_names
         assert f"{j}: ES cost J (errors in deg)" in view_names   # the scenario's cost_unit
+    assert "tracking error e = q - q_ref (deg)" in view_names and "torque tau sent (N m)" in view_names
     assert "lambda joints 1-4" in view_names and "cost joints 5-7" in view_names
+    assert (EXACT_PATH, VIEW_PATH) in queries and (VIEW_PATH,) in queries
+    # each per-joint panel shows only its joint's series of the shared entities (visible_series)
+    visible = []
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        rb = chunk.to_record_batch()
+        for col in rb.schema.names:
+            if col.endswith("visible_series"):
+                visible += [tuple(v) for v in rb.column(col).to_pylist() if v]
+    n = len(names)
+    at = {f: i for i, (f, _) in enumerate(VIEW_FIELDS)}
+    for j in range(n):
+        want = [False] * (len(VIEW_FIELDS) * n)
+        want[at["q"] * n + j] = want[at["q_ref"] * n + j] = True
+        assert tuple(want) in visible, f"no panel shows q, q_ref of joint {j} alone"
     # q and q_ref have the same fixed, distinct colours in every joint's panel.
-    colors = {}
+    colors = None
     for chunk in rr.chunk.RrdReader(tmp_path / "robot.rrd").stream():
         rb = chunk.to_record_batch()
-        if chunk.entity_path.startswith("/joints/") and "SeriesLines:colors" in rb.schema.names:
-            colors[chunk.entity_path] = rb.column("SeriesLines:colors").to_pylist()[0][0]
+        if chunk.entity_path == VIEW_PATH and "SeriesLines:colors" in rb.schema.names:
+            colors = rb.column("SeriesLines:colors").to_pylist()[0]
     rgba = lambda c: (c[0] << 24) | (c[1] << 16) | (c[2] << 8) | 255  # noqa: E731
     assert recording.Q_COLOR != recording.Q_REF_COLOR
-    for j in names:
-        assert colors[joint_path(j, "q")] == rgba(recording.Q_COLOR)
-        assert colors[joint_path(j, "q_ref")] == rgba(recording.Q_REF_COLOR)
+    assert colors[at["q"] * n:(at["q"] + 1) * n] == [rgba(recording.Q_COLOR)] * n
+    assert colors[at["q_ref"] * n:(at["q_ref"] + 1) * n] == [rgba(recording.Q_REF_COLOR)] * n
     with pytest.raises(RecordingError, match="not in URDF"):
         Recorder(tmp_path / "bad.rrd", scenario_name="x", scenario_text="", joint_names=JOINTS, dt=0.002,
                  metadata={}, urdf_path=urdf, handle_signals=False)

@@ -16,10 +16,10 @@ The names of the first four modules are re-exported here.
 """
 
 from smcspo.orchestrator.recording.schema import (
-    SCHEMA_VERSION, APPLICATION_ID, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY, MULTI_JOINT_FIELDS,
-    ERROR_PATH, PER_JOINT_FIELDS, STEP_FIELDS, ROBOT_PATH, ROBOT_JOINTS_PATH, ROBOT_TF_STATIC_PATH,
-    Q_COLOR, Q_REF_COLOR, PROP_RUN, PROP_SCENARIO, PROP_METADATA, PROP_ENVIRONMENT, PROP_END,
-    joint_path, package_versions, git_commit)
+    SCHEMA_VERSION, APPLICATION_ID, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY, EXACT_FIELDS, EXACT_PATH,
+    FLOAT32_FIELDS, FLOAT32_STEP_FIELDS, FLOAT32_PATH, VIEW_FIELDS, VIEW_PATH, STEP_FIELDS, ROBOT_PATH,
+    ROBOT_JOINTS_PATH, ROBOT_TF_STATIC_PATH, Q_COLOR, Q_REF_COLOR, PROP_RUN, PROP_SCENARIO, PROP_METADATA,
+    PROP_ENVIRONMENT, PROP_END, package_versions, git_commit)
 from smcspo.orchestrator.recording.robot_view import robot_view_eye, build_blueprint
 from smcspo.orchestrator.recording.recorder import Recorder
 from smcspo.orchestrator.recording.reader import RecordedRun, Recovered, read_recording, recover_recording
@@ -29,9 +29,13 @@ __all__ = [
     "APPLICATION_ID",
     "DEFAULT_FLUSH_EVERY",
     "DEFAULT_ROBOT_EVERY",
-    "MULTI_JOINT_FIELDS",
-    "ERROR_PATH",
-    "PER_JOINT_FIELDS",
+    "EXACT_FIELDS",
+    "EXACT_PATH",
+    "FLOAT32_FIELDS",
+    "FLOAT32_STEP_FIELDS",
+    "FLOAT32_PATH",
+    "VIEW_FIELDS",
+    "VIEW_PATH",
     "STEP_FIELDS",
     "ROBOT_PATH",
     "ROBOT_JOINTS_PATH",
@@ -43,7 +47,6 @@ __all__ = [
     "PROP_METADATA",
     "PROP_ENVIRONMENT",
     "PROP_END",
-    "joint_path",
     "package_versions",
     "git_commit",
     "robot_view_eye",

@@ -18,10 +18,11 @@ from typing import Any
 import numpy as np
 
 from smcspo.common.errors import RecordingError
-from smcspo.orchestrator.recording.schema import (_BOOL_FIELDS, APPLICATION_ID, ERROR_PATH, FAULTS_PATH, MULTI_JOINT_FIELDS,
-                                           PER_JOINT_FIELDS, PROP_END, PROP_ENVIRONMENT, PROP_METADATA,
-                                           PROP_RUN, PROP_SCENARIO, SCHEMA_VERSION, STEP_FIELDS, _rerun,
-                                           joint_path)
+from smcspo.orchestrator.recording.schema import (APPLICATION_ID, EXACT_FIELDS, EXACT_PATH, FAULTS_PATH,
+                                                  FLOAT32_COMPONENT, FLOAT32_FIELDS, FLOAT32_PATH,
+                                                  FLOAT32_STEP_FIELDS, PROP_END, PROP_ENVIRONMENT, PROP_METADATA,
+                                                  PROP_RUN, PROP_SCENARIO, SATURATED_COMPONENT, SCHEMA_VERSION,
+                                                  _rerun)
 from smcspo.orchestrator.runtime.records import StepRecord
 
 
@@ -82,7 +83,7 @@ class RecordedRun:
 
 
 def _joint_field_names() -> list[str]:
-    return [name for name, _ in MULTI_JOINT_FIELDS] + list(PER_JOINT_FIELDS)
+    return list(EXACT_FIELDS) + list(FLOAT32_FIELDS) + ["saturated"]
 
 
 def _first(values: Any) -> Any:
@@ -133,7 +134,7 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
             "upgrades files of older versions)") from exc
 
     props: dict[str, dict[str, Any]] = {}
-    series: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    series: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     for chunk in chunks:
         ep = chunk.entity_path
         if ep.startswith("/__properties/"):
@@ -144,17 +145,20 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
             continue
         if chunk.is_static or "step" not in chunk.timeline_names:
             continue
+        if ep not in (EXACT_PATH, FLOAT32_PATH) and not ep.startswith(FAULTS_PATH + "/"):
+            continue  # the viewer's copies, the 3D poses, the fault events
         rb = chunk.to_record_batch()
-        if "Scalars:scalars" not in rb.schema.names:
-            continue
-        col = rb.column("Scalars:scalars")
-        offsets = col.offsets.to_numpy()
-        lengths = np.diff(offsets)
-        if lengths.size and not np.all(lengths == lengths[0]):
-            raise RecordingError(f"{p}: entity {ep} has rows of different widths; the file is corrupt")
-        width = int(lengths[0]) if lengths.size else 0
-        vals = col.values.to_numpy(zero_copy_only=False)[offsets[0]:offsets[-1]].reshape(-1, max(width, 1))
-        series.setdefault(ep, []).append((rb.column("step").to_numpy(), vals))
+        for component in ("Scalars:scalars", FLOAT32_COMPONENT, SATURATED_COMPONENT):
+            if component not in rb.schema.names:
+                continue
+            col = rb.column(component)
+            offsets = col.offsets.to_numpy()
+            lengths = np.diff(offsets)
+            if lengths.size and not np.all(lengths == lengths[0]):
+                raise RecordingError(f"{p}: entity {ep} has rows of different widths; the file is corrupt")
+            width = int(lengths[0]) if lengths.size else 0
+            vals = col.values.to_numpy(zero_copy_only=False)[offsets[0]:offsets[-1]].reshape(-1, max(width, 1))
+            series.setdefault((ep, component), []).append((rb.column("step").to_numpy(), vals))
 
     run = props.get(PROP_RUN)
     if run is None or run.get("application") != APPLICATION_ID:
@@ -167,53 +171,54 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
             "or re-record the run")
     names = run.get("joint_names")
     joint_names = (names,) if isinstance(names, str) else tuple(names)
+    n = len(joint_names)
 
-    def gather(ep: str) -> tuple[np.ndarray, np.ndarray]:
-        parts = series.get(ep)
+    def gather(key: tuple[str, str], width: int) -> tuple[np.ndarray, np.ndarray]:
+        parts = series.get(key)
         if not parts:
-            return np.empty(0, dtype=np.int64), np.empty((0, 1))
+            return np.empty(0, dtype=np.int64), np.empty((0, width))
         steps = np.concatenate([s for s, _ in parts])
         vals = np.concatenate([v for _, v in parts])
         order = np.argsort(steps, kind="stable")
+        if vals.shape[1] != width:
+            raise RecordingError(f"{p}: {key[0]} ({key[1]}) has {vals.shape[1]} values per step, expected "
+                                 f"{width} for {n} joints")
         return steps[order], vals[order]
 
-    wanted: list[tuple[str, str, int | None]] = [(name, path, None) for name, path in MULTI_JOINT_FIELDS]
-    wanted.append(("error", ERROR_PATH, None))
-    wanted += [(name, joint_path(j, name), i) for name in PER_JOINT_FIELDS for i, j in enumerate(joint_names)]
-    wanted += [(name, path, -1) for name, path in STEP_FIELDS]
-    gathered = {path: gather(path) for _, path, _ in wanted}
-    for path, (steps, _) in gathered.items():
+    wanted = {(EXACT_PATH, "Scalars:scalars"): len(EXACT_FIELDS) * n + 1,
+              (FLOAT32_PATH, FLOAT32_COMPONENT): len(FLOAT32_FIELDS) * n + len(FLOAT32_STEP_FIELDS),
+              (FLOAT32_PATH, SATURATED_COMPONENT): n}
+    gathered = {key: gather(key, width) for key, width in wanted.items()}
+    for (path, _), (steps, _) in gathered.items():
         if steps.size and np.any(np.diff(steps) == 0):
             dup = int(steps[np.flatnonzero(np.diff(steps) == 0)[0]])
             raise RecordingError(f"{p}: step {dup} is recorded twice in {path}; the file is corrupt")
     step_sets = [steps for steps, _ in gathered.values()]
     common = step_sets[0]
-    for s in step_sets[1:]:
-        common = np.intersect1d(common, s, assume_unique=True)
-    union = np.unique(np.concatenate(step_sets)) if step_sets else common
+    for st in step_sets[1:]:
+        common = np.intersect1d(common, st, assume_unique=True)
+    union = np.unique(np.concatenate(step_sets))
     dropped = int(union.size - common.size)
     if common.size and np.any(np.diff(common) != 1):
         gap = int(common[np.flatnonzero(np.diff(common) != 1)[0]])
         raise RecordingError(f"{p}: the steps after {gap} are missing; the file is corrupt")
 
-    n = len(joint_names)
+    def kept(key):
+        steps, vals = gathered[key]
+        return vals[np.isin(steps, common, assume_unique=True)]
+
     signals: dict[str, np.ndarray] = {}
-    per_joint: dict[str, np.ndarray] = {name: np.empty((common.size, n)) for name in PER_JOINT_FIELDS}
-    for name, path, j in wanted:
-        steps, vals = gathered[path]
-        keep = np.isin(steps, common, assume_unique=True)
-        vals = vals[keep]
-        if j is None:
-            if not vals.shape[0]:  # a run that ended before step 0: no row, no width
-                vals = np.empty((0, n))
-            if vals.shape[1] != n:
-                raise RecordingError(f"{p}: {path} has {vals.shape[1]} values per step, expected {n} joints")
-            signals[name] = vals.astype(bool) if name in _BOOL_FIELDS else vals
-        elif j == -1:
-            signals[name] = vals[:, 0]
-        else:
-            per_joint[name][:, j] = vals[:, 0]
-    signals.update(per_joint)
+    exact = kept((EXACT_PATH, "Scalars:scalars")).astype(np.float64, copy=False)
+    for i, name in enumerate(EXACT_FIELDS):
+        signals[name] = np.ascontiguousarray(exact[:, i * n:(i + 1) * n])
+    signals["t"] = np.ascontiguousarray(exact[:, -1])
+    f32 = kept((FLOAT32_PATH, FLOAT32_COMPONENT)).astype(np.float64)  # float32 values, exactly
+    for i, name in enumerate(FLOAT32_FIELDS):
+        signals[name] = np.ascontiguousarray(f32[:, i * n:(i + 1) * n])
+    for i, name in enumerate(FLOAT32_STEP_FIELDS):
+        signals[name] = np.ascontiguousarray(f32[:, len(FLOAT32_FIELDS) * n + i])
+    signals["saturated"] = kept((FLOAT32_PATH, SATURATED_COMPONENT)).astype(bool)
+    signals["error"] = signals["q"] - signals["q_ref"]  # e = q - q_ref (docs/conventions.md)
 
     end = props.get(PROP_END)
     scenario = props.get(PROP_SCENARIO, {})
@@ -226,9 +231,9 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
         environment=json.loads(env["json"]) if "json" in env else {},
         run=run, status=None if end is None else str(end.get("status")), has_footer=has_footer,
         k=common.astype(np.int64), signals=signals, dropped_partial_steps=dropped,
-        faults={ep.removeprefix(FAULTS_PATH + "/").removesuffix("/active"): (s, v[:, 0])
-                for ep, (s, v) in ((ep, gather(ep)) for ep in series
-                                   if ep.startswith(FAULTS_PATH + "/") and ep.endswith("/active"))})
+        faults={ep.removeprefix(FAULTS_PATH + "/").removesuffix("/active"): (st, v[:, 0])
+                for ep, (st, v) in ((ep, gather((ep, c), 1)) for ep, c in series
+                                    if ep.startswith(FAULTS_PATH + "/") and ep.endswith("/active"))})
 
 def _is_rrd_of_this_rerun(p: Path) -> bool:
     """The file starts as Rerun 0.41 writes a recording: the ``RRF2`` magic and a header whose

@@ -35,14 +35,15 @@ import numpy as np
 from smcspo.common.errors import RecordingError
 from smcspo.orchestrator.recording.robot_view import _quat_from_rpy, _RobotJoint, build_blueprint, robot_view_eye
 from smcspo.orchestrator.recording.schema import (_BOOL_FIELDS, _F8_SET, _FLOAT_INDEX, _JOINT_FIELDS, _STEP_INDEX,
-                                           APPLICATION_ID, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY,
-                                           ERROR_PATH, ES_STYLE, FAULTS_PATH, MULTI_JOINT_FIELDS,
-                                           PER_JOINT_ES_FIELDS, PER_JOINT_FIELDS, PROP_END,
-                                           PROP_ENVIRONMENT, PROP_METADATA, PROP_RUN, PROP_SCENARIO, Q_COLOR,
-                                           Q_REF_COLOR, ROBOT_JOINTS_PATH, ROBOT_PATH, ROBOT_TF_STATIC_PATH,
-                                           SCHEMA_VERSION, STEP_FIELDS, _json_default, _property_values,
-                                           _rerun, _tobytes, _utc_now, cost_unit_of, git_commit, joint_path,
-                                           package_versions)
+                                                  APPLICATION_ID, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY, ES_STYLE,
+                                                  EXACT_FIELDS, EXACT_PATH, FAULTS_PATH, FLOAT32_COMPONENT,
+                                                  FLOAT32_FIELDS, FLOAT32_PATH, FLOAT32_STEP_FIELDS, JOINT_COLORS,
+                                                  PROP_END, PROP_ENVIRONMENT, PROP_METADATA, PROP_RUN, PROP_SCENARIO,
+                                                  Q_COLOR, Q_REF_COLOR, ROBOT_JOINTS_PATH, ROBOT_PATH,
+                                                  ROBOT_TF_STATIC_PATH, SATURATED_COMPONENT, SCHEMA_VERSION,
+                                                  STEP_FIELDS, VIEW_FIELDS, VIEW_PATH, _json_default,
+                                                  _property_values, _rerun, _tobytes, _utc_now, cost_unit_of,
+                                                  git_commit, package_versions)
 from smcspo.orchestrator.runtime.records import StepBlock, StepRecord
 
 # --------------------------------------------------------------------------- #
@@ -278,8 +279,12 @@ class Recorder:
         self._get_float_arrays = operator.attrgetter(*_JOINT_FIELDS[:-1])
         self._queue: queue.Queue = queue.Queue()
         self._schema = self._build_schema()
-        self._offsets_n = pa.array(np.arange(0, self.n * (flush_every + 1), self.n, dtype=np.int32))
-        self._offsets_1 = pa.array(np.arange(0, flush_every + 1, dtype=np.int32))
+        w_exact, w_f32 = len(EXACT_FIELDS) * self.n + 1, len(FLOAT32_FIELDS) * self.n + len(FLOAT32_STEP_FIELDS)
+        self._offsets = {w: pa.array(np.arange(0, w * (flush_every + 1), w, dtype=np.int32))
+                         for w in (w_exact, w_f32, self.n)}
+        self._exact_idx = [_FLOAT_INDEX[f] for f in EXACT_FIELDS]
+        self._f32_idx = [_FLOAT_INDEX[f] for f in FLOAT32_FIELDS]
+        self._f32_step_idx = [_STEP_INDEX[f] for f in FLOAT32_STEP_FIELDS]
 
         self.started_utc = _utc_now()
         try:
@@ -349,28 +354,26 @@ class Recorder:
         return int(b[-1][1][-1, 0] - b[0][1][0, 0]) + 1 if b else 0
 
     def _build_schema(self):
+        """The Arrow schema of one batch of steps: the two timelines, :data:`EXACT_PATH` (float64
+        Scalars) and :data:`FLOAT32_PATH` (float32 and bool components), as docs/recording.md."""
         pa = self._pa
 
-        def data_field(path: str):
-            meta = {b"rerun:kind": b"data", b"rerun:entity_path": path.encode(),
-                    b"rerun:component": b"Scalars:scalars", b"rerun:archetype": b"rerun.archetypes.Scalars",
-                    b"rerun:component_type": b"rerun.components.Scalar"}
-            return pa.field(f"{path}:Scalars:scalars", pa.list_(pa.float64()), metadata=meta)
+        def data_field(path: str, component: str, value_type, archetype: bytes | None = None,
+                       component_type: bytes | None = None):
+            meta = {b"rerun:kind": b"data", b"rerun:entity_path": path.encode(), b"rerun:component": component.encode()}
+            if archetype is not None:
+                meta[b"rerun:archetype"] = archetype
+            if component_type is not None:
+                meta[b"rerun:component_type"] = component_type
+            return pa.field(f"{path}:{component}", pa.list_(value_type), metadata=meta)
 
-        fields = [pa.field("step", pa.int64(), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"step"}),
-                  pa.field("sim_time", pa.duration("ns"),
-                           metadata={b"rerun:kind": b"index", b"rerun:index_name": b"sim_time"})]
-        self._columns: list[tuple[str, str, int | None]] = []  # (source, path, joint index or None=all)
-        for name, path in MULTI_JOINT_FIELDS:
-            self._columns.append((name, path, None))
-        self._columns.append(("error", ERROR_PATH, None))
-        for name in PER_JOINT_FIELDS + PER_JOINT_ES_FIELDS:
-            for j, joint in enumerate(self.joint_names):
-                self._columns.append((name, joint_path(joint, name), j))
-        for name, path in STEP_FIELDS:
-            self._columns.append((name, path, -1))
-        fields += [data_field(path) for _, path, _ in self._columns]
-        return pa.schema(fields)
+        return pa.schema([
+            pa.field("step", pa.int64(), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"step"}),
+            pa.field("sim_time", pa.duration("ns"), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"sim_time"}),
+            data_field(EXACT_PATH, "Scalars:scalars", pa.float64(), b"rerun.archetypes.Scalars",
+                       b"rerun.components.Scalar"),
+            data_field(FLOAT32_PATH, FLOAT32_COMPONENT, pa.float32()),
+            data_field(FLOAT32_PATH, SATURATED_COMPONENT, pa.bool_())])
 
     def _send_properties(self, scenario_name: str, scenario_text: str, metadata: Mapping[str, Any]) -> None:
         rr, rec = self._rr, self._rec
@@ -394,24 +397,28 @@ class Recorder:
 
     def _send_static(self) -> None:
         rr, rec = self._rr, self._rec
-        for name, path in MULTI_JOINT_FIELDS:
-            rec.log(path, rr.SeriesLines(names=[f"{j} {name}" for j in self.joint_names]), static=True)
-        rec.log(ERROR_PATH, rr.SeriesLines(names=[f"{j} error" for j in self.joint_names]), static=True)
-        for joint in self.joint_names:
-            # Fixed colours: q and q_ref must be told apart in every joint's panel.
-            rec.log(joint_path(joint, "q"), rr.SeriesLines(names="q", colors=Q_COLOR, widths=2.0), static=True)
-            rec.log(joint_path(joint, "q_ref"), rr.SeriesLines(names="q_ref", colors=Q_REF_COLOR, widths=1.0),
-                    static=True)
-            for name in PER_JOINT_ES_FIELDS:
-                color, width = ES_STYLE[name]
-                label = {"lambda_d": "lambda_d (in force, with dither)", "lambda_hat": "lambda_hat (ES estimate)",
-                         "cost": "J (ES cost)"}[name]
-                rec.log(joint_path(joint, name), rr.SeriesLines(names=label, colors=color, widths=width),
-                        static=True)
-        for name, path in STEP_FIELDS:
-            rec.log(path, rr.SeriesLines(names=name), static=True)
+        names, colors, widths = [], [], []
+        for field in EXACT_FIELDS:
+            for j, joint in enumerate(self.joint_names):
+                names.append(f"{joint} {field}")
+                colors.append(Q_COLOR if field == "q" else Q_REF_COLOR if field == "q_ref" else
+                              ES_STYLE["lambda_d"][0] if field == "lambda_d" else JOINT_COLORS[j % len(JOINT_COLORS)])
+                widths.append(ES_STYLE["lambda_d"][1] if field == "lambda_d" else 1.5)
+        rec.log(EXACT_PATH, rr.SeriesLines(names=names + ["t"], colors=colors + [(0, 0, 0)], widths=widths + [1.0]),
+                static=True)
+        names, colors, widths = [], [], []
+        for field, unit in VIEW_FIELDS:
+            for j, joint in enumerate(self.joint_names):
+                names.append(f"{joint} {field} ({unit if unit != 'cost unit' else 'cost'})")
+                colors.append(Q_COLOR if field == "q" else Q_REF_COLOR if field == "q_ref" else
+                              ES_STYLE[field][0] if field in ES_STYLE else JOINT_COLORS[j % len(JOINT_COLORS)])
+                widths.append(ES_STYLE[field][1] if field in ES_STYLE else 2.0 if field == "q" else 1.5)
+        rec.log(VIEW_PATH, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
         if self._tree is not None:
-            self._tree.log_urdf_to_recording(rec)
+            # the visual model and the static transforms; the collision shapes coincide with the visual
+            # ones and the blueprint hides them, so they are not written (about 0.4 MB for the iiwa)
+            rec.send_chunks(self._tree.stream().filter(
+                content=f"+ /** - {ROBOT_PATH}/{self._tree.name}/collision_geometries/**"))
 
     # ------------------------------------------------------------------- API
     def log_faults(self, faults: Sequence[Mapping[str, Any]]) -> None:
@@ -595,62 +602,63 @@ class Recorder:
                 self._queue.task_done()
 
     def _send_batch(self, batch: list[tuple]) -> None:
-        """Build one Arrow record batch of the buffered steps and send it (writer thread)."""
+        """Build one Arrow record batch of the buffered steps and send it (writer thread); the
+        viewer's copies (:data:`VIEW_PATH`) and the 3D poses every ``robot_every`` steps."""
         pa = self._pa
         rows, scalars = zip(*batch)
         jb = np.concatenate([f for f, _ in rows])           # (m, fields, n)
-        sat = np.concatenate([b for _, b in rows]).astype(float)  # (m, n), 0/1
+        sat = np.concatenate([b for _, b in rows])          # (m, n) bool
         m = len(jb)
         sc = np.concatenate(scalars)                        # (m, 1 + len(STEP_FIELDS)): k (exact), t, ...
         k = sc[:, 0].astype(np.int64)
         t = sc[:, _STEP_INDEX["t"]]
-        q, q_ref = jb[:, _FLOAT_INDEX["q"]], jb[:, _FLOAT_INDEX["q_ref"]]
-        error = q - q_ref  # e = q - q_ref (docs/conventions.md)
         t_ns = np.round(t * 1e9).astype(np.int64)
-        cols = [pa.array(k), pa.array(t_ns.astype("timedelta64[ns]"))]
-        off_n = self._offsets_n.slice(0, m + 1)
-        off_1 = self._offsets_1.slice(0, m + 1)
-        for source, _path, j in self._columns:
-            if j is None:
-                if source == "error":
-                    vals = error
-                elif source in _BOOL_FIELDS:
-                    vals = sat
-                else:
-                    vals = np.ascontiguousarray(jb[:, _FLOAT_INDEX[source]])
-                cols.append(pa.ListArray.from_arrays(off_n, pa.array(vals.reshape(-1))))
-            elif j == -1:
-                cols.append(pa.ListArray.from_arrays(off_1, pa.array(np.ascontiguousarray(sc[:, _STEP_INDEX[source]]))))
-            else:
-                cols.append(pa.ListArray.from_arrays(off_1, pa.array(np.ascontiguousarray(jb[:, _FLOAT_INDEX[source], j]))))
+        exact = np.concatenate([jb[:, self._exact_idx].reshape(m, -1), t[:, None]], axis=1)
+        f32 = np.concatenate([jb[:, self._f32_idx].reshape(m, -1), sc[:, self._f32_step_idx]],
+                             axis=1).astype(np.float32)
+
+        def lists(vals: np.ndarray):
+            return pa.ListArray.from_arrays(self._offsets[vals.shape[1]].slice(0, m + 1), pa.array(vals.reshape(-1)))
+
+        cols = [pa.array(k), pa.array(t_ns.astype("timedelta64[ns]")), lists(exact), lists(f32), lists(sat)]
         try:
             self._rec.send_record_batch(pa.RecordBatch.from_arrays(cols, schema=self._schema))
-            if self._robot_joints:
-                self._send_robot(k, t_ns, q)
+            sel = np.flatnonzero(k % self.robot_every == 0)
+            if sel.size:
+                self._send_view(k[sel], t_ns[sel], jb[sel])
+                if self._robot_joints:
+                    self._send_robot(k[sel], t_ns[sel], jb[sel, _FLOAT_INDEX["q"]])
             # Start writing this batch to the file now (non-blocking): bounds what a SIGKILL loses.
             self._rec.flush(timeout_sec=0.0)
         except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint
             raise RecordingError(f"cannot write steps {int(k[0])}..{int(k[-1])} to {self.path}: {exc}") from exc
 
-    def _send_robot(self, k: np.ndarray, t_ns: np.ndarray, q: np.ndarray) -> None:
+    def _send_view(self, k: np.ndarray, t_ns: np.ndarray, jb: np.ndarray) -> None:
+        """The viewer's copies (:data:`VIEW_FIELDS`) of the steps ``k`` (every ``robot_every``-th)."""
         rr = self._rr
-        sel = np.flatnonzero(k % self.robot_every == 0)
-        if sel.size == 0:
-            return
+        q, q_ref = jb[:, _FLOAT_INDEX["q"]], jb[:, _FLOAT_INDEX["q_ref"]]
+        values = {"q": np.rad2deg(q), "q_ref": np.rad2deg(q_ref), "error": np.rad2deg(q - q_ref)}
+        view = np.concatenate([values[f] if f in values else jb[:, _FLOAT_INDEX[f]] for f, _ in VIEW_FIELDS], axis=1)
+        self._rec.send_columns(
+            VIEW_PATH, indexes=[rr.TimeColumn("step", sequence=k),
+                                rr.TimeColumn("sim_time", duration=t_ns.astype("timedelta64[ns]"))],
+            columns=rr.Scalars.columns(scalars=view.reshape(-1)).partition([view.shape[1]] * len(k)))
+
+    def _send_robot(self, k: np.ndarray, t_ns: np.ndarray, qs: np.ndarray) -> None:
+        rr = self._rr
         nj = len(self._robot_joints)
-        qs = q[sel]
-        trans = np.empty((sel.size, nj, 3))
-        quats = np.empty((sel.size, nj, 4))
+        trans = np.empty((len(k), nj, 3))
+        quats = np.empty((len(k), nj, 4))
         for c, joint in enumerate(self._robot_joints):
             trans[:, c], quats[:, c] = joint.transforms(qs[:, joint.index])
         self._rec.send_columns(
             ROBOT_JOINTS_PATH,
-            indexes=[rr.TimeColumn("step", sequence=np.repeat(k[sel], nj)),
-                     rr.TimeColumn("sim_time", duration=np.repeat(t_ns[sel], nj).astype("timedelta64[ns]"))],
+            indexes=[rr.TimeColumn("step", sequence=np.repeat(k, nj)),
+                     rr.TimeColumn("sim_time", duration=np.repeat(t_ns, nj).astype("timedelta64[ns]"))],
             columns=rr.Transform3D.columns(
                 translation=trans.reshape(-1, 3), quaternion=quats.reshape(-1, 4),
-                parent_frame=[j.parent_frame for j in self._robot_joints] * sel.size,
-                child_frame=[j.child_frame for j in self._robot_joints] * sel.size))
+                parent_frame=[j.parent_frame for j in self._robot_joints] * len(k),
+                child_frame=[j.child_frame for j in self._robot_joints] * len(k)))
 
     def close(self, status: str = "completed") -> None:
         """Write every buffered step, record the end-of-run status, finalise the file.

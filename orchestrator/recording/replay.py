@@ -34,6 +34,7 @@ import numpy as np
 
 from smcspo.common.errors import RecordingError, ScenarioError, SmcspoError
 from smcspo.orchestrator.recording import RecordedRun
+from smcspo.orchestrator.recording.schema import FLOAT32_FIELDS
 
 _DEG = 180.0 / math.pi
 
@@ -425,7 +426,9 @@ def replay_controller(run: RecordedRun, controller=None, *, atol: float = 0.0) -
 
     At every recorded step ``k`` the controller gets the recorded
     ``(k, t, q, qd, q_ref, qd_ref, qdd_ref)``; its outputs are compared with
-    the recorded ones (:data:`COMPARED_OUTPUTS`).
+    the recorded ones (:data:`COMPARED_OUTPUTS`): those the recording holds as
+    float32 (``recording.schema.FLOAT32_FIELDS``) after rounding the replayed
+    value to float32, the others (tau, tau_cmd, lambda_d) as float64.
 
     Parameters
     ----------
@@ -462,6 +465,8 @@ def replay_controller(run: RecordedRun, controller=None, *, atol: float = 0.0) -
     max_abs: dict[str, np.ndarray] = {}
     first: dict[str, int | None] = {}
     for name in COMPARED_OUTPUTS:
+        if name in FLOAT32_FIELDS:  # recorded as float32: compared at that precision, bit for bit
+            got[name] = got[name].astype(np.float32).astype(np.float64)
         diff = np.abs(got[name] - s[name])
         # NaN == NaN counts as reproduced; NaN vs a number as a mismatch.
         both_nan = np.isnan(got[name]) & np.isnan(s[name])
@@ -494,7 +499,7 @@ def format_plant_divergence(res: PlantDivergence) -> str:
 
 
 def format_controller_replay(res: ControllerReplay) -> str:
-    tol = "bit-exact" if res.atol == 0 else f"atol {res.atol:g}"
+    tol = "bit-exact; the float32 outputs at float32" if res.atol == 0 else f"atol {res.atol:g}"
     lines = [f"controller replay, {res.steps} steps ({tol}): {'reproduced' if res.ok else 'MISMATCH'}",
              f"  {'output':<11} {'max |diff|':>12}  first mismatch k"]
     for name, d in res.max_abs_diff.items():

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smcspo.orchestrator.recording.schema import ERROR_PATH, ROBOT_PATH, _rerun, joint_path
+from smcspo.orchestrator.recording.schema import EXACT_FIELDS, EXACT_PATH, ROBOT_PATH, VIEW_FIELDS, VIEW_PATH, _rerun
 
 
 # --------------------------------------------------------------------------- #
@@ -139,18 +139,40 @@ def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None
         return [rrb.Vertical(*views[i:i + 4], name=f"{what} {i + 1}-{min(i + 4, len(views))}")
                 for i in range(0, len(views), 4)]
 
-    gains = [rrb.TimeSeriesView(name=f"{j}: lambda_d, lambda_hat (1/s)",
-                                contents=[joint_path(j, "lambda_d"), joint_path(j, "lambda_hat")])
-             for j in joint_names]
-    costs = [rrb.TimeSeriesView(name=f"{j}: ES cost J (errors in {cost_unit})", contents=[joint_path(j, "cost")])
-             for j in joint_names]
+    n = len(joint_names)
+    exact_width, view_width = len(EXACT_FIELDS) * n + 1, len(VIEW_FIELDS) * n
+    exact_at = {f: i for i, f in enumerate(EXACT_FIELDS)}
+    view_at = {f: i for i, (f, _) in enumerate(VIEW_FIELDS)}
+
+    def series(exact: dict[str, list[int]] | None = None, view: dict[str, list[int]] | None = None, **kw):
+        """A time series panel of the given signals and joints (``{field: [joint index, ...]}``) of
+        :data:`EXACT_PATH` and :data:`VIEW_PATH`: each entity holds every joint's signals, the panel
+        shows only these (``visible_series``)."""
+        contents, overrides = [], {}
+        for path, width, at, wanted in ((EXACT_PATH, exact_width, exact_at, exact),
+                                        (VIEW_PATH, view_width, view_at, view)):
+            if not wanted:
+                continue
+            visible = [False] * width
+            for field, joints in wanted.items():
+                for j in joints:
+                    visible[at[field] * n + j] = True
+            contents.append(path)
+            overrides[path] = rr.SeriesLines.from_fields(visible_series=visible)
+        return rrb.TimeSeriesView(contents=contents, overrides=overrides, **kw)
+
+    every = list(range(n))
+    gains = [series({"lambda_d": [j]}, {"lambda_hat": [j]}, name=f"{name}: lambda_d, lambda_hat (1/s)")
+             for j, name in enumerate(joint_names)]
+    costs = [series(view={"cost": [j]}, name=f"{name}: ES cost J (errors in {cost_unit})")
+             for j, name in enumerate(joint_names)]
     left.append(rrb.Tabs(*paged(gains, "lambda joints"), *paged(costs, "cost joints")))
-    joints = [rrb.TimeSeriesView(name=f"{j}: q vs q_ref (rad)",
-                                 contents=[joint_path(j, "q"), joint_path(j, "q_ref")]) for j in joint_names]
+    joints = [series(view={"q": [j], "q_ref": [j]}, name=f"{name}: q vs q_ref (deg)")
+              for j, name in enumerate(joint_names)]
     pages = paged(joints, "joints")
-    right = [rrb.TimeSeriesView(name="tracking error e = q - q_ref (rad)", origin=ERROR_PATH),
-             rrb.TimeSeriesView(name="torque tau sent (N m)", origin="/torque/tau"),
-             rrb.TimeSeriesView(name="torque tau_cmd unclipped (N m)", origin="/torque/tau_cmd")]
+    right = [series(view={"error": every}, name="tracking error e = q - q_ref (deg)"),
+             series({"tau": every}, name="torque tau sent (N m)"),
+             series({"tau_cmd": every}, name="torque tau_cmd unclipped (N m)")]
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Vertical(*left, row_shares=[1, 1] if robot_name is not None else None),
                        rrb.Tabs(*pages), rrb.Vertical(*right), column_shares=[1, 1, 1]),

@@ -20,7 +20,7 @@ from smcspo.common.errors import RecordingError
 
 #: Version of the entity/property layout written by this module (docs/recording.md).
 #: Bump it whenever an entity path, a component or a property key changes meaning.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 #: Rerun application id of every smcspo recording.
@@ -35,51 +35,62 @@ DEFAULT_FLUSH_EVERY = 250
 #: Default decimation of the 3D robot's joint transforms: one pose every this
 #: many steps (every 20 ms of simulated time at 2 ms; the joint angles
 #: themselves are recorded at every step).
-DEFAULT_ROBOT_EVERY = 10
+DEFAULT_ROBOT_EVERY = 20
 
 
-#: Per-joint :class:`StepRecord` fields recorded as one entity with one
-#: instance per joint (joint order), with their entity path. ``q`` and
-#: ``q_ref`` are additionally split per joint (see :data:`PER_JOINT_FIELDS`).
-MULTI_JOINT_FIELDS: tuple[tuple[str, str], ...] = (
-    ("qd", "/state/qd"),
-    ("qd_ref", "/reference/qd_ref"),
-    ("qdd_ref", "/reference/qdd_ref"),
-    ("tau_cmd", "/torque/tau_cmd"),
-    ("tau", "/torque/tau"),
-    ("tau_applied", "/torque/tau_applied"),
-    ("saturated", "/torque/saturated"),
-    ("xhat1", "/observer/xhat1"),
-    ("xhat2", "/observer/xhat2"),
-    ("xhat3", "/observer/xhat3"),
-    ("psi_hat", "/observer/psi_hat"),
-    ("s_hat", "/observer/s_hat"),
-    ("lambda_d", "/es/lambda_d"),
-    ("lambda_hat", "/es/lambda_hat"),
-    ("cost", "/es/cost"),
-    ("cost_hp", "/es/cost_hp"),
-)
+#: Per-joint :class:`StepRecord` fields at full precision (float64, every step): what replaying
+#: the controller (its inputs) and the plant (the torques), the report and ``smcspo compare``
+#: read. One ``Scalars`` entity, :data:`EXACT_PATH`, holds them all: instance ``i * n + j`` is
+#: field ``i`` of joint ``j``, and the last instance is ``t`` (one row per step: a Rerun row
+#: costs about 30 bytes of row id and index beside its values, so one entity, not one per signal).
+EXACT_FIELDS: tuple[str, ...] = ("q", "q_ref", "qd", "qd_ref", "qdd_ref", "tau_cmd", "tau", "tau_applied", "lambda_d")
 
 
-#: Derived per-joint signal: ``e = q - q_ref`` (rad), docs/conventions.md.
-ERROR_PATH = "/tracking/error"
+EXACT_PATH = "/exact"
 
 
-#: Per-joint fields recorded as one single-scalar entity per joint, so the
-#: blueprint can put ``q`` and ``q_ref`` of one joint in one panel.
-PER_JOINT_FIELDS: tuple[str, ...] = ("q", "q_ref")
+#: Per-joint fields stored as float32 (every step): the controller's internal signals, which no
+#: replay feeds back and whose last digits say nothing (``smcspo replay --controller --check``
+#: compares them at float32). Component ``smcspo:float32`` of :data:`FLOAT32_PATH` (field ``i`` of
+#: joint ``j`` at ``i * n + j``, then :data:`FLOAT32_STEP_FIELDS`); ``saturated`` is the bool
+#: component ``smcspo:saturated`` of the same entity. Rerun plots only float64 scalars, so these
+#: are not drawn; the viewer's copies are in :data:`VIEW_PATH`.
+FLOAT32_FIELDS: tuple[str, ...] = ("xhat1", "xhat2", "xhat3", "psi_hat", "s_hat", "lambda_hat", "cost", "cost_hp")
 
 
-#: ES signals recorded a second time as one single-scalar entity per joint
-#: (``/joints/<joint>/<field>``, beside their ``/es/...`` entity of all joints), so the
-#: blueprint can give each joint one ``lambda_d``/``lambda_hat`` panel and one cost panel.
-PER_JOINT_ES_FIELDS: tuple[str, ...] = ("lambda_d", "lambda_hat", "cost")
+FLOAT32_STEP_FIELDS: tuple[str, ...] = ("exchange_latency_s", "step_wall_s")
+
+
+FLOAT32_PATH = "/float32"
+
+
+FLOAT32_COMPONENT = "smcspo:float32"
+
+
+SATURATED_COMPONENT = "smcspo:saturated"
+
+
+#: What the viewer draws besides :data:`EXACT_PATH`: one ``Scalars`` entity, every ``robot_every``
+#: steps (20 ms at the defaults), float64, each quantity in the unit its panel title names
+#: (deg for positions and errors, as the PNG plots): (name, unit) in instance order, joint-major
+#: within each (instance ``i * n + j``).
+VIEW_FIELDS: tuple[tuple[str, str], ...] = (("q", "deg"), ("q_ref", "deg"), ("error", "deg"), ("lambda_hat", "1/s"),
+                                            ("cost", "cost unit"))
+
+
+VIEW_PATH = "/view"
 
 
 #: Line colours (RGB) and widths in the per-joint ES panels: ``lambda_d`` (the gain in
 #: force, dither included) thin and light so that ``lambda_hat`` reads through it.
 ES_STYLE: dict[str, tuple[tuple[int, int, int], float]] = {
     "lambda_d": ((170, 170, 170), 1.0), "lambda_hat": ((44, 160, 44), 2.5), "cost": ((148, 103, 189), 1.5)}
+
+
+#: Colours of the joints in panels of every joint (matplotlib's tab10).
+JOINT_COLORS: tuple[tuple[int, int, int], ...] = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+    (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
 
 
 def cost_unit_of(scenario_text: str) -> str:
@@ -92,7 +103,8 @@ def cost_unit_of(scenario_text: str) -> str:
         return "rad"
 
 
-#: Per-step scalars: StepRecord field -> entity path.
+#: Per-step scalars of a StepRecord: field -> where it was recorded up to schema version 1
+#: (``t`` is now the last instance of :data:`EXACT_PATH`, the others in :data:`FLOAT32_PATH`).
 STEP_FIELDS: tuple[tuple[str, str], ...] = (
     ("t", "/timing/t"),
     ("exchange_latency_s", "/timing/exchange_latency_s"),
@@ -150,8 +162,7 @@ _BOOL_FIELDS = frozenset({"saturated"})
 
 #: Every per-joint StepRecord field, in the order of the logging buffer's columns.
 #: The float ones first, ``saturated`` (bool) last: one buffered row is their raw bytes.
-_JOINT_FIELDS: tuple[str, ...] = tuple(
-    name for name, _ in MULTI_JOINT_FIELDS if name not in _BOOL_FIELDS) + PER_JOINT_FIELDS + ("saturated",)
+_JOINT_FIELDS: tuple[str, ...] = EXACT_FIELDS + FLOAT32_FIELDS + ("saturated",)
 
 
 _FLOAT_INDEX = {name: i for i, name in enumerate(_JOINT_FIELDS[:-1])}
@@ -164,11 +175,6 @@ _STEP_INDEX = {name: i + 1 for i, (name, _) in enumerate(STEP_FIELDS)}  # column
 
 
 _tobytes = np.ndarray.tobytes
-
-
-def joint_path(joint_name: str, field_name: str) -> str:
-    """Entity path of a per-joint single-scalar signal (``q`` or ``q_ref``)."""
-    return f"/joints/{joint_name}/{field_name}"
 
 
 def _utc_now() -> str:

@@ -584,3 +584,30 @@ def test_a_truncated_recording_is_sent_to_smcspo_recover_not_migrate(tmp_path):
     with pytest.raises(RecordingError, match=r"cut short .*`smcspo recover .*cut\.rrd` rewrites it") as info:
         recording.read_recording(cut)
     assert "migrate" not in str(info.value)
+
+
+@pytest.mark.slow
+def test_the_default_run_records_at_most_0_4_mb_per_simulated_second_and_replays_bit_for_bit(tmp_path):
+    """The size the recording layout is for (schema version 1 wrote 1.27 MB per simulated second),
+    and what it keeps: the controller replays bit for bit (float32 outputs at float32), the report's
+    figures come from float64 signals."""
+    from smcspo.orchestrator.recording.recorder import open_sink
+    from smcspo.orchestrator.recording.replay import replay_controller
+    from smcspo.orchestrator.recording.report import run_metrics
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+
+    scn = load_scenario("default")
+    path = tmp_path / "default.rrd"
+    result = run_in_process_scenario(scn, "size", open_sink(scn, str(path), "size", "in-process"))
+    assert result.ok and result.steps == scn.n_steps
+    mb_per_s = path.stat().st_size / 1e6 / scn.duration
+    assert mb_per_s <= 0.4, f"{mb_per_s:.3f} MB per simulated second"
+    run = read_recording(path)
+    assert_array_equal(run.q, result.q)
+    assert_array_equal(run.lambda_d, result.lambda_d)
+    res = replay_controller(run)
+    assert res.ok and all(fm is None for fm in res.first_mismatch.values()), res.first_mismatch
+    m = run_metrics(run)
+    e = result.q - result.q_ref
+    assert_array_equal([x.rmse_deg for x in m], np.sqrt(np.mean(e ** 2, axis=0)) * (180.0 / np.pi))

@@ -87,4 +87,28 @@ def measure_recorder(n_steps: int = 5000, n_joints: int = 7, *, flush_every: int
             "log_step_us_median": float(np.median(times[~hand]) * 1e6),
             "log_step_us_mean": float(np.mean(times) * 1e6),
             "hand_off_us_median": float(np.median(times[hand]) * 1e6) if hand.any() else 0.0,
-            "close_s": close_s, "file_bytes": int(size)}
+            "close_s": close_s, "file_bytes": int(size),
+            # random data: the incompressible worst case (a run's signals compress, see measure_scenario_recording)
+            "mb_per_sim_s": size / 1e6 / (n_steps * 0.002)}
+
+
+def measure_scenario_recording(scenario: str = "default", duration: float | None = None) -> dict:
+    """Record one in-process run of ``scenario`` and say what it cost: the file's size in MB and
+    in MB per simulated second (``mb_per_sim_s``, the figure docs/recording.md gives for the
+    default scenario) beside the run's speed (``steps_per_s``, recording included)."""
+    from smcspo.orchestrator.recording.recorder import open_sink
+    from smcspo.orchestrator.runtime.runs import run_in_process_scenario
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+
+    scn = load_scenario(scenario, [f"time.duration={duration!r}"] if duration is not None else [])
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "run.rrd"
+        t0 = time.perf_counter()
+        result = run_in_process_scenario(scn, "bench-recording", open_sink(scn, str(path), "bench-recording",
+                                                                           "in-process"))
+        wall = time.perf_counter() - t0
+        size = path.stat().st_size
+    sim = result.steps * scn.dt
+    return {"scenario": scn.name, "steps": result.steps, "sim_time_s": sim, "file_mb": size / 1e6,
+            "mb_per_sim_s": size / 1e6 / sim if sim else float("nan"), "wall_s": wall,
+            "steps_per_s": result.steps / wall if wall > 0 else float("nan")}

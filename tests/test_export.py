@@ -49,6 +49,18 @@ def test_export_round_trip_parquet_and_csv(tmp_path, capsys):
     np.testing.assert_array_equal(table.column(f"tau.{j} [N m]").to_numpy(), run.tau[:, 2])
     np.testing.assert_array_equal(table.column(f"error.{j} [rad]").to_numpy(), run.error[:, 2])
     np.testing.assert_array_equal(table.column("k").to_numpy(), run.k)
+    # every column has its unit: the cost in the run's (tise on rad errors: s rad^2), saturated bool
+    assert all("[" in name for name in header if name != "k"), [n for n in header if "[" not in n]
+    assert f"cost.{j} [s rad^2]" in header and f"cost_hp.{j} [s rad^2]" in header
+    assert f"xhat3.{j} [rad/s^2]" in header and f"saturated.{j} [bool]" in header
+
+
+def test_the_cost_unit_follows_the_recorded_cost_and_its_overrides():
+    from smcspo.orchestrator.recording.schema import cost_unit_label
+
+    assert cost_unit_label("") == "s rad^2"
+    assert cost_unit_label('[controller]\ncost = "ise"\ncost_unit = "deg"\n') == "deg^2"
+    assert cost_unit_label('[controller]\ncost = "ise"\n', ['controller.cost="ie"']) == "rad"
 
 
 def test_export_errors_exit_2(tmp_path, capsys):

@@ -15,14 +15,17 @@ the plant's order)::
     q.<joint> [rad]           one column per joint, then q_ref, error (= q - q_ref),
     qd.<joint> [rad/s]        and every other per-joint signal of the recording
     ...
-    saturated.<joint>         tau != tau_cmd (bool; 1/0 in CSV)
+    saturated.<joint> [bool]  tau != tau_cmd (1/0 in CSV)
+    cost.<joint> [s rad^2]    the ES cost in the run's cost unit (its [controller] cost and
+                              cost_unit: s rad^2 for tise on rad), as cost_hp
     exchange_latency_s [s], step_wall_s [s]
 
 Parquet keeps each column's ``unit``, ``signal`` and ``joint`` as field
 metadata and the run's identity (scenario, run id, dt, joints, status) as
 file metadata under the key ``smcspo``. CSV holds the same values: floats are
 written with Python's shortest round-trip repr, so reading a CSV back gives
-the recorded float64 values exactly (``nan``/``inf`` spelled that way).
+the recorded values exactly (``nan``/``inf`` spelled that way; the signals the
+recording holds as float32, docs/recording.md, are those float32 values).
 """
 
 from __future__ import annotations
@@ -43,12 +46,13 @@ from smcspo.common.errors import RecordingError
 #: Table formats :func:`write_table` writes, by file suffix.
 FORMATS = ("parquet", "csv")
 
-#: Unit of each recorded signal (docs/recording.md); "" for dimensionless and bool.
+#: Unit of each recorded signal (docs/recording.md); "cost": the run's cost unit
+#: (recording.schema.cost_unit_label, e.g. ``s rad^2``), "bool" for true/false.
 SIGNAL_UNITS: dict[str, str] = {
     "q": "rad", "q_ref": "rad", "error": "rad", "qd": "rad/s", "qd_ref": "rad/s", "qdd_ref": "rad/s^2",
-    "tau_cmd": "N m", "tau": "N m", "tau_applied": "N m", "saturated": "",
-    "xhat1": "rad", "xhat2": "rad/s", "xhat3": "", "psi_hat": "rad/s^2", "s_hat": "rad/s",
-    "lambda_d": "1/s", "lambda_hat": "1/s", "cost": "", "cost_hp": "",
+    "tau_cmd": "N m", "tau": "N m", "tau_applied": "N m", "saturated": "bool",
+    "xhat1": "rad", "xhat2": "rad/s", "xhat3": "rad/s^2", "psi_hat": "rad/s^2", "s_hat": "rad/s",
+    "lambda_d": "1/s", "lambda_hat": "1/s", "cost": "cost", "cost_hp": "cost",
     "t": "s", "exchange_latency_s": "s", "step_wall_s": "s",
 }
 
@@ -71,9 +75,12 @@ class Column:
     meta: Mapping[str, str] = field(default_factory=dict)
 
 
-def column_name(signal: str, joint: str | None = None) -> str:
-    """``signal.joint [unit]`` (no bracket for a dimensionless signal)."""
+def column_name(signal: str, joint: str | None = None, cost_unit: str = "") -> str:
+    """``signal.joint [unit]`` (no bracket for a dimensionless signal); ``cost_unit`` is the unit
+    of ``cost`` and ``cost_hp``."""
     unit = SIGNAL_UNITS.get(signal, "")
+    if unit == "cost":
+        unit = cost_unit
     base = signal if joint is None else f"{signal}.{joint}"
     return f"{base} [{unit}]" if unit else base
 
@@ -82,11 +89,15 @@ def recording_columns(run) -> list[Column]:
     """The per-step table of a :class:`~orchestrator.recording.RecordedRun` (see the module docstring)."""
     cols = [Column("k", np.asarray(run.k, dtype=np.int64), {"signal": "k", "unit": ""}),
             Column(column_name("t"), np.asarray(run.t, dtype=np.float64), {"signal": "t", "unit": "s"})]
+    from smcspo.orchestrator.recording.schema import cost_unit_label
+
+    cost_unit = cost_unit_label(run.scenario_text, run.metadata.get("overrides") or ())
     for sig in JOINT_SIGNALS:
         arr = np.asarray(getattr(run, sig))
+        unit = cost_unit if SIGNAL_UNITS[sig] == "cost" else SIGNAL_UNITS[sig]
         for j, joint in enumerate(run.joint_names):
-            cols.append(Column(column_name(sig, joint), arr[:, j],
-                               {"signal": sig, "joint": joint, "unit": SIGNAL_UNITS[sig]}))
+            cols.append(Column(column_name(sig, joint, cost_unit), arr[:, j],
+                               {"signal": sig, "joint": joint, "unit": unit}))
     for sig in STEP_SIGNALS:
         cols.append(Column(column_name(sig), np.asarray(getattr(run, sig), dtype=np.float64),
                            {"signal": sig, "unit": SIGNAL_UNITS[sig]}))

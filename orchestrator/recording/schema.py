@@ -93,6 +93,35 @@ JOINT_COLORS: tuple[tuple[int, int, int], ...] = (
     (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
 
 
+def controller_setting(scenario_text: str, key: str, default: str, overrides=()) -> str:
+    """``[controller] key`` of a scenario's TOML text with its ``controller.key=value`` overrides
+    applied (the last wins), or ``default``."""
+    import tomllib
+
+    try:
+        value = tomllib.loads(scenario_text or "").get("controller", {}).get(key, default)
+    except (tomllib.TOMLDecodeError, AttributeError):
+        value = default
+    for o in overrides or ():
+        name, _, text = str(o).partition("=")
+        if name.strip() == f"controller.{key}":
+            value = text.strip().strip('"').strip("'")
+    return str(value)
+
+
+#: The unit of the ES cost ``J`` of each cost function (docs/conventions.md, "Cost functions"),
+#: with ``{u}`` the unit of its errors (``rad`` or ``deg``): ``g`` adds the error and its rates
+#: as numbers in that unit (and that unit per second), as the paper does.
+COST_UNITS = {"es": "{u}^2", "ie": "{u}", "ise": "{u}^2", "tise": "s {u}^2"}
+
+
+def cost_unit_label(scenario_text: str, overrides=()) -> str:
+    """The unit of a run's ES cost, e.g. ``s rad^2`` for the default ``tise`` cost with errors in rad."""
+    cost = controller_setting(scenario_text, "cost", "tise", overrides)
+    unit = controller_setting(scenario_text, "cost_unit", "rad", overrides)
+    return COST_UNITS.get(cost, "{u}-based").format(u=unit)
+
+
 def cost_unit_of(scenario_text: str) -> str:
     """``rad`` or ``deg``: the ``[controller] cost_unit`` of a scenario's TOML text (default rad)."""
     import tomllib

@@ -101,3 +101,41 @@ def test_report_cli_text(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "rmse deg" in text and "TV(tau) Nm" in text and "wrist" in text and "status completed" in text
     assert not (tmp_path / "text-report").exists()
+
+
+def test_lambda_d_plot_shows_the_dither_band_and_the_cost_plot_its_unit(tmp_path, monkeypatch):
+    """A start-up gain schedule from 100 1/s used to set the lambda_d axis, flattening a +-0.5 1/s
+    dither band into a line; the cost axis said "errors in rad" with no unit."""
+    import matplotlib.figure
+
+    from smcspo.orchestrator.recording.report import write_plots
+
+    joints, dt, n_steps = ("a", "b"), 0.002, 1000
+    text = '[controller]\nlambda_start = 100.0\nt_start = 0.5\ncost = "ise"\n'
+    path = tmp_path / "es.rrd"
+    with Recorder(path, scenario_name="es", scenario_text=text, joint_names=joints, dt=dt, metadata={},
+                  handle_signals=False) as rec:
+        for k in range(n_steps):
+            t = k * dt
+            lam_hat = np.full(2, 30.0)
+            lam = np.maximum(lam_hat + 0.5 * np.sin(0.4 * k), 100.0 * (1 - t / 0.5))
+            z = np.zeros(2)
+            e = np.full(2, 1e-3 * np.cos(3 * t))
+            rec.log_step(StepRecord(k=k, t=t, q=e, qd=z, q_ref=z, qd_ref=z, qdd_ref=z, tau_cmd=z, tau=z,
+                                    tau_applied=z, saturated=np.zeros(2, bool), xhat1=e, xhat2=z, xhat3=z,
+                                    psi_hat=z, s_hat=z, lambda_d=lam, lambda_hat=lam_hat, cost=e ** 2 + 1e-9,
+                                    cost_hp=z))
+    figures = {}
+    real_savefig = matplotlib.figure.Figure.savefig
+
+    def keep(fig, fname, *a, **kw):
+        figures[str(fname).rsplit("/", 1)[-1]] = [(ax.get_ylim(), ax.get_ylabel()) for ax in fig.axes
+                                                  if ax.get_visible()]
+        return real_savefig(fig, fname, *a, **kw)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    write_plots(read_recording(path), tmp_path / "plots")
+    for (lo, hi), _ in figures["lambda_d.png"]:
+        assert lo < 29.5 and hi > 30.5, (lo, hi)     # the band is in view ...
+        assert hi - lo < 3.0, (lo, hi)               # ... and fills it (not 30..100)
+    assert [label for _, label in figures["cost.png"]] == ["J (rad^2)"] * 2

@@ -180,6 +180,7 @@ def write_plots(run: RecordedRun, out_dir: str | os.PathLike[str]) -> dict[str, 
     n = run.n_joints
     title = f"{run.scenario_name}  ({run.path.name})"
     paths: dict[str, Path] = {}
+    zoom = None  # lambda_d: the y-range after the start-up gain schedule (set below)
 
     def per_joint(name: str, ylabel: str, series) -> None:
         rows, cols = _grid(n)
@@ -194,14 +195,17 @@ def write_plots(run: RecordedRun, out_dir: str | os.PathLike[str]) -> dict[str, 
             for values, label, style in series(j):
                 if style == "band":
                     lo_, hi_ = values
-                    if np.all(np.isnan(lo_)):       # a one-sided band (log axis): a shaded line
-                        ax.plot(t, hi_, "-", color="C1", alpha=0.5, linewidth=0.8, label=label)
-                    else:
-                        ax.fill_between(t, lo_, hi_, color="C1", alpha=0.35, linewidth=0, label=label)
+                    # a filled band with its edges drawn: visible even when it is thin
+                    ax.fill_between(t, lo_, hi_, color="C1", alpha=0.35, linewidth=0, label=label)
+                    ax.plot(t, lo_, "-", t, hi_, "-", color="C1", linewidth=0.6, alpha=0.9)
                 else:
                     ax.plot(t, values, style, label=label, linewidth=1.2)
             if name == "cost" and np.any(run.cost[:, j] > 0):
                 ax.set_yscale("log")
+            if name == "lambda_d" and zoom is not None:
+                ax.set_ylim(*zoom[j])
+                ax.text(0.01, 0.97, "start-up gain schedule above the axis", transform=ax.transAxes,
+                        fontsize=7, va="top", color="0.35")
             ax.set_title(run.joint_names[j], fontsize=10)
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
@@ -224,17 +228,51 @@ def write_plots(run: RecordedRun, out_dir: str | os.PathLike[str]) -> dict[str, 
                                                    (run.tau[:, j], "tau (sent)", "-")])
 
     dt = float(t[1] - t[0]) if t.size > 1 else 1.0
-    lo, hi = _envelope(run.lambda_d, max(1, int(round(ENVELOPE_S / dt))))
+    w = max(1, int(round(ENVELOPE_S / dt)))
+    lo, hi = _envelope(run.lambda_d, w)
+    zoom = _lambda_zoom(run, lo, hi)
     per_joint("lambda_d", "gain (1/s)", lambda j: [(run.lambda_hat[:, j], "lambda_hat (ES estimate)", "-"),
                                                    ((lo[:, j], hi[:, j]), "lambda_d in force (dither envelope)",
                                                     "band")])
     unit = _cost_unit(run)
-    w = max(1, int(round(ENVELOPE_S / dt)))
-    eta_env = _envelope(np.abs(run.cost_hp), w)[1]
-    per_joint("cost", f"cost (errors in {unit})", lambda j: [
-        (_positive(run.cost[:, j]), "J (ES cost)", "-"),
-        ((np.full(t.shape, np.nan), _positive(eta_env[:, j])), "|eta| envelope (high-passed J)", "band")])
+    c_lo, c_hi = _envelope(run.cost, w)
+    c_mean = _moving_mean(run.cost, w)
+    per_joint("cost", f"J ({unit})", lambda j: [
+        ((_positive(c_lo[:, j]), _positive(c_hi[:, j])), f"J, min-max over {ENVELOPE_S:g} s", "band"),
+        (_positive(c_mean[:, j]), f"J, mean over {ENVELOPE_S:g} s", "-")])
     return paths
+
+
+def _moving_mean(x: np.ndarray, w: int) -> np.ndarray:
+    """Moving mean of each column over ``w`` samples centred on each sample."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    h = w // 2
+    pad = np.pad(x, ((h, w - 1 - h), (0, 0)), mode="edge")
+    return sliding_window_view(pad, w, axis=0).mean(axis=-1)
+
+
+def _lambda_zoom(run: RecordedRun, lo: np.ndarray, hi: np.ndarray):
+    """Per joint, the y-range of ``lambda_d`` after the start-up gain schedule (``lambda_start``
+    over ``t_start``, which reaches far above the ES range and would flatten the dither band into a
+    line), with a margin; None when the run has no schedule or stops within it."""
+    from smcspo.orchestrator.recording.schema import controller_setting
+
+    overrides = run.metadata.get("overrides") or ()
+    try:
+        lam0 = float(controller_setting(run.scenario_text, "lambda_start", "0", overrides))
+        t0 = float(controller_setting(run.scenario_text, "t_start", "0", overrides))
+    except ValueError:
+        return None
+    after = run.t >= t0 + ENVELOPE_S
+    if lam0 <= 0 or not np.any(after):
+        return None
+    out = []
+    for j in range(run.n_joints):
+        a, b = float(np.min(lo[after, j])), float(np.max(hi[after, j]))
+        pad = max(0.15 * (b - a), 0.02 * max(abs(a), abs(b), 1.0))
+        out.append((a - pad, b + pad))
+    return out
 
 
 #: Window of the ``lambda_d`` envelope, s (a few periods of any dither the seeker uses).
@@ -252,7 +290,7 @@ def _envelope(x: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _cost_unit(run: RecordedRun) -> str:
-    """``rad`` or ``deg``: the recorded scenario's ``[controller] cost_unit``."""
-    from smcspo.orchestrator.recording.schema import cost_unit_of
+    """The unit of the recorded run's ES cost (``s rad^2`` for ``tise`` on errors in rad)."""
+    from smcspo.orchestrator.recording.schema import cost_unit_label
 
-    return cost_unit_of(run.scenario_text)
+    return cost_unit_label(run.scenario_text, run.metadata.get("overrides") or ())

@@ -272,7 +272,7 @@ def test_urdf_robot_transforms_match_rerun_urdf_helper(tmp_path):
         assert f"{j}: q vs q_ref (deg)" in view_names
         # one ES panel per joint: lambda_d with lambda_hat, and the cost, with units in the titles
         assert f"{j}: lambda_d, lambda_hat (1/s)" in view_names
-        assert f"{j}: ES cost J (errors in deg)" in view_names   # the scenario's cost_unit
+        assert f"{j}: ES cost J (s deg^2)" in view_names   # the scenario's cost (tise) and cost_unit
     assert "tracking error e = q - q_ref (deg)" in view_names and "torque tau sent (N m)" in view_names
     assert "lambda joints 1-4" in view_names and "cost joints 5-7" in view_names
     assert (EXACT_PATH, VIEW_PATH) in queries and (VIEW_PATH,) in queries

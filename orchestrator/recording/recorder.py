@@ -42,7 +42,7 @@ from smcspo.orchestrator.recording.schema import (_BOOL_FIELDS, _F8_SET, _FLOAT_
                                                   Q_COLOR, Q_REF_COLOR, ROBOT_JOINTS_PATH, ROBOT_PATH,
                                                   ROBOT_TF_STATIC_PATH, SATURATED_COMPONENT, SCHEMA_VERSION,
                                                   STEP_FIELDS, VIEW_FIELDS, VIEW_PATH, _json_default,
-                                                  _property_values, _rerun, _tobytes, _utc_now, cost_unit_of,
+                                                  _property_values, _rerun, _tobytes, _utc_now, cost_unit_label,
                                                   git_commit, package_versions)
 from smcspo.orchestrator.runtime.records import StepBlock, StepRecord
 
@@ -292,7 +292,7 @@ class Recorder:
             self._rec.save(self.path, default_blueprint=build_blueprint(
                 names, robot_name=self._tree.name if self._tree is not None else None,
                 robot_eye=robot_view_eye(self._tree) if self._tree is not None else None,
-                cost_unit=cost_unit_of(scenario_text)))
+                cost_unit=cost_unit_label(scenario_text, metadata.get("overrides") or ())))
             self._rec.send_recording_name(f"{scenario_name} {self.started_utc}")
             self._send_properties(scenario_name, scenario_text, metadata)
             self._send_static()

@@ -108,14 +108,14 @@ def robot_view_eye(tree) -> tuple[tuple[float, float, float], tuple[float, float
 
 
 def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None,
-                    robot_eye: tuple[Sequence[float], Sequence[float]] | None = None, cost_unit: str = "rad"):
+                    robot_eye: tuple[Sequence[float], Sequence[float]] | None = None, cost_unit: str = "s rad^2"):
     """The default viewer layout of a recording.
 
     Left: the 3D robot (when a URDF was given, in half the column: its visual geometry, not the
     collision geometry, URDF primitives solid; camera at ``robot_eye = (position, look target)``, m,
     see :func:`robot_view_eye`, if given), then tabs of per-joint ES panels (up to 4 per page):
     ``lambda_d`` and ``lambda_hat`` of one joint in one panel (1/s), and the ES cost ``J`` of one
-    joint (its errors in ``cost_unit``, the scenario's ``[controller] cost_unit``).
+    joint in ``cost_unit`` (recording.schema.cost_unit_label: ``s rad^2`` for the default cost).
     Middle: ``q`` vs ``q_ref`` per joint (tabs of up to 4 per page).
     Right: tracking errors and torques. The time panel starts on ``sim_time``.
     """
@@ -164,7 +164,7 @@ def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None
     every = list(range(n))
     gains = [series({"lambda_d": [j]}, {"lambda_hat": [j]}, name=f"{name}: lambda_d, lambda_hat (1/s)")
              for j, name in enumerate(joint_names)]
-    costs = [series(view={"cost": [j]}, name=f"{name}: ES cost J (errors in {cost_unit})")
+    costs = [series(view={"cost": [j]}, name=f"{name}: ES cost J ({cost_unit})")
              for j, name in enumerate(joint_names)]
     left.append(rrb.Tabs(*paged(gains, "lambda joints"), *paged(costs, "cost joints")))
     joints = [series(view={"q": [j], "q_ref": [j]}, name=f"{name}: q vs q_ref (deg)")

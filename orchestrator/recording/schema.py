@@ -122,16 +122,6 @@ def cost_unit_label(scenario_text: str, overrides=()) -> str:
     return COST_UNITS.get(cost, "{u}-based").format(u=unit)
 
 
-def cost_unit_of(scenario_text: str) -> str:
-    """``rad`` or ``deg``: the ``[controller] cost_unit`` of a scenario's TOML text (default rad)."""
-    import tomllib
-
-    try:
-        return str(tomllib.loads(scenario_text or "").get("controller", {}).get("cost_unit", "rad"))
-    except (tomllib.TOMLDecodeError, AttributeError):
-        return "rad"
-
-
 #: Per-step scalars of a StepRecord: field -> where it was recorded up to schema version 1
 #: (``t`` is now the last instance of :data:`EXACT_PATH`, the others in :data:`FLOAT32_PATH`).
 STEP_FIELDS: tuple[tuple[str, str], ...] = (

@@ -315,3 +315,41 @@ def test_replay_on_another_plant_says_it_is_open_loop(source, capsys):
     assert "diverges by design" in captured.err and f"smcspo rerun {source} --plant fmu" in captured.err
     assert main(["replay", str(source), "--plant", "pybullet"]) == 0
     assert "diverges by design" not in capsys.readouterr().err  # its own plant: no note
+
+
+def test_plots_name_each_run_by_what_differs_in_one_legend_outside_the_panels(tmp_path, monkeypatch):
+    """The legends used to be the two long file names (differing only in their tails), and q_diff's
+    legend sat in the first panel and overflowed into the next one."""
+    import matplotlib.figure
+
+    from smcspo.orchestrator.bench.recording import synthetic_records
+    from smcspo.orchestrator.recording import Recorder, read_recording
+    from smcspo.orchestrator.recording.compare import legend_labels, write_plots
+
+    runs = []
+    for i, (kind, eps) in enumerate((("pybullet", 0.05), ("fmu", 0.05), ("fmu", 0.1))):
+        path = tmp_path / f"default-0123456789ab-20260101T00000{i}Z.rrd"
+        text = f'[plant]\nkind = "{kind}"\n[controller]\neps_o = {eps}\n'
+        with Recorder(path, scenario_name="default", scenario_text=text, joint_names=("a", "b"), dt=0.002,
+                      metadata={}, handle_signals=False) as rec:
+            for r in synthetic_records(50, 2, seed=i):
+                rec.log_step(r)
+        runs.append(read_recording(path))
+    assert legend_labels(runs) == ["controller.eps_o=0.05, plant=pybullet", "controller.eps_o=0.05, plant=fmu",
+                                   "controller.eps_o=0.1, plant=fmu"]
+    assert legend_labels(runs[:1] * 2) == ["default-0123456789ab-20260101T000000Z",
+                                           "default-0123456789ab-20260101T000000Z_2"]  # nothing differs
+    seen = {}
+    real_savefig = matplotlib.figure.Figure.savefig
+
+    def keep(fig, fname, *a, **kw):
+        seen[str(fname).rsplit("/", 1)[-1]] = (
+            [ax.get_legend() for ax in fig.axes], [[t.get_text() for t in lg.get_texts()] for lg in fig.legends])
+        return real_savefig(fig, fname, *a, **kw)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    write_plots(runs[:2], tmp_path / "plots")
+    for name, (panel_legends, figure_legends) in seen.items():
+        assert panel_legends == [None] * len(panel_legends), name
+    assert seen["q.png"][1] == [["plant=pybullet", "plant=fmu"]]
+    assert seen["q_diff.png"][1] == [["[plant=fmu] - [plant=pybullet]"]]

@@ -357,6 +357,36 @@ def run_labels(runs: list[RecordedRun]) -> list[str]:
     return labels
 
 
+def legend_labels(runs: list[RecordedRun], max_keys: int = 3) -> list[str]:
+    """What tells the runs apart, for the plots' legends: per run the scenario keys whose values
+    differ between the runs (``plant=fmu`` vs ``plant=pybullet``, ``controller.eps_o=0.1``; a
+    table's ``kind``/``name`` key is named by the table), at most ``max_keys`` of them. Runs of the
+    same scenario (or whose scenarios cannot be read) are named by their file stems."""
+    try:
+        keys = [scenario_keys(r) for r in runs]
+    except ScenarioError:
+        keys = None
+    varying = [] if keys is None else sorted(
+        {k for kk in keys for k in kk if any(other.get(k) != kk.get(k) for other in keys)})
+    if not varying:
+        return run_labels(runs)
+
+    def short(key: str) -> str:
+        table, _, last = key.rpartition(".")
+        return table if table and last in ("kind", "name") else key
+
+    out = []
+    for kk in keys:
+        parts = [f"{short(k)}={'(not set)' if kk.get(k) is None else _fmt_value(kk.get(k)).strip(chr(34))}"
+                 for k in varying[:max_keys]]
+        if len(varying) > max_keys:
+            parts.append(f"+{len(varying) - max_keys} more keys")
+        out.append(", ".join(parts))
+    if len(set(out)) < len(out):  # runs that differ only beyond max_keys: add the file
+        out = [f"{label} ({stem})" for label, stem in zip(out, run_labels(runs))]
+    return out
+
+
 def _grid(n: int) -> tuple[int, int]:
     cols = 2 if n > 1 else 1
     return math.ceil(n / cols), cols
@@ -380,13 +410,14 @@ def write_plots(runs: list[RecordedRun], out_dir: str | os.PathLike[str]) -> dic
     except OSError as exc:
         raise RecordingError(f"cannot create the comparison folder {out}: {exc.strerror or exc}") from exc
     ref = runs[0]
-    labels = run_labels(runs)
+    labels = legend_labels(runs)
     n = ref.n_joints
     paths: dict[str, Path] = {}
 
     def figure(name: str, ylabel: str, lines) -> None:
         rows, cols = _grid(n)
-        fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 2.3 * rows + 0.8), sharex=True, squeeze=False)
+        fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 2.3 * rows + 1.4), sharex=True, squeeze=False)
+        handles = None
         for j in range(rows * cols):
             ax = axes[j // cols][j % cols]
             if j >= n:
@@ -398,12 +429,16 @@ def write_plots(runs: list[RecordedRun], out_dir: str | os.PathLike[str]) -> dic
             ax.set_title(ref.joint_names[j], fontsize=10)
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
-            if j == 0:
-                ax.legend(fontsize=8, loc="best")
+            if handles is None:
+                handles = ax.get_legend_handles_labels()
         for ax in axes[-1]:
             ax.set_xlabel("step k")
-        fig.suptitle(f"{name}: {', '.join(labels)}", fontsize=11)
-        fig.tight_layout()
+        # one legend for the figure, under its title: in a panel it would cover (or overflow) the curves
+        h = fig.get_figheight()
+        fig.suptitle(ylabel, fontsize=11, y=1.0 - 0.15 / h)
+        fig.legend(*handles, loc="upper center", bbox_to_anchor=(0.5, 1.0 - 0.45 / h),
+                   ncol=min(len(handles[0]), 2), fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - (0.5 + 0.25 * math.ceil(len(handles[0]) / 2)) / h))
         path = out / PLOT_FILES[name]
         fig.savefig(path, dpi=110)
         plt.close(fig)
@@ -411,14 +446,14 @@ def write_plots(runs: list[RecordedRun], out_dir: str | os.PathLike[str]) -> dic
 
     values = {name: [signal_values(r, name) for r in runs] for name in SIGNALS}
     for name, (unit, _) in SIGNALS.items():
-        figure(name, f"{name} ({unit})",
+        figure(name, f"{name} ({unit})" if name != "e" else f"e = q - q_ref ({unit})",
                lambda j, name=name: [(r.k, values[name][i][:, j], labels[i]) for i, r in enumerate(runs)])
 
     def q_diff(j):
         lines = []
         for i, r in enumerate(runs[1:], start=1):
             k, ia, ib = np.intersect1d(ref.k, r.k, assume_unique=True, return_indices=True)
-            lines.append((k, values["q"][i][ib, j] - values["q"][0][ia, j], f"{labels[i]} - {labels[0]}"))
+            lines.append((k, values["q"][i][ib, j] - values["q"][0][ia, j], f"[{labels[i]}] - [{labels[0]}]"))
         return lines
 
     figure("q_diff", "q difference (deg)", q_diff)

@@ -158,15 +158,23 @@ def figure(sweep: dict, es: dict, ideal: dict, path: Path) -> None:
     a.set_title("paper-sim-cycles-noise: the cost has an interior optimum")
     a.grid(True, alpha=0.3)
     a.legend(fontsize=8)
-    for run, label, col in ((ideal, "ideal arm", "C0"), (es, "sensor noise", "C3")):
+    # the ideal arm thick and solid under the noisy run's thin dashed line with hollow markers:
+    # where both runs follow the same gains (the first cycles) both stay visible
+    styles = {"ideal arm": dict(marker="o", ls="-", lw=2.2, ms=5, zorder=3),
+              "sensor noise": dict(marker="^", ls="--", lw=1.2, ms=6, mfc="none", zorder=4)}
+    for run, label, col in ((es, "sensor noise", "C3"), (ideal, "ideal arm", "C0")):
         idx = [c["index"] + 1 for c in run["cycles"]]
-        b.plot(idx, [c["lambda_d_end"] for c in run["cycles"]], "o-", color=col, label=f"lambda_d, {label}")
+        b.plot(idx, [c["lambda_d_end"] for c in run["cycles"]], color=col, label=f"lambda_d, {label}",
+               **styles[label])
+    from matplotlib.ticker import MaxNLocator
+    b.xaxis.set_major_locator(MaxNLocator(integer=True))
     b.set_xlabel("cycle")
     b.set_ylabel("lambda_d in the cycle (1/s)")
     b2 = b.twinx()
     for run, label, col in ((ideal, "ideal arm", "C0"), (es, "sensor noise", "C3")):
         idx = [c["index"] + 1 for c in run["cycles"]]
-        b2.semilogy(idx, [c["mean_abs_ehat_deg"] for c in run["cycles"]], "s:", color=col, alpha=0.6,
+        b2.semilogy(idx, [c["mean_abs_ehat_deg"] for c in run["cycles"]], "s:" if label == "ideal arm" else "d:",
+                    color=col, alpha=0.6, mfc="none" if label == "sensor noise" else col,
                     label=f"mean |ehat_2|, {label}")
     b2.axhline(CRITERION_DEG, color="k", lw=0.8, ls="--")
     b2.set_ylabel("mean |ehat_2| of the cycle (deg, dotted)")

@@ -18,7 +18,7 @@ import numpy as np
 
 from smcspo.orchestrator.experiments.paper_figures import (_fig_baselines, fig_delta_lambda, fig_experiment,
                                                     fig_lambda_iterations, fig_mean_error, fig_tracking)
-from smcspo.orchestrator.experiments.paper_report import _best_index, render_report
+from smcspo.orchestrator.experiments.paper_report import _best_index, best_iteration_label, render_report
 from smcspo.orchestrator.experiments import es_cycles
 from smcspo.orchestrator.experiments.engine import Engine
 from smcspo.orchestrator.experiments.paper_runs import (COST_LABELS, COSTS, PAPER_TABLE_II, ArraySink, RunData,
@@ -236,8 +236,10 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     jt = protocol.joint
     first, best = runs[ref_cost][0], runs[ref_cost][_best_index(results[ref_cost])]
     figs["fig6"] = out / "fig6_joint2_tracking.png"
+    ref_res, best_i = results[ref_cost], _best_index(results[ref_cost])
     fig_tracking(first, best, jt, figs["fig6"],
-                 f"paper-sim, {COST_LABELS[ref_cost]}: iteration 1 vs iteration {_best_index(results[ref_cost]) + 1}")
+                 f"paper-sim, {COST_LABELS[ref_cost]}: iteration 1 vs iteration {best_i + 1}",
+                 best_label=best_iteration_label(ref_res, best_i))
     figs["fig7"] = out / "fig7_experiment_joint2.png"
     fig_experiment(man, auto_best, st_e.tracked_joint, figs["fig7"],
                    labels=(f"manual (lambda_d = {st_e.manual_lambda_d:g}, ES off)",

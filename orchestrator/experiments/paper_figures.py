@@ -46,6 +46,7 @@ def fig_delta_lambda(results: dict, path: Path) -> None:
         ax.plot(np.arange(1, len(res.iterations) + 1), [it.delta_lambda_d for it in res.iterations],
                 "o-", ms=3, label=COST_LABELS[cost])
     ax.set_xlabel("iteration")
+    _integer_ticks(ax)
     ax.set_ylabel("lambda_d,max - lambda_d,min (1/s)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
@@ -66,6 +67,7 @@ def fig_mean_error(results: dict, path: Path, extra: dict | None = None) -> None
     if thr is not None:
         ax.axhline(thr, color="k", ls="--", lw=0.8, label=f"threshold {thr} deg")
     ax.set_xlabel("iteration")
+    _integer_ticks(ax)
     ax.set_ylabel("mean |ehat_2| (deg)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
@@ -74,12 +76,21 @@ def fig_mean_error(results: dict, path: Path, extra: dict | None = None) -> None
     plt.close(fig)
 
 
-def fig_tracking(first: RunData, best: RunData, joint: int, path: Path, title: str) -> None:
-    """Fig. 6: joint tracking and error, first vs optimal iteration."""
+def _integer_ticks(ax) -> None:
+    """Whole-number ticks on the x axis (iterations, cycles)."""
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+
+
+def fig_tracking(first: RunData, best: RunData, joint: int, path: Path, title: str,
+                 best_label: str = "last iteration") -> None:
+    """Fig. 6: joint tracking and error, the first iteration vs ``best`` (named ``best_label``:
+    the iteration that met the criterion, or the lowest one when none did)."""
     plt = _plt()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5.4), sharex=True)
     a1.plot(first.t, np.degrees(first.q_ref[:, joint]), "k--", lw=1.0, label="reference")
-    for run, lab in ((first, "first iteration"), (best, "optimal iteration")):
+    for run, lab in ((first, "first iteration"), (best, best_label)):
         a1.plot(run.t, np.degrees(run.q[:, joint]), lw=0.9, label=lab)
         a2.plot(run.t, np.degrees(run.q[:, joint] - run.q_ref[:, joint]), lw=0.9, label=lab)
     a1.set_ylabel(f"q{joint + 1} (deg)")

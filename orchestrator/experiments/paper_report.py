@@ -38,6 +38,14 @@ def _best_index(res: TuningResult) -> int:
     return min(ok, key=lambda i: crit[i]) if ok else len(res.iterations) - 1
 
 
+def best_iteration_label(res: TuningResult, index: int) -> str:
+    """How the figures name iteration ``index`` (0-based) of ``res``: the one that met the
+    criterion, or the one with the lowest criterion when none did (never "optimal" then)."""
+    if res.converged and index == len(res.iterations) - 1:
+        return f"iteration {index + 1} (criterion met)"
+    return f"iteration {index + 1}, lowest criterion (threshold not met)"
+
+
 def _baseline_rows(table: dict, joint: int) -> list[str]:
     rows = ["| controller | ok | RMSE j2 (deg) | max abs e j2 (deg) | effort RMS j2 (N m) | chattering TV j2 (N m) "
             "| worst joint max abs e (deg) | sum of TV, all joints (N m) |",

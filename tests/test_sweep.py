@@ -404,3 +404,38 @@ def test_robustness_study_on_a_cluster_gives_the_serial_rows(cluster, tmp_path):
     a = json.loads((tmp_path / "serial" / "robustness.json").read_text())
     b = json.loads((tmp_path / "dask" / "robustness.json").read_text())
     assert len(a["runs"]) == 4 and _without_wall_times(a) == _without_wall_times(b)
+
+
+def test_report_axes_name_their_units_and_mark_the_other_swept_key(tmp_path, monkeypatch):
+    """The plots used to label their axes with raw column names, and points of the other swept key
+    (the robot here) looked the same."""
+    import matplotlib.figure
+
+    spec = write_spec(tmp_path / "s.toml", """
+[sweep]
+scenario = "fake"
+set = ["time.duration=0.02"]
+[grid]
+"robot.name" = ["fake2", "fake3"]
+"runtime.step_deadline_s" = [5.0, 10.0]
+""")
+    prep = sweep.prepare(str(spec), str(tmp_path / "o"), None)
+    with Engine.serial() as eng:
+        sweep.run_sweep(prep, eng)
+    drawn = {}
+    real = matplotlib.figure.Figure.savefig
+
+    def keep(fig, fname, *a, **kw):
+        ax = fig.axes[0]
+        legend = ax.get_legend()
+        drawn[Path(fname).name] = (ax.get_xlabel(), ax.get_ylabel(), {ln.get_marker() for ln in ax.get_lines()},
+                                   [t.get_text() for t in legend.get_texts()] if legend else [])
+        return real(fig, fname, *a, **kw)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    sweep.report(tmp_path / "o")
+    xlabel, ylabel, markers, legend = drawn["rmse_deg--runtime.step_deadline_s.png"]
+    assert xlabel == "runtime.step_deadline_s (s)" and ylabel == "RMS tracking error (deg)"
+    assert len(markers) == 2  # one per robot
+    assert "robot.name=fake2" in legend and "robot.name=fake3" in legend
+    assert drawn["wall_time_s--robot.name.png"][1] == "wall time of the run (s)"

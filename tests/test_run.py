@@ -295,6 +295,12 @@ def test_bad_overrides_are_rejected_before_anything_starts(overrides, match):
     (["imperfections.encoder_counts_per_rev=0"], r"imperfections\.encoder_counts_per_rev: must be whole numbers >= 1"),
     (["imperfections.encoder_counts_per_rev=100.5"], r"encoder_counts_per_rev: must be whole numbers >= 1"),
     (["time.durtion=1"], r"^smcspo run: error: --set time\.durtion=1: unknown key 'time\.durtion'"),
+    # what the plant refused at reset or once built (exit 1 or a recording left), now before anything
+    (["initial.q0_deg=[500, 0, 0, 0, 0, 0, 0]"], r"initial\.q0_deg: joints \['lbr_iiwa_joint_1'\] start outside "
+                                                r"their position limits"),
+    (["plant.pybullet.link_damping=0.1"], r"plant\.pybullet\.link_damping: must be 0 when plant\.armature is set"),
+    (["plant.pybullet.joint_damping=1e6"], r"--set plant\.pybullet\.joint_damping=1e6: plant\.pybullet\.joint_damping: "
+                                           r"options\.joint_damping is unstable"),
     (['plant.kind="fmu"', "plant.fmu.path=ZIP"], r"plant\.fmu\.path: .* is not an FMU: the archive has no "
                                                   r"modelDescription\.xml"),
     (['plant.kind="fmu"', "plant.fmu.path=TEXT"], r"plant\.fmu\.path: .* is not an FMU: not a zip archive"),

@@ -327,6 +327,9 @@ def _handle(args) -> int:
 
     scn = load_scenario(args.scenario, scenario_overrides_from_args(args))
     check_scenario_runs(scn)
+    if not args.join and "plant" not in scn.launcher_hosts:  # a plant started here: what only its model checks
+        from smcspo.orchestrator.runtime.scenario import check_plant_builds
+        check_plant_builds(scn)
     run_id = validate_run_id(args.run_id) if args.run_id else new_run_id(scn.name)
     realtime = bool(args.realtime or scn.realtime)
     rec_path = recording_path(scn, args, run_id)

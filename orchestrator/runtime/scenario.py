@@ -329,6 +329,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
                     raise ScenarioError(f"{where}: plant.{sub}.{key}: is also given in [plant] (plant.{key}); "
                                         "keep one")
             pyb[key] = fmu_shared[key] = raw["plant"][key]
+    limits = None  # the robot's joint position limits (rad), where the plant is ours
     if plant_kind == "fake":
         robot = rb.get("name", "fake3")
         if not (isinstance(robot, str) and robot.startswith("fake") and robot[4:].isdigit()):
@@ -345,6 +346,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         q_initial = np.asarray(info.q_initial, dtype=float)
         robot_goal = tuple(float(x) for x in info.q_goal)
         effort = np.asarray(info.effort_limit, dtype=float)
+        limits = (np.asarray(info.lower, dtype=float), np.asarray(info.upper, dtype=float))
         if plant_kind == "fmu" and fmu.get("joint_names"):
             joint_names = tuple(fmu["joint_names"])
         elif (user_fmu and isinstance(fmu.get("torque_inputs"), list)
@@ -388,6 +390,13 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
                     raise ini.err("q0" if "q0" in ini.d or "q0_deg" not in ini.d else "q0_deg",
                                   f"joints {[joint_names[i] for i in out]} start outside plant.fmu.{key} "
                                   f"({[bound[i] for i in out]} rad): q0 = {list(q0)} rad")
+    if limits is not None and not user_fmu and len(limits[0]) == n:
+        out = [i for i in range(n) if not limits[0][i] <= q0[i] <= limits[1][i]]
+        if out:  # both plants refuse such a start at reset: say so now, naming the key
+            key = "q0_deg" if "q0_deg" in ini.d else "q0"
+            raise ini.err(key, f"joints {[joint_names[i] for i in out]} start outside their position limits: "
+                               f"q0 = {[round(math.degrees(q0[i]), 4) for i in out]} deg, limits "
+                               f"{[(round(math.degrees(limits[0][i]), 4), round(math.degrees(limits[1][i]), 4)) for i in out]} deg")
     qd0 = ini.vector("qd0", n) if "qd0" in ini.d else (0.0,) * n
 
     tr = _Reader(where, raw, "trajectory")
@@ -622,7 +631,7 @@ def _number_rule(rule: str, unit: str):
     """A rule: one finite number ``> 0`` or ``>= 0``."""
     def check(v, n):
         if not _finite(v) or not (v > 0 if rule == "> 0" else v >= 0):
-            return f"must be a finite number {rule} ({unit})"
+            return f"must be a finite number {rule}" + (f" ({unit})" if unit else "")
         return None
     return check
 
@@ -664,7 +673,7 @@ _PLANT_RULES = {
     "payload_offset": _vector3,
     "payload_t_attach": _number_rule(">= 0", "s"),
     "enforce_limits": _boolean,
-    "link_damping": _number_rule(">= 0", "PyBullet's per-link damping"),
+    "link_damping": _number_rule(">= 0", ""),
     "joint_damping": _joint_damping,
     "num_solver_iterations": _integer_rule(1),
     "num_substeps": _integer_rule(0),
@@ -683,6 +692,11 @@ def _check_plant_options(where: str, pyb: dict, fmu: dict, n: int, shared: set) 
             if reason is not None:
                 name = f"plant.{key}" if key in shared else f"{table}.{key}"
                 raise ScenarioError(f"{where}: {name}: {reason}, got {value!r}")
+    arm = pyb.get("armature", 0.0)
+    if pyb.get("link_damping", 0.0) != 0.0 and not _is_off(arm):
+        raise ScenarioError(f"{where}: plant.pybullet.link_damping: must be 0 when {'plant' if 'armature' in shared else 'plant.pybullet'}"
+                            f".armature is set (PyBullet's link damping is not a joint torque, so the armature "
+                            f"cannot be added exactly with it), got {pyb['link_damping']!r}")
 
 
 #: The [plant] properties of the arm that PyBullet and our arm FMU simulate (not a user FMU).
@@ -798,7 +812,42 @@ def check_scenario_runs(scn: Scenario) -> None:
         raise ScenarioError(f"{scn.source}: [controller]: {exc}") from exc
 
 
+def check_plant_builds(scn: Scenario) -> None:
+    """Build the scenario's plant and reset it at ``q0``, then close it: the checks only the
+    model can make (PyBullet's explicit joint damping and friction steps stable at this ``dt``,
+    a user FMU that instantiates) fail here, before any process starts, as a ScenarioError
+    naming the scenario key (``options.joint_damping`` of the plant is ``plant.pybullet.joint_damping``,
+    or the flag that set it). For ``smcspo run`` on this machine (about 0.2 s for PyBullet); a
+    plant started on another host is that host's to check."""
+    import re
+
+    try:
+        raw_plant = tomllib.loads(scn.text).get("plant", {}) if scn.text else {}
+    except tomllib.TOMLDecodeError:
+        raw_plant = {}
+    shared = set(raw_plant) | {o.partition("=")[0].strip()[len("plant."):] for o in scn.overrides
+                               if o.partition("=")[0].strip().count(".") == 1
+                               and o.startswith("plant.")}
+
+    def named(message: str) -> str:
+        table = "plant.pybullet" if scn.plant_kind == "pybullet" else "plant.fmu"
+        m = re.match(r"options\.(\w+)", message)
+        key = (f"plant.{m.group(1)}" if m.group(1) in shared else f"{table}.{m.group(1)}") if m else "plant"
+        return f"{scn.source}: {key}: {message}"
+
+    try:
+        plant = scn.build_plant()
+    except SmcspoError as exc:
+        raise _blame_flag(ScenarioError(named(str(exc))), scn.source, scn.overrides) from exc
+    try:
+        plant.reset(np.asarray(scn.q0, dtype=float), np.asarray(scn.qd0, dtype=float))
+    except SmcspoError as exc:
+        raise _blame_flag(ScenarioError(f"{scn.source}: initial.q0: {exc}"), scn.source, scn.overrides) from exc
+    finally:
+        plant.close()
+
+
 #: The model's names, for callers of this module (a Scenario and where scenario files live).
 __all__ = ["Scenario", "SCHEMA", "SCENARIO_DIR", "REPO_ROOT", "scenario_path", "load_scenario", "parse_scenario",
            "apply_override", "close_controller", "scenario_overrides_from_args", "add_scenario_arguments",
-           "check_scenario_runs"]
+           "check_scenario_runs", "check_plant_builds"]

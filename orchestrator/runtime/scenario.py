@@ -55,7 +55,11 @@ Unknown keys are rejected with a close-match suggestion; every error is a
 :class:`~common.errors.ScenarioError` naming the file, the key and the
 reason, raised before anything starts. Command-line overrides
 (``--plant``, ``--robot``, ``--duration``, ``--dt``, ``--set table.key=value``)
-are applied to the raw tables before validation, so they are checked the same way.
+are applied to the raw tables before validation, so they are checked the same way;
+an error about a key a flag set names that flag (``--duration -3.0: time.duration:
+...``) instead of the file. The physics options of ``[plant]`` and its sub-tables are
+checked against the rule table ``_PLANT_RULES``; what only the plant's model can check
+(PyBullet's damping stable at ``dt``) :func:`check_plant_builds` checks by building it.
 """
 
 from __future__ import annotations

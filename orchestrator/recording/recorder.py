@@ -174,7 +174,7 @@ class Recorder:
         loses at most the steps not yet handed off (< ``flush_every``) and a
         batch still being written; every other abort path loses none.
     robot_every : int
-        One 3D pose every this many steps (default 10).
+        One 3D pose and one row of the viewer's copies (/view) every this many steps (default 20).
     handle_signals : bool
         Install the SIGTERM/SIGINT handler (see below) while recording.
     exclusive : bool

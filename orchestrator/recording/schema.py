@@ -33,7 +33,7 @@ DEFAULT_FLUSH_EVERY = 250
 
 
 #: Default decimation of the 3D robot's joint transforms: one pose every this
-#: many steps (every 20 ms of simulated time at 2 ms; the joint angles
+#: many steps (every 40 ms of simulated time at 2 ms, also the rows of /view; the joint angles
 #: themselves are recorded at every step).
 DEFAULT_ROBOT_EVERY = 20
 
@@ -71,7 +71,7 @@ SATURATED_COMPONENT = "smcspo:saturated"
 
 
 #: What the viewer draws besides :data:`EXACT_PATH`: one ``Scalars`` entity, every ``robot_every``
-#: steps (20 ms at the defaults), float64, each quantity in the unit its panel title names
+#: steps (40 ms at the defaults), float64, each quantity in the unit its panel title names
 #: (deg for positions and errors, as the PNG plots): (name, unit) in instance order, joint-major
 #: within each (instance ``i * n + j``).
 VIEW_FIELDS: tuple[tuple[str, str], ...] = (("q", "deg"), ("q_ref", "deg"), ("error", "deg"), ("lambda_hat", "1/s"),

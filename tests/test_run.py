@@ -298,6 +298,9 @@ def test_bad_overrides_are_rejected_before_anything_starts(overrides, match):
     # what the plant refused at reset or once built (exit 1 or a recording left), now before anything
     (["initial.q0_deg=[500, 0, 0, 0, 0, 0, 0]"], r"initial\.q0_deg: joints \['lbr_iiwa_joint_1'\] start outside "
                                                 r"their position limits"),
+    (['security.dir="/nonexistent-smcspo"'], r"security\.dir: /nonexistent-smcspo is missing \(not a directory\): make it with "
+                                             r"`smcspo secure init DIR`"),
+    (['recording.path=""'], r"recording\.path: must be a file path string, got ''"),
     (["plant.pybullet.link_damping=0.1"], r"plant\.pybullet\.link_damping: must be 0 when plant\.armature is set"),
     (["plant.pybullet.joint_damping=1e6"], r"--set plant\.pybullet\.joint_damping=1e6: plant\.pybullet\.joint_damping: "
                                            r"options\.joint_damping is unstable"),

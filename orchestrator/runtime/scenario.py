@@ -551,7 +551,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     rec = _Reader(where, raw, "recording")
     rec_enabled = rec.boolean("enabled", True)
     rec_path = rec.get("path")
-    if rec_path is not None and not isinstance(rec_path, str):
+    if rec_path is not None and (not isinstance(rec_path, str) or not rec_path.strip()):
         raise rec.err("path", f"must be a file path string, got {rec_path!r}")
 
     se = _Reader(where, raw, "security")
@@ -561,6 +561,9 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
             raise se.err("dir", f"must be the directory `smcspo secure init` made, got {security_dir!r}")
         p = Path(security_dir).expanduser()
         security_dir = str(p if p.is_absolute() else (base / p if (base / p).is_dir() else Path.cwd() / p).resolve())
+        if not Path(security_dir).is_dir():
+            raise se.err("dir", f"{security_dir} is missing (not a directory): make it with `smcspo secure init DIR` "
+                                f"(or drop [security] dir)")
 
     _check_plant_options(where, pyb, fmu, n, shared=set(raw.get("plant", {})))
     if plant_kind == "fmu" and "path" in fmu:

@@ -117,6 +117,12 @@ class FmuMapping:
                     raise FmuError(f"{where}: 'parameters' must be a table of name = value, got {v!r}")
                 kw[k] = dict(v)
             elif k in ("lower", "upper", "velocity_limit", "effort_limit"):
+                if isinstance(v, (int, float)) and not isinstance(v, bool):  # one value for every joint
+                    v = [v] * len(d.get("torque_inputs") or ())
+                if isinstance(v, (str, bool)) or not isinstance(v, (list, tuple)) or not all(
+                        isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                    raise FmuError(f"{where}: {k!r} must be a number or a list of numbers (one per joint), "
+                                   f"got {v!r}")
                 kw[k] = tuple(float(x) for x in v)
             else:
                 if isinstance(v, str) or not all(isinstance(x, str) for x in v):

@@ -63,6 +63,10 @@ def test_a_user_fmu_runs_the_default_scenario(mode, user_fmu, tmp_path, capsys):
     (["plant.fmu.n_substeps=4"], r"plant\.fmu\.n_substeps: applies to our arm FMU only.*"
                                  r"plant\.fmu\.parameters = \{ name = value \}$"),
     (["plant.fmu.lower=0.5"], r"initial\.q0: joints \['lbr_iiwa_joint_1', .*start outside plant\.fmu\.lower"),
+    # the mapping's own errors are named by its key (they used to be plant.fmu.path, or a traceback)
+    (["plant.fmu.effort_limit=[1, 2]"], r"^--set plant\.fmu\.effort_limit=\[1, 2\]: plant\.fmu\.effort_limit: "
+                                        r"\[plant\.fmu\]: 'effort_limit' has 2 entries, torque_inputs has 7"),
+    (['plant.fmu.effort_limit="x"'], r"plant\.fmu\.effort_limit: .*must be a number or a list of numbers"),
 ])
 def test_a_user_fmu_that_does_not_fit_names_the_key_to_set(extra, match, user_fmu):
     with pytest.raises(ScenarioError, match=match):
@@ -106,3 +110,8 @@ def test_the_flag_that_set_a_bad_value_is_named_not_the_file(capsys):
     assert main(["run", "--in-process", "--no-record", "--set", "controller.eps_o=-1"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("smcspo run: error: --set controller.eps_o=-1: [controller]: eps_o"), err
+
+
+def test_a_user_fmu_s_torque_limits_are_the_controller_s_default(user_fmu):
+    scn = load_scenario("default", mapping(user_fmu) + ["plant.fmu.effort_limit=50.0"])
+    assert scn.controller["tau_max"] == [50.0] * 7

@@ -305,6 +305,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     # property that would change something is refused, naming where your FMU takes it instead
     if user_fmu:
         _check_user_fmu_options(where, raw.get("plant", {}), fmu, overrides)
+        _check_fmu_mapping(where, fmu)  # its shape first: the number of joints comes from it
     fmu_shared = {} if user_fmu else fmu  # where the [plant] arm properties go for the FMU plant
     if "armature" in raw.get("plant", {}):
         for sub, table in (("pybullet", pyb), ("fmu", fmu)):
@@ -398,9 +399,10 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         out = [i for i in range(n) if not limits[0][i] <= q0[i] <= limits[1][i]]
         if out:  # both plants refuse such a start at reset: say so now, naming the key
             key = "q0_deg" if "q0_deg" in ini.d else "q0"
+            deg = lambda x: round(math.degrees(float(x)), 4)  # noqa: E731
             raise ini.err(key, f"joints {[joint_names[i] for i in out]} start outside their position limits: "
-                               f"q0 = {[round(math.degrees(q0[i]), 4) for i in out]} deg, limits "
-                               f"{[(round(math.degrees(limits[0][i]), 4), round(math.degrees(limits[1][i]), 4)) for i in out]} deg")
+                               f"q0 = {[deg(q0[i]) for i in out]} deg, limits "
+                               f"{[(deg(limits[0][i]), deg(limits[1][i])) for i in out]} deg")
     qd0 = ini.vector("qd0", n) if "qd0" in ini.d else (0.0,) * n
 
     tr = _Reader(where, raw, "trajectory")
@@ -498,12 +500,14 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
             controller.setdefault(key, int(steps))
     if "J" not in controller:
         raise ct.err("J", "is required (decoupled inertia per joint, kg m^2): give J and B or identified = FILE")
-    if "tau_max" not in controller and len(effort) != n:
-        limit = fmu.get("effort_limit")
-        if not user_fmu or limit is None:
-            raise ct.err("tau_max", f"the robot {robot!r}'s effort limits ({len(effort)} joints) do not fit your "
-                                    f"FMU's {n} joints: set controller.tau_max (N m) or plant.fmu.effort_limit")
-        effort = np.broadcast_to(np.asarray(limit, dtype=float), (n,))
+    limit = fmu.get("effort_limit") if user_fmu else None
+    if isinstance(limit, (int, float)) and not isinstance(limit, bool):
+        limit = [limit] * n
+    if isinstance(limit, list) and len(limit) == n and all(_is_number(x) for x in limit):
+        effort = np.asarray(limit, dtype=float)  # your FMU's torque limits: the controller's default
+    elif "tau_max" not in controller and len(effort) != n:
+        raise ct.err("tau_max", f"the robot {robot!r}'s effort limits ({len(effort)} joints) do not fit your "
+                                f"FMU's {n} joints: set controller.tau_max (N m) or plant.fmu.effort_limit")
     controller.setdefault("tau_max", [float(x) for x in effort])
     if plant_kind == "fake":
         controller.setdefault("B", 0.1)
@@ -738,15 +742,37 @@ def _check_fmu_file(where: str, fmu: dict) -> None:
     """plant.fmu.path must be a co-simulation FMU with a binary for this platform, and the
     variable mapping (if any) must name its variables: read from its modelDescription.xml."""
     from smcspo.plant.fmi import read_fmu
-    from smcspo.plant.fmu_plant import FmuMapping, resolve_mapping
+    from smcspo.plant.fmu_plant import resolve_mapping
 
     try:
         info = read_fmu(fmu["path"], validate=False)
-        mapping = {k: v for k, v in fmu.items() if k in _FMU_MAPPING_KEYS}
-        if mapping:
-            resolve_mapping(info, FmuMapping.from_dict(mapping, "[plant.fmu]"))
     except SmcspoError as exc:
         raise ScenarioError(f"{where}: plant.fmu.path: {exc}") from exc
+    mapping = {k: v for k, v in fmu.items() if k in _FMU_MAPPING_KEYS}
+    if mapping:
+        mapping = _check_fmu_mapping(where, fmu)
+        try:
+            resolve_mapping(info, mapping)
+        except SmcspoError as exc:
+            raise _mapping_error(where, exc) from exc
+
+
+def _mapping_error(where: str, exc: Exception) -> ScenarioError:
+    """A variable-mapping error named by the ``plant.fmu`` key it is about (else ``plant.fmu.path``)."""
+    import re
+
+    named = [k for k in re.findall(r"'(\w+)'", str(exc)) if k in _FMU_MAPPING_KEYS]
+    return ScenarioError(f"{where}: plant.fmu.{named[0] if named else 'path'}: {exc}")
+
+
+def _check_fmu_mapping(where: str, fmu: dict):
+    """The variable mapping of [plant.fmu] (plant.fmu_plant.FmuMapping): its keys, types and lengths."""
+    from smcspo.plant.fmu_plant import FmuMapping
+
+    try:
+        return FmuMapping.from_dict({k: v for k, v in fmu.items() if k in _FMU_MAPPING_KEYS}, "[plant.fmu]")
+    except SmcspoError as exc:
+        raise _mapping_error(where, exc) from exc
 
 
 def close_controller(controller) -> None:

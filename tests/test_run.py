@@ -570,3 +570,24 @@ def test_run_passes_each_local_participant_its_cpu(procs, pin, tmp_path):
     else:
         assert set(seen) == {"plant", "controller"}
         assert all(len(v) == 1 for v in seen.values()) and seen["plant"] != seen["controller"]
+
+
+def test_an_in_process_run_that_fails_before_step_0_closes_its_recording_saying_why(tmp_path, capsys,
+                                                                                    monkeypatch):
+    """The plant cannot be built (what a checked scenario can still hit: a broken FMU, a crash):
+    one error line, exit 2, and the recording of 0 steps names the error (it was left to the
+    interpreter's exit hook, 'aborted: interpreter exited before close()')."""
+    from smcspo.common.errors import PlantError
+    from smcspo.orchestrator.recording import read_recording
+    from smcspo.orchestrator.runtime import scenario_model
+
+    def broken(self):
+        raise PlantError("the plant cannot start here")
+
+    monkeypatch.setattr(scenario_model.Scenario, "build_physics_plant", broken)
+    rec = tmp_path / "r.rrd"
+    monkeypatch.setattr("smcspo.orchestrator.runtime.scenario.check_plant_builds", lambda scn: None)
+    assert main(["run", "fake", "--in-process", "--record", str(rec)]) == 2
+    assert capsys.readouterr().err.strip() == "smcspo run: error: the plant cannot start here"
+    run = read_recording(rec)
+    assert run.n_steps == 0 and run.status == "error: PlantError: the plant cannot start here"

@@ -344,7 +344,12 @@ def _handle(args) -> int:
     try:
         if args.in_process:
             sink = open_sink(scn, rec_path, run_id, "in-process", realtime=realtime)
-            result = run_in_process_scenario(scn, run_id, sink, progress, realtime)
+            try:
+                result = run_in_process_scenario(scn, run_id, sink, progress, realtime)
+            except BaseException as exc:  # the plant or the controller failed before step 0: say so in the file
+                if sink is not None:
+                    sink.close(f"error: {type(exc).__name__}: {exc}")
+                raise
             return finish(result, scn, rec_path, args, "in-process", realtime,
                           {"realtime_notes": notes} if realtime else None)
         return run_distributed(scn, args, run_id, rec_path, progress, realtime, notes)

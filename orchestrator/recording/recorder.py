@@ -272,7 +272,7 @@ class Recorder:
         self._pa = pa
         self._rr = rr
         self._new_buffers()
-        self._get_scalars = operator.attrgetter("k", *(name for name, _ in STEP_FIELDS))
+        self._get_scalars = operator.attrgetter("k", *STEP_FIELDS)
         self._row_dtype = np.dtype([("f", "<f8", (len(_JOINT_FIELDS) - 1, self.n)), ("sat", "?", (self.n,))])
         self._row_bytes = self._row_dtype.itemsize
         self._get_joint_arrays = operator.attrgetter(*_JOINT_FIELDS)

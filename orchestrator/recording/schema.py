@@ -122,13 +122,9 @@ def cost_unit_label(scenario_text: str, overrides=()) -> str:
     return COST_UNITS.get(cost, "{u}-based").format(u=unit)
 
 
-#: Per-step scalars of a StepRecord: field -> where it was recorded up to schema version 1
-#: (``t`` is now the last instance of :data:`EXACT_PATH`, the others in :data:`FLOAT32_PATH`).
-STEP_FIELDS: tuple[tuple[str, str], ...] = (
-    ("t", "/timing/t"),
-    ("exchange_latency_s", "/timing/exchange_latency_s"),
-    ("step_wall_s", "/timing/step_wall_s"),
-)
+#: Per-step scalars of a StepRecord, in the order of the logging buffer's columns after ``k``
+#: (``t`` is the last instance of :data:`EXACT_PATH`, the others are in :data:`FLOAT32_PATH`).
+STEP_FIELDS: tuple[str, ...] = ("t", "exchange_latency_s", "step_wall_s")
 
 
 #: Timed faults of the scenario: ``/faults/<i>_<signal>_<kind>_j<joint>/active``, a 0/1
@@ -190,7 +186,7 @@ _FLOAT_INDEX = {name: i for i, name in enumerate(_JOINT_FIELDS[:-1])}
 _F8_SET = {np.dtype(np.float64)}
 
 
-_STEP_INDEX = {name: i + 1 for i, (name, _) in enumerate(STEP_FIELDS)}  # column 0 is k
+_STEP_INDEX = {name: i + 1 for i, name in enumerate(STEP_FIELDS)}  # column 0 is k
 
 
 _tobytes = np.ndarray.tobytes

@@ -173,9 +173,9 @@ class Run:
         """Unit of ``cost`` and ``cost_hp`` (that of the scenario's ES cost)."""
         if self._rec is None:
             return ""
-        from smcspo.orchestrator.recording.schema import cost_unit_of
+        from smcspo.orchestrator.recording.schema import cost_unit_label
 
-        return cost_unit_of(self._rec.scenario_text)
+        return cost_unit_label(self._rec.scenario_text, self._rec.metadata.get("overrides") or ())
 
     # ------------------------------------------------------------------ signals
     def __getitem__(self, name: str) -> np.ndarray:

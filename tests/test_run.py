@@ -255,8 +255,8 @@ def test_unknown_key_is_rejected_with_file_key_and_suggestion(tmp_path):
     (["runtime.actuation_delay_steps=2"], r"runtime\.actuation_delay_steps: must be 0 or 1"),
     (["nodot=1"], r"must look like table\.key=value"),
     (['launcher.template="ssh {host}"'], r"launcher\.template: must be a string containing \{command\}"),
-    (['controller.implementation="cpp"'], r"default\.toml: controller\.implementation: must be one of "
-                                          r"\['python', 'fmu'\]"),
+    (['controller.implementation="cpp"'], r'^--set controller\.implementation="cpp": controller\.implementation: '
+                                          r"must be one of \['python', 'fmu'\]"),
     (["runtime.report_every=17"], r"runtime\.report_every: must be an integer in 1\.\.grant_window \(16\)"),
     (["runtime.report_every=0"], r"runtime\.report_every: must be an integer"),
     (['runtime.pin_cpus="first"'], r'runtime\.pin_cpus: must be "auto", "off" or \[plant_cpu, controller_cpu\]'),
@@ -282,6 +282,28 @@ def test_bad_overrides_are_rejected_before_anything_starts(overrides, match):
     (["plant.fmu.coulomb=inf"], r"plant\.fmu\.coulomb: must be a finite number >= 0"),
     (["plant.fmu.n_substeps=0"], r"plant\.fmu\.n_substeps: must be an integer >= 1"),
     (["launcher.hosts.plant=5"], r"launcher\.hosts\.plant: must be a host name"),
+    # values the plant used to refuse only once it was built (exit 1, named options.payload_mass)
+    (["plant.payload_mass=-1"], r"^smcspo run: error: --set plant\.payload_mass=-1: plant\.payload_mass: must be a "
+                                r"finite number >= 0 \(kg\), got -1$"),
+    (["plant.payload_t_attach=nan"], r"--set plant\.payload_t_attach=nan: plant\.payload_t_attach: must be a finite"),
+    (["plant.payload_offset=[0, 1]"], r"plant\.payload_offset: must be 3 finite numbers"),
+    (['plant.enforce_limits="yes"'], r"plant\.enforce_limits: must be true or false, got 'yes'"),
+    # a [plant] key is named as [plant] (it used to be named plant.fmu.viscous)
+    (["plant.viscous=inf"], r"--set plant\.viscous=inf: plant\.viscous: must be a finite number >= 0 or 7"),
+    (["plant.coulomb=-1"], r"plant\.coulomb: must be a finite number >= 0"),
+    (["plant.fmu.viscous=1"], r"--set plant\.fmu\.viscous=1: plant\.fmu\.viscous: is also given in \[plant\]"),
+    (["imperfections.encoder_counts_per_rev=0"], r"imperfections\.encoder_counts_per_rev: must be whole numbers >= 1"),
+    (["imperfections.encoder_counts_per_rev=100.5"], r"encoder_counts_per_rev: must be whole numbers >= 1"),
+    (["time.durtion=1"], r"^smcspo run: error: --set time\.durtion=1: unknown key 'time\.durtion'"),
+    # what the plant refused at reset or once built (exit 1 or a recording left), now before anything
+    (["initial.q0_deg=[500, 0, 0, 0, 0, 0, 0]"], r"initial\.q0_deg: joints \['lbr_iiwa_joint_1'\] start outside "
+                                                r"their position limits"),
+    (['security.dir="/nonexistent-smcspo"'], r"security\.dir: /nonexistent-smcspo is missing \(not a directory\): make it with "
+                                             r"`smcspo secure init DIR`"),
+    (['recording.path=""'], r"recording\.path: must be a file path string, got ''"),
+    (["plant.pybullet.link_damping=0.1"], r"plant\.pybullet\.link_damping: must be 0 when plant\.armature is set"),
+    (["plant.pybullet.joint_damping=1e6"], r"--set plant\.pybullet\.joint_damping=1e6: plant\.pybullet\.joint_damping: "
+                                           r"options\.joint_damping is unstable"),
     (['plant.kind="fmu"', "plant.fmu.path=ZIP"], r"plant\.fmu\.path: .* is not an FMU: the archive has no "
                                                   r"modelDescription\.xml"),
     (['plant.kind="fmu"', "plant.fmu.path=TEXT"], r"plant\.fmu\.path: .* is not an FMU: not a zip archive"),
@@ -315,19 +337,45 @@ def test_cli_reports_bad_input_without_traceback(capsys):
     err = capsys.readouterr().err
     assert "no such file and no shipped scenario" in err and "Traceback" not in err
     assert main(["run", "--duration", "-3", "--in-process"]) == 2
-    assert "time.duration: must be > 0" in capsys.readouterr().err
+    assert "error: --duration -3.0: time.duration: must be > 0" in capsys.readouterr().err  # the flag, not the file
     assert main(["plant", "--run-id", "bad/id"]) == 2
     assert "run id" in capsys.readouterr().err
     assert main(["run", "fake", "--connect", "localhost:7447"]) == 2
     assert "proto/address" in capsys.readouterr().err
 
 
-def test_participant_that_cannot_start_fails_the_run_at_once(procs):
-    p = procs.start(["run", "fake", "--json", "--no-record", "--set", 'launcher.template="false {command}"'])
+def _strict(text):
+    """json.loads that refuses NaN and Infinity, as strict JSON parsers do."""
+    def refuse(name):
+        raise ValueError(f"not strict JSON: {name}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_participant_that_cannot_start_fails_the_run_at_once(procs, tmp_path, capsys):
+    """The failed start prints strict JSON (no NaN, no hash of nothing), and its recording of 0 steps
+    reads back: `smcspo report` says how the run ended, exit 0."""
+    rec = tmp_path / "failed.rrd"
+    p = procs.start(["run", "fake", "--json", "--record", str(rec), "--set", 'launcher.template="false {command}"'])
     out, err = p.communicate(timeout=60)
     assert p.returncode == 1
-    s = json.loads(out)
+    s = _strict(out)
     assert s["steps"] == 0 and "process exited with code 1" in s["error"]
+    assert s["trajectory_sha256"] is None and s["joints"] == [] and s["steps_per_s"] is None
+    assert main(["report", str(rec)]) == 0
+    text = capsys.readouterr().out
+    assert "0 steps (the run ended before its first step), status aborted: " in text
+    assert "process exited with code 1" in text
+
+
+def test_a_failed_start_prints_the_error_what_was_done_and_the_recording(procs, tmp_path):
+    rec = tmp_path / "failed.rrd"
+    p = procs.start(["run", "fake", "--record", str(rec), "--set", 'launcher.template="false {command}"'])
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 1
+    assert "nan" not in out and "e3b0c442" not in out and "trajectory_sha256" not in out, out
+    assert out.splitlines()[0].startswith("run failed after 0 of 500 steps (0.000 s simulated"), out
+    assert f"recording: {rec} (its 0 steps and how the run ended: smcspo report {rec})" in out
+    assert "smcspo: run failed: run fake-" in err and "could not start" in err
 
 
 # The C controller FMU runs the same discrete-time update (docs/conventions.md) as the Python
@@ -522,3 +570,24 @@ def test_run_passes_each_local_participant_its_cpu(procs, pin, tmp_path):
     else:
         assert set(seen) == {"plant", "controller"}
         assert all(len(v) == 1 for v in seen.values()) and seen["plant"] != seen["controller"]
+
+
+def test_an_in_process_run_that_fails_before_step_0_closes_its_recording_saying_why(tmp_path, capsys,
+                                                                                    monkeypatch):
+    """The plant cannot be built (what a checked scenario can still hit: a broken FMU, a crash):
+    one error line, exit 2, and the recording of 0 steps names the error (it was left to the
+    interpreter's exit hook, 'aborted: interpreter exited before close()')."""
+    from smcspo.common.errors import PlantError
+    from smcspo.orchestrator.recording import read_recording
+    from smcspo.orchestrator.runtime import scenario_model
+
+    def broken(self):
+        raise PlantError("the plant cannot start here")
+
+    monkeypatch.setattr(scenario_model.Scenario, "build_physics_plant", broken)
+    rec = tmp_path / "r.rrd"
+    monkeypatch.setattr("smcspo.orchestrator.runtime.scenario.check_plant_builds", lambda scn: None)
+    assert main(["run", "fake", "--in-process", "--record", str(rec)]) == 2
+    assert capsys.readouterr().err.strip() == "smcspo run: error: the plant cannot start here"
+    run = read_recording(rec)
+    assert run.n_steps == 0 and run.status == "error: PlantError: the plant cannot start here"

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -39,7 +40,15 @@ def wheel(tmp_path_factory) -> Path:
     if not (ROOT / ".git").exists():
         pytest.skip("needs the git checkout (its file list is the reference)")
     out = tmp_path_factory.mktemp("wheel")
-    p = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(ROOT)],
+    # built from a copy of the tracked files (as a clean clone has them): a stale build/ of the
+    # checkout cannot slip into the wheel, and the checkout gets no build/lib
+    src = tmp_path_factory.mktemp("src")
+    files = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True, check=True).stdout
+    for rel in filter(None, files.decode().split("\0")):
+        if (ROOT / rel).is_file():
+            (src / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, src / rel)
+    p = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(src)],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     (whl,) = out.glob("smcspo_cosim-*.whl")

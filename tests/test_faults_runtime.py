@@ -312,7 +312,8 @@ def session_config(run: Run):
     return conf
 
 
-KEYS = ("hello", "scenario", "grant", "sample", "command", "observation", "control", "abort")
+KEYS = ("hello/plant", "hello/controller", "scenario/plant", "scenario/controller", "grant", "sample", "command",
+        "observation", "control", "abort/plant", "abort/controller", "hello")  # "hello": version 2's key
 
 
 class Intruder:
@@ -327,7 +328,7 @@ class Intruder:
         self.z = zenoh
         for _ in range(3):  # until the orchestrator's HELLO subscription is seen (a live link to it)
             self.session = zenoh.open(session_config(run))
-            probe = self.session.declare_publisher(run.keys.hello)
+            probe = self.session.declare_publisher(run.keys.hello(Role.PLANT))
             end = time.monotonic() + 5.0
             while not probe.matching_status.matching and time.monotonic() < end:
                 time.sleep(0.02)
@@ -341,13 +342,13 @@ class Intruder:
         self.sent = 0
 
         def keep(sample):
-            key = str(sample.key_expr).rsplit("/", 1)[-1]
+            key = str(sample.key_expr)[len(self.keys.prefix) + 1:]
             with self._lock:
                 if key in self.captured and len(self.captured[key]) < 50:
                     self.captured[key].append((sample.payload.to_bytes(), sample.source_info))
 
         self.sub = self.session.declare_subscriber(f"{self.keys.prefix}/**", keep)
-        self.pubs = {k: self.session.declare_publisher(getattr(self.keys, k)) for k in KEYS}
+        self.pubs = {k: self.session.declare_publisher(f"{self.keys.prefix}/{k}") for k in KEYS}
 
     def put(self, key, payload, source_info=None):
         self.pubs[key].put(payload, source_info=source_info) if source_info else self.pubs[key].put(payload)
@@ -368,10 +369,12 @@ class Intruder:
         self.put("control", own[Role.ORCHESTRATOR].end(step, step * 0.002, EndCode.OK, Role.NONE, "forged end"))
         self.put("control", other.end(step, step * 0.002, EndCode.OK, Role.NONE, "another run's end"))
         for r in (Role.PLANT, Role.CONTROLLER):
-            self.put("abort", own[r].end(step, step * 0.002, EndCode.PARTICIPANT_ERROR, r, "forged abort",
+            for key in ("abort/plant", "abort/controller"):  # its own role's key and the other's
+                self.put(key, own[r].end(step, step * 0.002, EndCode.PARTICIPANT_ERROR, r, "forged abort",
                                          abort=True))
-        self.put("abort", other.end(step, step * 0.002, EndCode.PARTICIPANT_ERROR, Role.PLANT, "x", abort=True))
-        self.put("hello", own[Role.PLANT].hello(1, bytes(32), "plant", [f"fake_joint_{i + 1}" for i in range(7)]))
+        self.put("abort/plant", other.end(step, step * 0.002, EndCode.PARTICIPANT_ERROR, Role.PLANT, "x", abort=True))
+        self.put("hello/plant", own[Role.PLANT].hello(1, bytes(32), "plant",
+                                                      [f"fake_joint_{i + 1}" for i in range(7)]))
         self.put("sample", other.sample(step, step * 0.002, z7, z7, z7))
         self.put("sample", own[Role.PLANT].sample(step, step * 0.002, np.full(7, np.nan), z7, z7))
         self.put("observation", own[Role.PLANT].observation(0, 0.0, 0, np.zeros((0, 2 + 18 * 7))))

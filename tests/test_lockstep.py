@@ -17,7 +17,8 @@ from smcspo.common.errors import ParticipantError
 from smcspo.orchestrator.runtime.fakes import FakeController, FakePlant, FakeTrajectory
 from smcspo.orchestrator.runtime.orchestrator import ListSink, Orchestrator, OrchestratorConfig
 from smcspo.orchestrator.runtime.participants import EXIT_ABORTED, EXIT_ERROR, EXIT_OK, ParticipantConfig, run_in_process
-from smcspo.orchestrator.runtime.protocol import Codec, EndCode, Keys, PROTOCOL_VERSION, Role, observation_record_size
+from smcspo.orchestrator.runtime.protocol import (Codec, EndCode, Keys, MessageKind, PROTOCOL_VERSION, Role,
+                                                 observation_record_size)
 from smcspo.orchestrator.runtime.transport import InProcessBus
 
 NJ = 3
@@ -346,11 +347,11 @@ def test_orchestrator_rejects_a_batch_beyond_its_grant():
     th.start()
     tokens = [fake.declare_presence(keys.alive(r)) for r in (Role.PLANT, Role.CONTROLLER)]
     for name, role in (("plant", Role.PLANT), ("controller", Role.CONTROLLER)):
-        fake.publish(keys.hello, Codec("lockstep", NJ, role).hello(1, SHA, name, NAMES))
+        fake.publish(keys.hello(role), Codec("lockstep", NJ, role).hello(1, SHA, name, NAMES))
     while True:  # the first grant: min(n, W) - 1 = 3
         ev = fake.recv(5.0)
         assert ev is not None
-        if type(ev) is Delivery and ev.key == keys.grant:
+        if type(ev) is Delivery and ev.key == keys.grant and ev.payload[6] != MessageKind.START:
             assert codec.decode(ev.payload).step == 3
             break
 
@@ -448,7 +449,9 @@ def test_a_repeated_grant_from_the_orchestrator_is_ignored_and_any_other_is_reje
                          np.zeros(len(JOINTS)))
     p.on_start()
     codec, key = Codec("lockstep", len(JOINTS)), p.keys.grant
-    p.on_input(key, codec.grant(3, 0.006), sender="orch")  # pins the orchestrator's session
+    p.on_input(key, Codec("lockstep", len(JOINTS), Role.ORCHESTRATOR).start(p.transport.id, "ctrl"),
+               sender="orch")  # pins the orchestrator's session
+    p.on_input(key, codec.grant(3, 0.006), sender="orch")
     assert p.granted == 3
     p.on_input(key, codec.grant(3, 0.006), sender="orch")
     assert p.repeated_grants == 1 and p.granted == 3
@@ -485,6 +488,8 @@ def test_a_plant_waiting_for_its_grant_steps_ahead_and_publishes_the_sample_only
         arrays[0][:] = value  # tau
         return codec.command(k, k * 0.002, arrays)
 
+    p.on_input(p.keys.grant, Codec("lockstep", len(JOINTS), Role.ORCHESTRATOR).start(p.transport.id, "ctrl"),
+               sender="orch")
     p.on_input(p.keys.grant, codec.grant(0, 0.0), sender="orch")
     assert delivered() == ["sample"] and plant.taus == []
     p.on_input(p.keys.command, command(0, 1.5), sender="ctrl")

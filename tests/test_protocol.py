@@ -208,6 +208,27 @@ def test_keys_are_namespaced_by_run_id():
     assert run_tag("run-a") != run_tag("run-b") and len(run_tag("run-a")) == 16
 
 
+def test_hello_abort_and_scenario_are_on_keys_of_the_senders_role():
+    k = Keys("run-a")
+    assert (k.hello(Role.PLANT), k.abort(Role.CONTROLLER), k.scenario(Role.PLANT)) == (
+        "smcspo/run-a/hello/plant", "smcspo/run-a/abort/controller", "smcspo/run-a/scenario/plant")
+    assert k.role_of(k.hello(Role.CONTROLLER)) is Role.CONTROLLER and k.role_of(k.grant) is None
+    with pytest.raises(ProtocolError, match="per-role keys"):
+        k.hello(Role.ORCHESTRATOR)
+
+
+def test_start_names_the_admitted_sessions_and_only_the_orchestrator_sends_it():
+    orch, plant = Codec("run-a", N, Role.ORCHESTRATOR), Codec("run-a", N, Role.PLANT)
+    m = plant.decode(orch.start("a" * 32, "b1"), MessageKind.START)
+    assert (m.plant, m.controller, m.session(Role.PLANT), m.session(Role.CONTROLLER)) == ("a" * 32, "b1", "a" * 32, "b1")
+    with pytest.raises(ProtocolError, match="START from role PLANT"):
+        orch.decode(plant.start("a", "b"))
+    with pytest.raises(ProtocolError, match="longer than 32"):
+        orch.start("a" * 33, "b")
+    with pytest.raises(ProtocolError, match="unexpected START"):
+        plant.decode(orch.start("a", "b"), MessageKind.GRANT)
+
+
 def test_header_layout_matches_the_doc():
     assert HEADER_SIZE == 48 == struct.calcsize("<4sHH16sqdHHI")
 
@@ -225,7 +246,7 @@ def test_doc_examples_decode_and_are_current():
     for name, buf in doc.items():
         assert buf == code[name], f"docs/protocol.md example {name} is stale: regenerate with python -m smcspo.orchestrator.runtime.protocol"
         assert codec.decode(buf).__class__.__name__ in ("Hello", "Grant", "Sample", "Command", "End",
-                                                        "Observation")
+                                                        "Observation", "Start")
     assert examples_markdown().strip() in (ROOT / "docs" / "protocol.md").read_text()
 
 

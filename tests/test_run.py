@@ -99,7 +99,7 @@ def _wait_for_grant(ep, run_id, step, procs_alive, timeout=60.0):
         while time.monotonic() < deadline:
             assert all(p.poll() is None for p in procs_alive), "a process of the run exited early"
             ev = tr.recv(0.5)
-            if ev is not None and getattr(ev, "key", None) == keys.grant:
+            if ev is not None and getattr(ev, "key", None) == keys.grant and ev.payload[6] == MessageKind.GRANT:
                 if codec.decode(ev.payload, MessageKind.GRANT).step >= step:
                     return
         raise AssertionError(f"run {run_id} did not reach step {step} within {timeout} s")

@@ -344,6 +344,8 @@ def test_access_control_gives_each_role_the_keys_the_runtime_uses(monkeypatch):
 
     for name in ("publisher", "subscribe", "declare_presence", "watch_presence"):
         spy(name)
+    # as in secure mode (outside it the orchestrator also listens on protocol 2's HELLO key, to answer it)
+    monkeypatch.setattr(tr.InProcessTransport, "secure", True, raising=False)
     result = run_in_process_scenario(load_scenario("fake", ["time.duration=0.05"]), "acl-spy", path="messages")
     assert result.ok, result.error
     by_role = {}

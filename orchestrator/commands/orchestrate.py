@@ -49,6 +49,8 @@ def handle(args) -> int:
     settings = zenoh_settings(args, "orchestrator", scn)
     warn_if_exposed(settings, "orchestrate")
     transport = ZenohTransport(settings, default_listen=("tcp/127.0.0.1:7447",))
+    print(f"run {run_id}: orchestrator session {transport.id}; start each participant with "
+          f"--orchestrator-id {transport.id}", file=sys.stderr, flush=True)
     try:
         rec_path = recording_path(scn, args, run_id)
         sink = open_sink(scn, rec_path, run_id, "orchestrate", realtime=realtime)

@@ -21,8 +21,8 @@ def register(subparsers) -> None:
 
 def add_orchestrator_id_argument(p) -> None:
     p.add_argument("--orchestrator-id", metavar="ZID",
-                   help="the orchestrator's Zenoh session id (printed by `smcspo run --join`): GRANT, END and "
-                        "ABORT are accepted from it only (default: from the sender of the first valid GRANT)")
+                   help="the orchestrator's Zenoh session id (printed by `smcspo run --join`): START, GRANT, END and "
+                        "ABORT are accepted from it only (default: from the sender of the first valid START)")
 
 
 def participant_config(scn, run_id: str, orchestrator_id: str | None = None):

@@ -163,10 +163,13 @@ def portable_scenario(scn) -> str:
         return src.name
 
 
-def join_command(role: str, scn, run_id: str, zenoh_args: list[str]) -> list[str]:
-    """What ``--join`` prints for a participant: ``smcspo ROLE SCENARIO --run-id ...``, portable
-    (the installed command, the scenario by name or relative path, the overrides as ``--set``)."""
+def join_command(role: str, scn, run_id: str, zenoh_args: list[str], orchestrator_id: str | None = None) -> list[str]:
+    """What ``--join`` prints for a participant: ``smcspo ROLE SCENARIO --run-id ... --orchestrator-id
+    ZID``, portable (the installed command, the scenario by name or relative path, the overrides as
+    ``--set``); with the orchestrator's session id it obeys no other session's START, GRANT or END."""
     cmd = ["smcspo", role, portable_scenario(scn), "--run-id", run_id]
+    if orchestrator_id:
+        cmd += ["--orchestrator-id", orchestrator_id]
     for o in scn.overrides:
         cmd += ["--set", o]
     return cmd + zenoh_args
@@ -372,7 +375,7 @@ def distributed_result(scn, args, run_id, rec_path, progress, realtime, *, parti
             print(f"run {run_id}: waiting for the participants; start each with:", file=sys.stderr)
             for role in cmds:
                 host = scn.launcher_hosts.get(role)
-                cmd = join_command(role, scn, run_id, zargs)
+                cmd = join_command(role, scn, run_id, zargs, transport.id)
                 line = shlex.join(launch_command(scn.launcher_template, host, cmd)) if host else shlex.join(cmd)
                 print(f"  {role}: {line}", file=sys.stderr)
             if secure:

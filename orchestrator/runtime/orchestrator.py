@@ -41,8 +41,8 @@ import numpy as np
 
 from smcspo.common.errors import ParticipantError, ProtocolError, SmcspoError
 from smcspo.orchestrator.runtime.protocol import (
-    COMMAND_FIELDS, SCENARIO_JSON_MAX, Codec, EndCode, Hello, Keys, MessageKind, Rejections, Role,
-    scenario_difference,
+    COMMAND_FIELDS, HEADER_STRUCT, MAGIC, PROTOCOL_VERSION, SCENARIO_JSON_MAX, Codec, EndCode, Hello, Keys,
+    MessageKind, Rejections, Role, scenario_difference,
 )
 from smcspo.orchestrator.runtime.records import StepBlock, StepRecord, log_block
 from smcspo.orchestrator.runtime.transport import Delivery, Presence, Transport
@@ -219,6 +219,8 @@ class RunResult:
     participants: dict = field(default_factory=dict)      # in-process: role -> Participant
     rejected_examples: dict[str, list] = field(default_factory=dict)  # reason -> first few messages
     xhat1: np.ndarray | None = None   # (steps, n) the controller's position estimate, rad (ehat = xhat1 - q_ref)
+    #: role label -> sessions refused that role because another session held it (second claimants)
+    refused_sessions: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -285,6 +287,8 @@ class RunResult:
             "rejections": [{"reason": r, "count": c, "examples": self.rejected_examples.get(r, [])}
                            for r, c in sorted(self.rejected.items(), key=lambda rc: -rc[1])],
         }
+        if self.refused_sessions:
+            out["refused_sessions"] = dict(self.refused_sessions)
         if self.error is not None:
             out["error"] = str(self.error)
             out["end_code"] = self.end_code.name
@@ -336,8 +340,10 @@ class Orchestrator:
         self.rejections = Rejections()
         self.rejected = self.rejections.counts
         self.hellos: dict[Role, Hello] = {}
-        #: role -> transport id of the session that announced it (its first accepted HELLO)
+        #: role -> transport id of the session admitted to it (its first accepted HELLO)
         self.sender_ids: dict[Role, str] = {}
+        #: role -> ids of the other sessions that claimed it (refused; counted in the summary)
+        self.refused: dict[Role, set] = {}
         self._done = 0
         self._present: set[str] = set()
         self._pending: collections.deque = collections.deque()
@@ -380,8 +386,11 @@ class Orchestrator:
                 wake()
 
         tr.subscribe(keys.observation, observe, with_sender=True)
-        for key in (keys.scenario, keys.hello, keys.abort):
-            tr.subscribe(key)
+        for r in (Role.PLANT, Role.CONTROLLER):
+            for key in (keys.scenario(r), keys.hello(r), keys.abort(r)):
+                tr.subscribe(key)
+        if not getattr(tr, "secure", False):  # (secure mode's rules have no version-2 key)
+            tr.subscribe(keys.legacy_hello)
         tr.watch_presence(keys.alive_all)
         self._control = tr.publisher(keys.control, identify=True, critical=True)
         self._grant = tr.publisher(keys.grant, identify=True)
@@ -424,16 +433,19 @@ class Orchestrator:
             if ev is None:
                 continue
             if type(ev) is Delivery:
-                if ev.key == keys.hello:
+                kind = ev.key.rpartition("/")[0].rpartition("/")[2]  # hello, scenario, abort (of role_k)
+                role_k = keys.role_of(ev.key)
+                if role_k is not None and kind == "hello":
                     try:
                         h = decode(ev.payload, MessageKind.HELLO)
+                        self._check_key_role(h.role, role_k, "HELLO")
                         self._check_sender(h.role, ev.sender, "HELLO")
                     except ProtocolError as exc:
                         self._reject(exc)
                         continue
                     if (h.scenario_sha256 != cfg.scenario_sha256 and cfg.scenario_json
                             and ev.sender not in self._scenarios):
-                        self._await_scenario(ev.sender, SCENARIO_GRACE_S)
+                        self._await_scenario(ev.sender, h.role, SCENARIO_GRACE_S)
                     problem = self._check_hello(h, ev.sender)
                     if problem:
                         return self._fail(EndCode.MISMATCH, h.role, 0, problem)
@@ -441,13 +453,17 @@ class Orchestrator:
                         self.log(f"orchestrator: {h.role.label} ready (pid {h.pid})")
                         self.sender_ids[h.role] = ev.sender
                     self.hellos[h.role] = h
-                elif ev.key == keys.scenario:
+                elif role_k is not None and kind == "scenario":
                     # kept per sender (a bounded few), matched to its HELLO by the sender id
                     if (ev.sender and len(ev.payload) <= SCENARIO_JSON_MAX
                             and (ev.sender in self._scenarios or len(self._scenarios) < 16)):
                         self._scenarios[ev.sender] = ev.payload
-                elif ev.key == keys.abort:
-                    err = self._on_abort(ev.payload, 0)
+                elif role_k is not None and kind == "abort":
+                    err = self._on_abort(ev.payload, 0, ev.sender, role_k)
+                    if err is not None:
+                        return err
+                elif ev.key == keys.legacy_hello:
+                    err = self._on_legacy_hello(ev.payload)
                     if err is not None:
                         return err
                 else:
@@ -462,12 +478,12 @@ class Orchestrator:
                         return self._fail(EndCode.DIED, r, 0, f"{r.label} disappeared before the run started")
         return None
 
-    def _await_scenario(self, sender: str, timeout_s: float) -> None:
+    def _await_scenario(self, sender: str, role: Role, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for ``sender``'s scenario description (it may arrive after the
         HELLO it preceded: another key), to name what differs before refusing it. The run is
         refused anyway: whatever else arrives meanwhile is dropped."""
         deadline = time.monotonic() + timeout_s
-        key = self.keys.scenario
+        key = self.keys.scenario(role)
         while sender not in self._scenarios:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -478,14 +494,56 @@ class Orchestrator:
                 self._scenarios[sender] = ev.payload
 
     def _check_sender(self, role: Role, sender: str, what: str) -> None:
-        """Raise ProtocolError unless ``sender`` may speak for ``role``: the session whose HELLO
-        first announced it (any identified session before that; the transport's source id)."""
+        """Raise ProtocolError unless ``sender`` may speak for ``role``: the session admitted to it
+        (its first accepted HELLO; any identified session before that; the transport's source id).
+        Another session's HELLO for a role that is taken is a second claimant: refused, and
+        counted per role (:attr:`RunResult.refused_sessions`)."""
         if not sender:
             raise ProtocolError(f"{what} for role {role.name} from an unidentified sender (no source id)")
         known = self.sender_ids.get(role)
         if known is not None and sender != known:
-            raise ProtocolError(f"{what} for role {role.name} from session {sender}, not the one that "
-                                f"announced it ({known})")
+            if what == "HELLO":
+                claimants = self.refused.setdefault(role, set())
+                if sender not in claimants and len(claimants) < 1000:
+                    claimants.add(sender)
+                    self.log(f"orchestrator: refused session {sender}: the {role.label} role of this run is "
+                             f"held by session {known}")
+            raise ProtocolError(f"{what} for role {role.name} from session {sender}, not the admitted one "
+                                f"({known})")
+
+    @staticmethod
+    def _check_key_role(role: Role, key_role: Role, what: str) -> None:
+        if role != key_role:
+            raise ProtocolError(f"{what} naming role {role.name} on the {key_role.label}'s key")
+
+    def _on_legacy_hello(self, payload: bytes) -> ParticipantError | None:
+        """A HELLO on the version-2 key: if it is one (a participant of an older smcspo), answer it
+        with an ABORT it can read (version 2's END/ABORT layout is this one's) and refuse the run."""
+        try:
+            magic, version, kind, tag, _, _, n, role, _ = HEADER_STRUCT.unpack_from(payload)
+        except Exception:  # noqa: BLE001 - struct.error: shorter than a header
+            version = None
+        if (version is None or magic != MAGIC or version == PROTOCOL_VERSION or kind != int(MessageKind.HELLO)
+                or tag != self.codec.tag or role not in (int(Role.PLANT), int(Role.CONTROLLER))):
+            self._reject(ProtocolError(f"message on {self.keys.legacy_hello} (protocol version 2's HELLO key) "
+                                       "that is not a HELLO of this run"))
+            return None
+        who = Role(role)
+        reason = (f"{who.label} speaks protocol version {version}, this orchestrator {PROTOCOL_VERSION}: install "
+                  "the same smcspo version on every host of the run")
+        # a version-2 participant takes the sender of the first valid GRANT as the orchestrator
+        # unless it was given --orchestrator-id: one GRANT of step 0 first, then the ABORT
+        for put, msg in ((self._grant, self.codec.grant(0, 0.0)),
+                         (self._control, self.codec.end(0, 0.0, EndCode.MISMATCH, who, reason, abort=True))):
+            old = bytearray(msg)
+            old[4:6] = int(version).to_bytes(2, "little")
+            old[40:42] = int(n).to_bytes(2, "little")  # its joint count, so its decoder takes it
+            try:
+                put(bytes(old))
+            except SmcspoError:
+                pass
+        err = self._fail(EndCode.MISMATCH, who, 0, reason)
+        return err
 
     def _linger(self, timeout: float = 3.0) -> None:
         """After END/ABORT: wait (bounded) until the participants' tokens are gone, so END is not lost
@@ -505,12 +563,16 @@ class Orchestrator:
             while self._pending and self._done < self.config.n_steps and hasattr(self, "_decode"):
                 self._take(*self._pending.popleft(), time.perf_counter())  # a partial batch flushed on ABORT
 
-    def _on_abort(self, payload: bytes, step: int, sender: str = "") -> ParticipantError | None:
-        """An ABORT ends the run only if it decodes and comes from the participant it names."""
+    def _on_abort(self, payload: bytes, step: int, sender: str = "",
+                  key_role: Role | None = None) -> ParticipantError | None:
+        """An ABORT ends the run only if it decodes, is on the key of the participant it names and
+        comes from the session admitted to that role."""
         try:
             m = self.codec.decode(payload, MessageKind.ABORT)
             if m.role not in (Role.PLANT, Role.CONTROLLER):
                 raise ProtocolError(f"ABORT naming role {m.role.name}, not a participant")
+            if key_role is not None:
+                self._check_key_role(m.role, key_role, "ABORT")
             if m.role not in self.sender_ids:
                 raise ProtocolError(f"ABORT from {m.role.name}, which has not said HELLO")
             self._check_sender(m.role, sender, "ABORT")
@@ -548,11 +610,20 @@ class Orchestrator:
             self._control(self.codec.end(N, N * dt, EndCode.OK, Role.NONE, "completed"))
         self._linger()
         done = max(done, self._done)  # steps of a partial batch flushed on ABORT, taken while lingering
+        if error is not None and getattr(error, "code", None) == EndCode.DEADLINE and done > error.step:
+            # a frozen participant that resumed reported more steps once it read the ABORT: they are
+            # recorded, so the step it did not complete is the first one after them
+            late = ParticipantError(f"{error.role.label} missed the {cfg.step_deadline_s} s deadline at step {done} "
+                                    f"(steps {error.step}..{done - 1} were reported only after the deadline, "
+                                    "with the ABORT)")
+            late.code, late.role, late.step = error.code, error.role, done
+            error = late
         result = RunResult(cfg, done, wall, Q[:done], QREF[:done], LAM[:done],
                            grant_wall[:done], done_wall[:done], dict(self.rejected), error,
                            getattr(error, "code", EndCode.OK), getattr(error, "role", Role.NONE),
                            rejected_examples={r: list(e) for r, e in self.rejections.examples.items()},
-                           xhat1=XH1[:done])
+                           xhat1=XH1[:done],
+                           refused_sessions={r.label: len(ids) for r, ids in self.refused.items() if ids})
         if self.sink is not None:
             self.sink.close(result.status)
         return result
@@ -680,7 +751,9 @@ class Orchestrator:
         pending = self._pending
         pop = pending.popleft
         take = self._take
-        obs_key, abort_key, scenario_key = keys.observation, keys.abort, keys.scenario
+        obs_key = keys.observation
+        abort_keys = {keys.abort(Role.PLANT): Role.PLANT, keys.abort(Role.CONTROLLER): Role.CONTROLLER}
+        hello_keys = {keys.hello(Role.PLANT): Role.PLANT, keys.hello(Role.CONTROLLER): Role.CONTROLLER}
         role_of = {keys.alive(Role.PLANT): Role.PLANT, keys.alive(Role.CONTROLLER): Role.CONTROLLER}
         deadline_s = cfg.step_deadline_s
         self._realtime = realtime = cfg.realtime
@@ -696,6 +769,10 @@ class Orchestrator:
         self._plant_heard = t_start
         self._granted = granted = min(N - 1, self._window - 1)
         grant_wall[:granted + 1] = t_start
+        # the admitted sessions, on the grant key so that the plant has it before the first GRANT
+        start = self.codec.start(self.sender_ids[Role.PLANT], self.sender_ids[Role.CONTROLLER])
+        put_grant(start)
+        next_start = t_start + 0.1
         put_grant(grant_msg(granted, granted * dt))
         last_progress = t_start
         next_progress = 500
@@ -758,19 +835,29 @@ class Orchestrator:
                 key = ev.key
                 if key == obs_key:  # in-process: batches come through the inbox
                     pending.append((ev.payload, ev.sender))
-                elif key == abort_key:
+                elif key in abort_keys:
                     self._drain(0.0)
-                    err = self._on_abort(ev.payload, self._done, ev.sender)
+                    err = self._on_abort(ev.payload, self._done, ev.sender, abort_keys[key])
                     if err is not None:
                         return err, self._done
-                elif key == scenario_key:
-                    pass  # a late repetition of a participant's description (diagnostic only)
-                else:  # HELLO: a late repetition of a participant's is fine; anything else is counted
+                elif key in hello_keys:
+                    # a late repetition of an admitted participant's HELLO is fine (it has not had its
+                    # first input yet: START again, in case it was lost); another session's is refused
                     try:
                         h = self._decode(ev.payload, MessageKind.HELLO)
+                        self._check_key_role(h.role, hello_keys[key], "HELLO")
                         self._check_sender(h.role, ev.sender, "HELLO")
                     except ProtocolError as exc:
                         self._reject(exc)
+                        continue
+                    if now() >= next_start:
+                        put_grant(start)
+                        next_start = now() + 0.1
+                elif key == keys.legacy_hello:
+                    err = self._on_legacy_hello(ev.payload)
+                    if err is not None:
+                        return err, self._done
+                # else: a late repetition of a participant's scenario description (diagnostic only)
             elif kind is Presence:
                 r = role_of.get(ev.key)
                 if r is not None and not ev.alive:

@@ -37,7 +37,7 @@ import numpy as np
 
 from smcspo.common.errors import ProtocolError, SmcspoError
 from smcspo.orchestrator.runtime.protocol import (HEADER_SIZE, Codec, End, EndCode, Keys, MessageKind, Rejections, Role,
-                                   max_observation_records, observation_record_size)
+                                   Start, max_observation_records, observation_record_size)
 from smcspo.orchestrator.runtime.transport import Delivery, Presence, Transport
 
 EXIT_OK = 0
@@ -87,9 +87,10 @@ class ParticipantConfig:
         again if they are lost (see :meth:`PlantParticipant.on_idle`).
     orchestrator_id : str, optional
         The orchestrator's transport id (Zenoh: its session's zid, which ``smcspo run``
-        passes as ``--orchestrator-id``). GRANT, END and ABORT are accepted from it only.
-        None: the sender of the first valid GRANT (plant and controller both listen to
-        GRANT) is taken as the orchestrator, and only it.
+        passes as ``--orchestrator-id`` and prints in every ``--join`` line). START, GRANT,
+        END and ABORT are accepted from it only. None: the sender of the first valid START
+        (plant and controller both listen to the grant key) is taken as the orchestrator,
+        and only it.
     scenario_json : bytes
         The scenario's physics description (``Scenario.physics_json``, what
         ``scenario_sha256`` hashes), published on ``Keys.scenario`` before each HELLO so
@@ -120,6 +121,7 @@ class Participant:
 
     role: Role
     peer: Role
+    _held = None  # the controller: a SAMPLE that came before START
 
     def __init__(self, transport: Transport, config: ParticipantConfig, log=None):
         self.transport = transport
@@ -130,6 +132,9 @@ class Participant:
         self.rejected = self.rejections.counts
         self.exit_reason = ""
         self._orchestrator = config.orchestrator_id
+        #: the run's START (the sessions admitted to each role), once accepted
+        self.start: Start | None = None
+        self._peer_id: str | None = None  # the admitted session of the other participant
         self._log = log if log is not None else (lambda msg: print(msg, file=sys.stderr, flush=True))
 
     # ----------------------------------------------------------------- ports
@@ -167,12 +172,43 @@ class Participant:
         elif sender != self._orchestrator:
             raise ProtocolError(f"{what} from session {sender or '(unidentified)'}, not the orchestrator")
 
+    def _on_start(self, payload: bytes, sender: str) -> bool:
+        """Take the run's START (raise ProtocolError if it is not one from the orchestrator); False
+        if it names another session for this participant's role (this one is refused)."""
+        m = self.codec.decode(payload, MessageKind.START)
+        if self._orchestrator is None and not sender:
+            raise ProtocolError("START from an unidentified sender (no source id)")
+        if self.start is not None:
+            if sender != self._orchestrator or m != self.start:
+                raise ProtocolError(f"a second START (from session {sender or '(unidentified)'}), "
+                                    "not the run's first")
+            return True  # the orchestrator's repetition
+        self._from_orchestrator(sender, "START")
+        self.start = m
+        self._peer_id = m.session(self.peer)
+        return m.session(self.role) == self.transport.id
+
+    def _from_peer(self, sender: str, what: str) -> None:
+        """Raise ProtocolError unless ``sender`` is the session START admitted to the other role."""
+        if sender != self._peer_id:
+            if self._peer_id is None:
+                raise ProtocolError(f"{what} before the run's START")
+            raise ProtocolError(f"{what} from session {sender or '(unidentified)'}, not the admitted "
+                                f"{self.peer.label}")
+
+    def _refused(self) -> int:
+        held = self.start.session(self.role)
+        self.exit_reason = (f"refused: session {held} holds the {self.role.label} role of run {self.config.run_id} "
+                            "(another process joined it first with this role); start one per role")
+        self._log(f"{self.role.label}: {self.exit_reason}")
+        return EXIT_ERROR
+
     def _abort(self, step: int, reason: str) -> int:
         self.exit_reason = reason
         self._finish()
         self._log(f"{self.role.label}: error at step {step}: {reason}")
         try:
-            self.transport.publish(self.keys.abort, self.codec.end(
+            self.transport.publish(self.keys.abort(self.role), self.codec.end(
                 step, step * self.config.dt, EndCode.PARTICIPANT_ERROR, self.role, reason, abort=True),
                 identify=True, critical=True)
         except SmcspoError:
@@ -199,7 +235,7 @@ class Participant:
             tr.subscribe(key, self._handle_input, with_sender=True)
         tr.subscribe(self.keys.control)
         if self.keys.grant not in self.input_keys():
-            tr.subscribe(self.keys.grant)  # only to learn who the orchestrator is (first valid GRANT)
+            tr.subscribe(self.keys.grant)  # for START: which sessions the run admitted
         tr.watch_presence(self.keys.alive_all)
         token = tr.declare_presence(self.keys.alive(self.role))
         try:
@@ -224,6 +260,12 @@ class Participant:
             except ProtocolError as exc:  # counted and ignored: junk never starts the run
                 self.reject(exc)
                 return
+            except _Refused:
+                self._failure = (-1, "")
+                self.transport.wake()
+                return
+            except _Held:
+                return
             except SmcspoError as exc:
                 self._failure = (self.step_in_progress, f"{type(exc).__name__}: {exc}")
                 self.transport.wake()
@@ -237,8 +279,8 @@ class Participant:
         needed = {orch_key, keys.alive(self.peer)}
         present: set[str] = set()
         hello = self.codec.hello(os.getpid(), cfg.scenario_sha256, self.role.label, cfg.joint_names)
-        hello_put = tr.publisher(keys.hello, identify=True)
-        scenario_put = tr.publisher(keys.scenario, identify=True) if cfg.scenario_json else None
+        hello_put = tr.publisher(keys.hello(self.role), identify=True)
+        scenario_put = tr.publisher(keys.scenario(self.role), identify=True) if cfg.scenario_json else None
         grant_key = keys.grant
         n_steps = cfg.n_steps
         startup_deadline = time.monotonic() + cfg.startup_timeout_s
@@ -250,6 +292,8 @@ class Participant:
         wait_running = silence if idle_s is None else min(silence, idle_s)
         while True:
             if self._failure is not None:
+                if self._failure[0] < 0:  # START gave this role to another session
+                    return self._refused()
                 return self._abort(*self._failure)
             if self._started:
                 ev = recv(wait_running)
@@ -278,15 +322,27 @@ class Participant:
             kind = type(ev)
             if kind is Delivery:
                 if ev.key == grant_key and self.role is not Role.PLANT:
-                    # the controller learns who the orchestrator is from the first valid GRANT
-                    try:
-                        g = self.codec.decode(ev.payload, MessageKind.GRANT)
-                        if n_steps and g.step >= n_steps:
-                            raise ProtocolError(f"GRANT for step {g.step}, past the run's last step {n_steps - 1}")
-                        self._from_orchestrator(ev.sender, "GRANT")
-                    except ProtocolError as exc:
-                        with self._lock:
+                    # the controller takes START from the grant key (the GRANTs are the plant's)
+                    if ev.payload[6:8] == _GRANT_KIND and ev.sender and ev.sender == self._orchestrator:
+                        continue
+                    admitted, held = True, None
+                    with self._lock:
+                        try:
+                            if ev.payload[6:8] == _GRANT_KIND:
+                                g = self.codec.decode(ev.payload, MessageKind.GRANT)
+                                if n_steps and g.step >= n_steps:
+                                    raise ProtocolError(f"GRANT for step {g.step}, past the run's last step "
+                                                        f"{n_steps - 1}")
+                                self._from_orchestrator(ev.sender, "GRANT")
+                            else:
+                                admitted = self._on_start(ev.payload, ev.sender)
+                                held, self._held = self._held, None
+                        except ProtocolError as exc:
                             self.reject(exc)
+                    if not admitted:
+                        return self._refused()
+                    if held is not None:  # a SAMPLE that came before START
+                        handle(*held)
                     continue
                 if ev.key != control_key:  # in-process: inputs come through the inbox
                     handle(ev.key, ev.payload, ev.sender)
@@ -296,7 +352,7 @@ class Participant:
                     if not isinstance(msg, End):
                         raise ProtocolError(f"unexpected {type(msg).__name__} on the control key")
                     if self._orchestrator is None:
-                        raise ProtocolError(f"{msg.kind.name} before any GRANT named the orchestrator")
+                        raise ProtocolError(f"{msg.kind.name} before any START named the orchestrator")
                     self._from_orchestrator(ev.sender, msg.kind.name)
                 except ProtocolError as exc:
                     with self._lock:
@@ -324,6 +380,18 @@ class Participant:
     @property
     def step_in_progress(self) -> int:
         return 0
+
+
+class _Refused(Exception):
+    """START gave this participant's role to another session (raised inside ``on_input``)."""
+
+
+class _Held(Exception):
+    """An input kept until START (not accepted yet, not rejected)."""
+
+
+_GRANT_KIND = int(MessageKind.GRANT).to_bytes(2, "little")
+_START_KIND = int(MessageKind.START).to_bytes(2, "little")
 
 
 class PlantParticipant(Participant):
@@ -399,7 +467,8 @@ class PlantParticipant(Participant):
 
     def on_start(self) -> None:
         self._sample0 = self.plant.reset(self.q0, self.qd0)
-        self._put = self.transport.publisher(self.keys.sample)
+        # identified: the controller takes SAMPLEs only from the session START admitted as the plant
+        self._put = self.transport.publisher(self.keys.sample, identify=True)
         self._obs_put = self.transport.publisher(self.keys.observation, identify=True)
         self._grant_key = self.keys.grant
         self._decode_grant = self.codec.decode_grant
@@ -419,6 +488,13 @@ class PlantParticipant(Participant):
 
     def on_input(self, key: str, payload: bytes, sender: str = "") -> None:
         if key == self._grant_key:
+            if payload[6:8] == _START_KIND:
+                if not self._on_start(payload, sender):
+                    raise _Refused()
+                return
+            if self.start is None:
+                self._decode_grant(payload)  # the reason if it is no GRANT at all
+                raise ProtocolError("GRANT before the run's START")
             g = self._decode_grant(payload)
             if g == self.granted and self._orchestrator is not None and sender == self._orchestrator:
                 self.repeated_grants += 1  # the orchestrator's re-send of a grant: expected, not a rejection
@@ -432,6 +508,8 @@ class PlantParticipant(Participant):
             self._advance()
             return
         k, _, values = self._decode_command(payload, self.cmd_k + 1)
+        if sender != self._peer_id:
+            self._from_peer(sender, f"COMMAND {k}")
         if k >= self.next_k:
             raise ProtocolError(f"unexpected COMMAND for step {k}: sample {k} was not published")
         t_in = time.perf_counter()
@@ -580,7 +658,9 @@ class ControllerParticipant(Participant):
         return self.next_k
 
     def on_start(self) -> None:
-        self._put = self.transport.publisher(self.keys.command)
+        # identified: the plant takes COMMANDs only from the session START admitted as the controller
+        self._put = self.transport.publisher(self.keys.command, identify=True)
+        self._held = None  # (key, payload, sender) of a SAMPLE that arrived before START
         self._decode_sample = self.codec.decode_sample
         self._encode = self.codec.command
         self._ref = self.trajectory.sample
@@ -611,6 +691,14 @@ class ControllerParticipant(Participant):
         return self._ref_block[i]
 
     def on_input(self, key: str, payload: bytes, sender: str = "") -> None:
+        if sender != self._peer_id:
+            if self._peer_id is None and self.start is None and sender:
+                # START is on another link (from the orchestrator) and may come after the plant's
+                # first SAMPLE: keep the latest one until START says whether its sender is the plant
+                self._decode_sample(payload, self.next_k)
+                self._held = (key, payload, sender)
+                raise _Held()
+            self._from_peer(sender, "SAMPLE")
         try:
             k, t, values = self._decode_sample(payload, self.next_k)
         except ProtocolError:

@@ -1,4 +1,4 @@
-"""The lock-step wire protocol, version 2 (the one module every participant imports).
+"""The lock-step wire protocol, version 3 (the one module every participant imports).
 
 Every message is one fixed binary layout: a 48-byte little-endian header
 followed by a payload whose length is fixed by the message kind and the number
@@ -10,7 +10,7 @@ Header (``HEADER_STRUCT = "<4sHH16sqdHHI"``, 48 bytes)::
 
     offset size  field
     0      4     magic        b"SMCS"
-    4      2     version      PROTOCOL_VERSION (2)
+    4      2     version      PROTOCOL_VERSION (3)
     6      2     kind         MessageKind
     8      16    run_tag      blake2b(run_id, digest_size=16)
     24     8     step         int64, step index k (see each kind)
@@ -26,6 +26,10 @@ plant, SI units; see docs/conventions.md):
   ``<I32s32s`` pid, scenario sha256, participant name (UTF-8, NUL padded),
   then ``n`` joint names of 32 bytes each. The participant is ready (plant
   built, controller configured) when it says hello.
+- ``START``   orchestrator -> plant, controller (on the grant key, before the first GRANT):
+  the sessions the orchestrator admitted, ``<32s32s`` the plant's and the controller's
+  transport id (ASCII, NUL padded). Each participant takes messages of the other role
+  only from the session named here, and one not named exits (its role is taken).
 - ``GRANT``   orchestrator -> plant: step ``k`` may be produced. Empty payload.
 - ``SAMPLE``  plant -> controller: ``q, qd, tau_applied`` at t_k.
 - ``COMMAND`` controller -> plant: the 15 arrays of
@@ -42,10 +46,14 @@ plant, SI units; see docs/conventions.md):
 
 Key expressions are namespaced by run id: ``smcspo/<run_id>/<channel>``
 (:class:`Keys`); the run tag in the header rejects a foreign message even if
-it arrives on the right key.
+it arrives on the right key. HELLO, a participant's ABORT and the scenario
+description go on a key of the sender's role (``hello/plant``,
+``abort/controller``, ...), so that secure mode's access control lets a role's
+certificate put only its own role's keys; the role in the header must be the
+key's.
 
 Beside the messages, each participant publishes its scenario's physics
-description (the canonical JSON whose sha256 HELLO carries) on ``Keys.scenario``
+description (the canonical JSON whose sha256 HELLO carries) on ``Keys.scenario(role)``
 just before each HELLO. It is diagnostic only: it never decides anything, and
 lets the orchestrator name the keys that differ when a HELLO's sha256 is not
 its own (:func:`scenario_difference`). A participant that does not send it is
@@ -66,13 +74,16 @@ import numpy as np
 
 from smcspo.common.errors import ProtocolError
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 MAGIC = b"SMCS"
 HEADER_STRUCT = struct.Struct("<4sHH16sqdHHI")
 HEADER_SIZE = HEADER_STRUCT.size  # 48
 HELLO_STRUCT = struct.Struct("<I32s32s")
 NAME_SIZE = 32
 END_STRUCT = struct.Struct("<HH252s")
+START_STRUCT = struct.Struct("<32s32s")
+#: Longest transport id START carries (a Zenoh id is at most 32 hex digits).
+SESSION_ID_SIZE = 32
 MAX_JOINTS = 64
 OBS_STRUCT = struct.Struct("<IIq")
 #: Most steps one OBSERVATION may carry (``runtime.report_every`` <= ``grant_window`` <= this).
@@ -120,6 +131,7 @@ class MessageKind(enum.IntEnum):
     END = 5
     ABORT = 6
     OBSERVATION = 7
+    START = 8
 
 
 class Role(enum.IntEnum):
@@ -214,12 +226,13 @@ class Keys:
     def prefix(self) -> str:
         return f"smcspo/{self.run_id}"
 
-    @property
-    def hello(self) -> str:
-        return f"{self.prefix}/hello"
+    def hello(self, role: "Role") -> str:
+        """HELLO of a participant (``hello/plant``, ``hello/controller``)."""
+        return f"{self.prefix}/hello/{_participant(role).label}"
 
     @property
     def grant(self) -> str:
+        """GRANT (and START, before the first GRANT) from the orchestrator."""
         return f"{self.prefix}/grant"
 
     @property
@@ -235,20 +248,28 @@ class Keys:
         """OBSERVATION batches from the plant to the orchestrator."""
         return f"{self.prefix}/observation"
 
-    @property
-    def scenario(self) -> str:
+    def scenario(self, role: "Role") -> str:
         """A participant's scenario physics description (canonical JSON, UTF-8), before each HELLO."""
-        return f"{self.prefix}/scenario"
+        return f"{self.prefix}/scenario/{_participant(role).label}"
 
     @property
     def control(self) -> str:
         """END/ABORT from the orchestrator."""
         return f"{self.prefix}/control"
 
-    @property
-    def abort(self) -> str:
+    def abort(self, role: "Role") -> str:
         """ABORT from a participant."""
-        return f"{self.prefix}/abort"
+        return f"{self.prefix}/abort/{_participant(role).label}"
+
+    @property
+    def legacy_hello(self) -> str:
+        """Where a participant of protocol version 2 says HELLO (the orchestrator answers it with
+        an ABORT it can read, saying which version this side speaks)."""
+        return f"{self.prefix}/hello"
+
+    def role_of(self, key: str) -> "Role | None":
+        """The participant role a per-role key (``.../hello/plant``) belongs to, else None."""
+        return _LABELS.get(key.rpartition("/")[2])
 
     def alive(self, role: Role) -> str:
         """Liveliness token of a participant."""
@@ -258,6 +279,14 @@ class Keys:
     def alive_all(self) -> str:
         return f"{self.prefix}/alive/*"
 
+
+def _participant(role: Role) -> Role:
+    if role not in (Role.PLANT, Role.CONTROLLER):
+        raise ProtocolError(f"per-role keys are the participants' (plant, controller), not {role!r}")
+    return role
+
+
+_LABELS = {"plant": Role.PLANT, "controller": Role.CONTROLLER}
 
 #: Longest scenario description the orchestrator reads (bytes); a longer one is ignored.
 SCENARIO_JSON_MAX = 1 << 20
@@ -364,6 +393,17 @@ class End:
 
 
 @dataclass(slots=True)
+class Start:
+    """START: the transport ids of the sessions the orchestrator admitted for the run."""
+
+    plant: str
+    controller: str
+
+    def session(self, role: Role) -> str:
+        return self.plant if role == Role.PLANT else self.controller
+
+
+@dataclass(slots=True)
 class Observation:
     """Steps ``step .. step+count-1`` as the plant saw them, and how far it has got.
 
@@ -390,7 +430,7 @@ class Observation:
         return self.records[:, 2 + i * n_joints: 2 + (i + 1) * n_joints]
 
 
-Message = Hello | Grant | Sample | Command | End | Observation
+Message = Hello | Grant | Sample | Command | End | Observation | Start
 
 
 def payload_size(kind: MessageKind, n_joints: int) -> int:
@@ -405,6 +445,8 @@ def payload_size(kind: MessageKind, n_joints: int) -> int:
         return 8 * len(COMMAND_FIELDS) * n_joints
     if kind == MessageKind.OBSERVATION:
         return OBS_STRUCT.size  # plus count records (see observation_payload_size)
+    if kind == MessageKind.START:
+        return START_STRUCT.size
     return END_STRUCT.size  # END, ABORT
 
 
@@ -471,6 +513,17 @@ class Codec:
 
     def grant(self, step: int, t: float) -> bytes:
         return self._header(MessageKind.GRANT, step, t)
+
+    def start(self, plant: str, controller: str) -> bytes:
+        """START naming the admitted plant's and controller's transport ids."""
+        ids = []
+        for who, sid in (("plant", plant), ("controller", controller)):
+            raw = str(sid).encode("ascii", errors="replace")
+            if not raw or len(raw) > SESSION_ID_SIZE:
+                raise ProtocolError(f"START: the {who}'s session id {sid!r} is empty or longer than "
+                                    f"{SESSION_ID_SIZE} characters")
+            ids.append(raw + b"\0" * (SESSION_ID_SIZE - len(raw)))
+        return self._header(MessageKind.START, 0, 0.0) + START_STRUCT.pack(*ids)
 
     def sample(self, step: int, t: float, q, qd, tau_applied) -> bytes:
         try:  # fast path: float64 arrays are their own wire bytes (the same bytes as below)
@@ -659,6 +712,13 @@ class Codec:
             return Observation(step, t, count, produced, records)
         if kind is MessageKind.GRANT:
             return Grant(step, t)
+        if kind is MessageKind.START:
+            if sender is not Role.ORCHESTRATOR:
+                raise ProtocolError(f"START from role {sender.name}, expected ORCHESTRATOR")
+            plant, controller = (raw.rstrip(b"\0") for raw in START_STRUCT.unpack_from(buf, HEADER_SIZE))
+            if not plant or not controller or not (plant + controller).isascii():
+                raise ProtocolError("START: a session id is empty or not ASCII")
+            return Start(plant.decode(), controller.decode())
         if kind is MessageKind.HELLO:
             pid, sha, name = HELLO_STRUCT.unpack_from(buf, HEADER_SIZE)
             off = HEADER_SIZE + HELLO_STRUCT.size
@@ -747,6 +807,7 @@ def worked_examples() -> dict[str, bytes]:
     cmd[2] = np.array([0.0, 1.0])  # saturated
     return {
         "HELLO": plant.hello(4242, sha, "plant", ("joint_a", "joint_b")),
+        "START": orch.start("1f2e3d4c5b6a79880f1e2d3c4b5a6978", "a1b2c3d4e5f60718293a4b5c6d7e8f90"),
         "GRANT": orch.grant(1, 0.002),
         "SAMPLE": plant.sample(1, 0.002, np.array([0.1, -0.2]), np.array([1.0, 2.0]),
                                np.array([0.0, 3.5])),
@@ -794,6 +855,8 @@ def _describe(msg) -> str:
         return (f"Hello(role={msg.role.name}, n_joints={msg.n_joints}, pid={msg.pid}, "
                 f"scenario_sha256={msg.scenario_sha256.hex()[:16]}..., name={msg.name!r}, "
                 f"joint_names={list(msg.joint_names)})")
+    if isinstance(msg, Start):
+        return f"Start(plant={msg.plant!r}, controller={msg.controller!r})"
     if isinstance(msg, End):
         return (f"{msg.kind.name}(step={msg.step}, code={msg.code.name}, role={msg.role.name}, "
                 f"reason={msg.reason!r})")

@@ -49,18 +49,20 @@ from smcspo.common.errors import SecurityError
 ROLES: tuple[str, ...] = ("orchestrator", "plant", "controller")
 
 #: Channels (``smcspo/<run_id>/<channel>``, :class:`orchestrator.runtime.protocol.Keys`) each
-#: role publishes on. HELLO, ABORT and the scenario description (sent with HELLO, read only to
-#: name the key of a mismatch) share one key each for both participants.
+#: role publishes on. HELLO, a participant's ABORT and the scenario description (sent with HELLO,
+#: read only to name the key of a mismatch) are on keys of the sender's role, so a certificate can
+#: announce, abort or describe only its own role. START goes on the grant key.
 PUBLISHES: dict[str, tuple[str, ...]] = {
     "orchestrator": ("grant", "control"),
-    "plant": ("sample", "observation", "hello", "scenario", "abort"),
-    "controller": ("command", "hello", "scenario", "abort"),
+    "plant": ("sample", "observation", "hello/plant", "scenario/plant", "abort/plant"),
+    "controller": ("command", "hello/controller", "scenario/controller", "abort/controller"),
 }
 #: Channels each role subscribes to (its inputs).
 SUBSCRIBES: dict[str, tuple[str, ...]] = {
-    "orchestrator": ("observation", "hello", "scenario", "abort"),
+    "orchestrator": ("observation", "hello/plant", "hello/controller", "scenario/plant", "scenario/controller",
+                     "abort/plant", "abort/controller"),
     "plant": ("grant", "command", "control"),
-    # the controller takes GRANTs only to learn which session is the orchestrator
+    # the controller takes the grant key for START (which sessions the run admitted)
     "controller": ("sample", "grant", "control"),
 }
 #: The files of one role's folder.
@@ -292,6 +294,16 @@ def load_role_settings(path: str | os.PathLike, role: str) -> dict:
     except (OSError, ValueError, KeyError, TypeError, IndexError, StopIteration) as exc:
         raise SecurityError(f"--secure {path}: {folder / SETTINGS_FILE} is not the Zenoh settings "
                             f"`smcspo secure init` writes ({type(exc).__name__}: {exc}); {hint}") from exc
+    try:
+        cns = {s["id"]: s["cert_common_names"][0] for s in acl["subjects"]}
+        current = acl == access_control(cns)
+    except (KeyError, TypeError, IndexError):
+        current = False
+    if not current:
+        raise SecurityError(f"--secure {path}: the access-control rules in {folder / SETTINGS_FILE} are not "
+                            "the ones this version of smcspo needs (wire protocol "
+                            f"{_protocol_version()}: a directory made by an older `smcspo secure init`?); make a "
+                            "new directory with `smcspo secure init DIR` and copy its folders again")
     for k in _TLS_PATH_KEYS:
         p = Path(str(tls.get(k, "")))
         tls[k] = str(p if p.is_absolute() else folder / p)
@@ -314,6 +326,12 @@ def load_role_settings(path: str | os.PathLike, role: str) -> dict:
                             f"{cert.not_valid_before_utc:%Y-%m-%d %H:%M} to {cert.not_valid_after_utc:%Y-%m-%d %H:%M} "
                             "UTC, not now; make a new directory with `smcspo secure init DIR`")
     return {"transport/link/protocols": protocols, "transport/link/tls": tls, "access_control": acl}
+
+
+def _protocol_version() -> int:
+    from smcspo.orchestrator.runtime.protocol import PROTOCOL_VERSION
+
+    return PROTOCOL_VERSION
 
 
 def apply_secure_settings(conf, path: str | os.PathLike, role: str) -> None:

@@ -214,6 +214,8 @@ class ZenohTransport(Transport):
         self._entities: list = []
         self._closed = False
         conf = zenoh_config(settings, default_listen)
+        #: secure mode (TLS and access control; the keys a session may use are the role's only)
+        self.secure = bool(settings.secure_dir)
         try:
             self._session = zenoh.open(conf)
         except Exception as exc:  # noqa: BLE001

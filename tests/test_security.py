@@ -124,9 +124,12 @@ def procs():
 
 
 def start_intruders(procs: Procs, run_id: str, connect: str, kinds, secure: Path, other: Path | None,
-                    prefix: list[str] = ()):
+                    prefix: list[str] = (), scenario: list[str] | None = None):
     cmd = [*prefix, *INTRUDER, "--run-id", run_id, "--connect", connect, "--secure", str(secure),
            "--seconds", "150"]
+    if scenario is not None:  # the HELLOs of forge: and claim: intruders are valid for this scenario
+        scn = scenario_of(scenario)
+        cmd += ["--sha", scn.sha256().hex()] + [f"--joint-name={j}" for j in scn.joint_names]
     if other is not None:
         cmd += ["--other", str(other)]
     for k in kinds:
@@ -134,6 +137,19 @@ def start_intruders(procs: Procs, run_id: str, connect: str, kinds, secure: Path
     p = procs.start(cmd, stdin=subprocess.PIPE)
     assert p.stdout.readline().strip() == "ready", p.stderr.read()[-2000:]
     return p
+
+
+def scenario_of(args: list[str]):
+    """The scenario the command-line arguments ``args`` (``fake --duration 1 ...``) give."""
+    import argparse
+
+    from smcspo.orchestrator.runtime.scenario import add_scenario_arguments, load_scenario, scenario_overrides_from_args
+
+    ap = argparse.ArgumentParser()
+    add_scenario_arguments(ap)
+    ap.add_argument("--realtime", action="store_true")
+    a = ap.parse_args(args)
+    return load_scenario(a.scenario, scenario_overrides_from_args(a))
 
 
 def intruder_reports(p: subprocess.Popen) -> dict[str, dict]:
@@ -610,3 +626,97 @@ def test_join_warns_once_when_insecure_on_a_non_loopback_address(procs, hosts, s
             assert "anyone who reaches the port can read and steer the run" in found[0]
         orch.kill()
         orch.communicate(timeout=30)
+
+
+# --------------------------------------------------------------------------- a second holder of a role's certificate
+
+#: at start-up, before the participants: each certificate announcing a role that is not its own (the
+#: plant's as the controller, ...), and the orchestrator's forging START, GRANT, END and ABORT
+SQUAT_OTHER = ("claim:plant:controller", "claim:controller:plant", "claim:orchestrator:plant",
+               "claim:orchestrator:controller", "forge:orchestrator")
+#: mid-run: each certificate forging every kind its role publishes, on its own role's keys
+FORGE_OWN = ("forge:plant", "forge:controller", "forge:orchestrator")
+
+
+def test_a_role_certificate_cannot_announce_another_role_at_start_up(procs, secure_dir, other_dir, undisturbed_sha):
+    """Squatters with each role's certificate claim the other roles before the participants start: the
+    run completes with the undisturbed trajectory; their HELLOs that got through access control (on their
+    own role's key) were refused for naming another role."""
+    from smcspo.orchestrator.runtime.zenoh_transport import free_tcp_port
+
+    run_id = f"squat-{uuid.uuid4().hex[:8]}"
+    ep = f"tls/127.0.0.1:{free_tcp_port()}"
+    orch = procs.start(SMCSPO + ["run", *SCENARIO, "--json", "--join", "--secure", str(secure_dir), "--listen", ep,
+                                 "--run-id", run_id, "--no-record"])
+    cmds, _ = join_commands(orch)
+    for role, cmd in cmds.items():
+        assert "--orchestrator-id" in cmd, cmd
+    squatters = start_intruders(procs, run_id, ep, SQUAT_OTHER, secure_dir, other_dir, scenario=SCENARIO)
+    time.sleep(1.0)  # their HELLOs reach the orchestrator before the participants'
+    parts = {role: procs.start(cmd) for role, cmd in cmds.items()}
+    summary, err, perr = finish_run(orch, parts)
+    assert summary["status"] == "completed" and summary["trajectory_sha256"] == undisturbed_sha["uncertified"]
+    assert "refused_sessions" not in summary, summary
+    reasons = [r["reason"] for r in summary["rejections"]]
+    for wrong, key in (("CONTROLLER", "plant"), ("PLANT", "controller")):
+        assert any(f"HELLO naming role {wrong} on the {key}'s key" in r for r in reasons), reasons
+    for role, e in perr.items():  # the orchestrator certificate's START, GRANT and END reached them: refused
+        assert "not the orchestrator" in e or "not the run's first" in e, e[-2000:]
+    reports = intruder_reports(squatters)
+    assert all(r["published"] > 0 for r in reports.values()), reports
+
+
+@pytest.mark.parametrize("role", ["plant", "controller"])
+def test_a_second_holder_of_a_role_certificate_at_start_up_is_the_only_one_heard(procs, secure_dir, other_dir,
+                                                                                 role):
+    """A squatter with the role's own certificate says a valid HELLO of it first: the orchestrator admits
+    it, refuses the real participant (counted; that one exits naming the session that holds its role) and
+    hears nothing from it; the run ends blaming the role at step 0 (the squatter never steps)."""
+    from smcspo.orchestrator.runtime.zenoh_transport import free_tcp_port
+
+    run_id = f"own-{uuid.uuid4().hex[:8]}"
+    ep = f"tls/127.0.0.1:{free_tcp_port()}"
+    args = [*SCENARIO, "--deadline", "1"]
+    orch = procs.start(SMCSPO + ["run", *args, "--json", "--join", "--secure", str(secure_dir), "--listen", ep,
+                                 "--run-id", run_id, "--no-record"])
+    cmds, _ = join_commands(orch)
+    squatter = start_intruders(procs, run_id, ep, [f"claim:{role}:{role}"], secure_dir, other_dir, scenario=args)
+    time.sleep(1.0)
+    parts = {r: procs.start(cmd) for r, cmd in cmds.items()}
+    out, err = orch.communicate(timeout=120)
+    perr = {r: p.communicate(timeout=60)[1] for r, p in parts.items()}
+    summary = json.loads(out)
+    assert summary["blamed"] == role and summary["steps"] == 0, (summary.get("error"), err[-2000:])
+    assert summary["refused_sessions"] == {role: 1}, summary
+    assert parts[role].returncode == 1 and f"refused: session" in perr[role] and f"holds the {role} role" in perr[role]
+    # nothing of the refused participant was taken: its later HELLOs were refused, it sent no input
+    assert any(f"HELLO for role {role.upper()}" in r["reason"] and "not the admitted one" in r["reason"]
+               for r in summary["rejections"]), summary["rejections"]
+    intruder_reports(squatter)
+
+
+def test_second_holders_of_each_role_certificate_forging_mid_run_change_nothing(procs, secure_dir, other_dir,
+                                                                               undisturbed_sha):
+    """Once the run is running, a session with each role's certificate forges every kind that role
+    publishes (SAMPLE, OBSERVATION, COMMAND of the current step, HELLO, ABORT, START, GRANT, END): each
+    reaches its receivers through access control and is refused there for its session; the run completes
+    with the undisturbed trajectory."""
+    from smcspo.orchestrator.runtime.zenoh_transport import free_tcp_port
+
+    run_id = f"forge-{uuid.uuid4().hex[:8]}"
+    ep = f"tls/127.0.0.1:{free_tcp_port()}"
+    orch = procs.start(SMCSPO + ["run", *SCENARIO_RUNNING, "--join", "--secure", str(secure_dir), "--listen", ep,
+                                 "--run-id", run_id, "--no-record"])
+    cmds, _ = join_commands(orch)
+    parts = {role: procs.start(cmd) for role, cmd in cmds.items()}
+    wait_until_running(orch)
+    forgers = start_intruders(procs, run_id, ep, FORGE_OWN, secure_dir, other_dir, scenario=SCENARIO_RUNNING)
+    summary, err, perr = finish_run(orch, parts)
+    assert summary["status"] == "completed" and summary["trajectory_sha256"] == undisturbed_sha["wrong-role"]
+    assert "SAMPLE from session" in perr["controller"] and "not the admitted plant" in perr["controller"], \
+        perr["controller"][-3000:]
+    assert "not the admitted controller" in perr["plant"] or "not the orchestrator" in perr["plant"], \
+        perr["plant"][-3000:]
+    assert "not the admitted one" in err, err[-3000:]  # the orchestrator refused the forged HELLO/ABORT/...
+    reports = intruder_reports(forgers)
+    assert all(r["published"] > 0 for r in reports.values()), reports

@@ -228,8 +228,8 @@ class Intruder:
                     msgs += [(ch, orch.end(k, 0.002 * k, EndCode.OK, Role.NONE, "forged end")),
                              (ch, orch.end(k, 0.002 * k, EndCode.PARTICIPANT_ERROR, Role.PLANT, "forged", abort=True))]
             for ch, m in msgs:
-                try:
-                    pubs[ch].put(m)
+                try:  # identified, as the project's sessions are: its own session id in the source info
+                    pubs[ch].put(m, source_info=zenoh.SourceInfo(pubs[ch].id, self.published + 1))
                     self.published += 1
                 except Exception:  # noqa: BLE001 - an intruder keeps trying
                     pass

@@ -114,7 +114,9 @@ def test_zenoh_config_file_is_the_base_and_flags_apply_on_top(tmp_path):
 
     port = free_tcp_port()
     conf = tmp_path / "peer.json5"
+    # (the queue size the defaults give: a burst of 50 meets no full queue on a loaded machine)
     conf.write_text('{ mode: "peer", scouting: { multicast: { enabled: false } },\n'
+                    '  transport: { link: { tx: { queue: { size: { data: 16 } } } } },\n'
                     f'  listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}\n')
     a = ZenohTransport(ZenohSettings(config_file=str(conf)))
     b = ZenohTransport(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
@@ -125,19 +127,24 @@ def test_zenoh_config_file_is_the_base_and_flags_apply_on_top(tmp_path):
         a.close()
 
 
-def test_zenoh_default_is_low_latency_and_the_largest_message_arrives_first_time():
-    """Zenoh's low-latency transport lost the first message above ~45 KB a session sent (measured
-    with zenoh 1.10): every message of the project stays within MAX_MESSAGE_BYTES, and one of
-    exactly that size, sent first, must arrive (this catches a Zenoh upgrade that lowers the limit)."""
+@pytest.mark.parametrize("transport", ["queued", "lowlatency"])
+def test_zenoh_transports_and_the_largest_message_arrives_first_time(transport):
+    """The default transport is Zenoh's queued one, ``runtime.transport = "lowlatency"`` the low-latency
+    one. That lost the first message above ~45 KB a session sent (measured with zenoh 1.10): every
+    message of the project stays within MAX_MESSAGE_BYTES, and one of exactly that size, sent first,
+    must arrive on both (this catches a Zenoh upgrade that lowers the limit)."""
     from smcspo.orchestrator.runtime.protocol import MAX_MESSAGE_BYTES
-    from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport, free_tcp_port, zenoh_config
+    from smcspo.orchestrator.runtime.zenoh_transport import (DEFAULT_TRANSPORT, ZenohSettings, ZenohTransport,
+                                                             free_tcp_port, zenoh_config)
 
-    conf = zenoh_config(ZenohSettings())
-    assert conf.get_json("transport/unicast/lowlatency") == "true"
-    assert conf.get_json("transport/unicast/qos/enabled") == "false"
+    assert DEFAULT_TRANSPORT == ZenohSettings().transport == "queued"
+    conf = zenoh_config(ZenohSettings(transport=transport))
+    low = transport == "lowlatency"
+    assert conf.get_json("transport/unicast/lowlatency") == ("true" if low else "false")
+    assert conf.get_json("transport/unicast/qos/enabled") == ("false" if low else "true")
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    a = ZenohTransport(ZenohSettings(listen=(ep,)))
-    b = ZenohTransport(ZenohSettings(connect=(ep,)))
+    a = ZenohTransport(ZenohSettings(listen=(ep,), transport=transport))
+    b = ZenohTransport(ZenohSettings(connect=(ep,), transport=transport))
     try:
         b.subscribe("big/k")
         b.watch_presence("big/alive")

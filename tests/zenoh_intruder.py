@@ -52,13 +52,16 @@ CHANNELS = ("hello/plant", "hello/controller", "scenario/plant", "scenario/contr
 _ROLE = {"orchestrator": Role.ORCHESTRATOR, "plant": Role.PLANT, "controller": Role.CONTROLLER}
 
 
-def _config(kind: str, connect: list[str], secure_dir: str | None, other_dir: str | None):
+def _config(kind: str, connect: list[str], secure_dir: str | None, other_dir: str | None,
+            transport: str = "queued"):
+    """A session that links to a run's peers: it must use the run's unicast transport (``runtime.transport``)."""
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "true")  # learn every peer it can, to try each
-    c.insert_json5("transport/unicast/lowlatency", "true")
-    c.insert_json5("transport/unicast/qos/enabled", "false")
+    if transport == "lowlatency":
+        c.insert_json5("transport/unicast/lowlatency", "true")
+        c.insert_json5("transport/unicast/qos/enabled", "false")
     c.insert_json5("listen/endpoints", "[]")
     proto = "tcp" if kind in ("tcp", "reader") else "tls"
     c.insert_json5("connect/endpoints", json.dumps([f"{proto}/{e.partition('/')[2]}" for e in connect]))

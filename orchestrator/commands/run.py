@@ -61,7 +61,9 @@ def zenoh_settings(args, role: str, scn=None):
         check_secure_endpoints(args.listen, "--listen")
         check_secure_endpoints(args.connect, "--connect")
         load_role_settings(secure, role)
-    return ZenohSettings(tuple(args.listen), tuple(args.connect), args.zenoh_config, secure, role)
+    transport = scn.zenoh_transport if scn is not None else None
+    return ZenohSettings(tuple(args.listen), tuple(args.connect), args.zenoh_config, secure, role,
+                         **({"transport": transport} if transport else {}))
 
 
 def new_run_id(scenario_name: str) -> str:

@@ -39,7 +39,8 @@ A scenario file has these tables (every key optional unless said; see
                  pin_cpus = "auto" (default: participants that `smcspo run` starts on this
                  machine each claim a CPU no other participant here holds, when this
                  process may use >= 2 and the run is not realtime; orchestrator/runtime/cpus.py)
-                 | "off" | [plant, controller]
+                 | "off" | [plant, controller],
+                 transport = "queued" (default) | "lowlatency" (Zenoh's unicast transport)
     [launcher]   template (e.g. "ssh {host} {command}"), [launcher.hosts] plant, controller
     [recording]  enabled, path
     [imperfections]  sensor and drive effects of a real arm on either plant (all off by
@@ -433,6 +434,11 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     report_every = rt.get("report_every", min(8, window))
     if isinstance(report_every, bool) or not isinstance(report_every, int) or not 1 <= report_every <= window:
         raise rt.err("report_every", f"must be an integer in 1..grant_window ({window}), got {report_every!r}")
+    from smcspo.orchestrator.runtime.zenoh_transport import DEFAULT_TRANSPORT, TRANSPORTS
+    transport = rt.get("transport", DEFAULT_TRANSPORT)
+    if transport not in TRANSPORTS:
+        raise rt.err("transport", f"must be one of {', '.join(map(repr, TRANSPORTS))} (Zenoh's unicast transport, "
+                                  f"the same for every process of the run), got {transport!r}")
     pin = rt.get("pin_cpus", "auto")
     if isinstance(pin, list) and len(pin) == 2 and all(
             isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in pin):
@@ -486,7 +492,8 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         launcher_template=template, launcher_hosts=hosts, recording_enabled=rec_enabled,
         recording_path=rec_path, joint_names=joint_names, source=where, text=text,
         overrides=tuple(overrides), controller_fmu_path=controller_fmu_path,
-        imperfections=imperfections, faults=faults, security_dir=security_dir, robot_sha256=robot_sha)
+        imperfections=imperfections, faults=faults, security_dir=security_dir, robot_sha256=robot_sha,
+        zenoh_transport=transport)
 
 
 def _parse_imperfections(where: str, raw: dict, n: int):

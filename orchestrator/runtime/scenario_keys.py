@@ -120,6 +120,8 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "runtime.grant_window": (1, "steps", "how far the plant may run ahead of the orchestrator's checks"),
     "runtime.report_every": ("min(8, grant_window)", "steps", "batch size of the plant's reports"),
     "runtime.pin_cpus": ("\"auto\"", "", "`auto`, `off` or [plant CPU, controller CPU]"),
+    "runtime.transport": ("\"queued\"", "", "Zenoh's unicast transport: `queued` (a slow extra reader never "
+                          "stalls the run) or `lowlatency` (faster; docs/protocol.md, Congestion and loss)"),
     "imperfections.q_noise_std": ("off", "rad", "Gaussian noise on each measured position"),
     "imperfections.encoder_counts_per_rev": ("off", "counts", "encoder resolution per joint (2 pi / counts rad)"),
     "imperfections.torque_rate_limit": ("off", "N m/s", "largest torque change per second per joint"),

@@ -58,7 +58,7 @@ SCHEMA: dict[str, Any] = {
     "trajectory": ("kind", "t_hold", "t_move", "q_goal", "q_goal_deg", "goal_offset_deg", "cycles"),
     "controller": ("implementation", "fmu_path", "identified", "identified_table") + _CONTROLLER_KEYS,
     "runtime": ("step_deadline_s", "startup_timeout_s", "actuation_delay_steps", "realtime", "grant_window",
-                "report_every", "pin_cpus"),
+                "report_every", "pin_cpus", "transport"),
     "launcher": {"template": None, "hosts": ("plant", "controller")},
     "recording": ("enabled", "path"),
     "imperfections": ("q_noise_std", "encoder_counts_per_rev", "torque_rate_limit", "seed"),
@@ -113,6 +113,7 @@ class Scenario:
     faults: tuple = field(default=())  # orchestrator.runtime.faults.Fault, in list order
     security_dir: str | None = None   # [security] dir, resolved (secure mode), or None
     robot_sha256: str = ""            # [robot] urdf: SHA-256 (hex) of the file; "" for a registry robot
+    zenoh_transport: str = "queued"   # runtime.transport: Zenoh's unicast transport, "queued" or "lowlatency"
     cycles: int = 1                   # trajectory kind "cycles": number of move-and-return cycles
 
     @property

@@ -67,6 +67,17 @@ from smcspo.orchestrator.runtime.transport import Delivery, Presence, PresenceTo
 #: ZENOH_RUNTIME yourself to override (Zenoh's own syntax).
 DEFAULT_ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
+#: Zenoh's unicast transports a run may use (scenario key ``runtime.transport``; every process of a
+#: run must use the same). ``queued``: Zenoh's default, a queue per link, so congestion control DROP
+#: loses messages for a slow receiver only; ``lowlatency``: written straight to each link's socket,
+#: faster, but a reader slow enough to fill its socket blocks the publisher (docs/protocol.md).
+TRANSPORTS: tuple[str, ...] = ("queued", "lowlatency")
+DEFAULT_TRANSPORT = "queued"
+#: Batches each link's queue holds (the priority the project publishes at) on the queued transport.
+#: Measured on the loaded 2-core machine (load 9), bursts of 50 small messages, 5 rounds: Zenoh's
+#: default 2 lost 0, 12, 2, 16, 16 of 50 (congestion control DROP), 16 lost none.
+QUEUE_BATCHES = 16
+
 #: Of two gossip-discovered peers only the greater Zenoh id connects (see the module docstring).
 AUTOCONNECT_STRATEGY = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
@@ -98,6 +109,8 @@ class ZenohSettings:
         Secure mode: the directory of ``smcspo secure init`` whose ``role`` folder is used.
     role : str or None
         ``"orchestrator"``, ``"plant"`` or ``"controller"``; needed with ``secure_dir``.
+    transport : str
+        One of :data:`TRANSPORTS` (ignored with ``config_file``: the file says).
     """
 
     listen: tuple[str, ...] = ()
@@ -105,6 +118,7 @@ class ZenohSettings:
     config_file: str | None = None
     secure_dir: str | None = None
     role: str | None = None
+    transport: str = DEFAULT_TRANSPORT
 
     def cli_args(self) -> list[str]:
         """The command-line flags that reproduce these settings."""
@@ -150,8 +164,17 @@ def zenoh_config(settings: ZenohSettings, default_listen: tuple[str, ...] = ("tc
             conf.insert_json5("scouting/multicast/enabled", "false")
             conf.insert_json5("scouting/gossip/enabled", "true")
             conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(AUTOCONNECT_STRATEGY))
-            conf.insert_json5("transport/unicast/lowlatency", "true")
-            conf.insert_json5("transport/unicast/qos/enabled", "false")
+            if settings.transport == "lowlatency":
+                conf.insert_json5("transport/unicast/lowlatency", "true")
+                conf.insert_json5("transport/unicast/qos/enabled", "false")
+            else:
+                if settings.transport != "queued":
+                    raise TransportError(f"unknown Zenoh transport {settings.transport!r}; use one of "
+                                         f"{', '.join(TRANSPORTS)}")
+                # 16 batches (Zenoh's most; 2 by default) in each link's queue of our priority: a
+                # burst (a split OBSERVATION, START + GRANT) never meets a full queue on a loaded
+                # machine, so DROP loses messages for a receiver that does not keep up only
+                conf.insert_json5("transport/link/tx/queue/size/data", str(QUEUE_BATCHES))
         if settings.secure_dir:
             default_listen = tuple(e.replace("tcp/", "tls/", 1) for e in default_listen)
         listen = tuple(check_endpoint(e) for e in settings.listen) or (

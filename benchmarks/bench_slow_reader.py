@@ -5,10 +5,11 @@ Speed: ``--pairs`` pairs of distributed runs of SCENARIO (recording off), ``lowl
 ``queued`` in each pair so that both runs of a pair see about the same machine load;
 ``ratio_queued_to_lowlatency`` is the median of the pairs' ratios of steps/s.
 
-Slow reader: one distributed ``fake`` run per transport with an extra Zenoh session (insecure, on
+Slow reader: per transport, one distributed ``fake`` run with an extra Zenoh session (insecure, on
 the orchestrator's endpoint) subscribed to every key of the run, whose callback sleeps
-``--reader-sleep-ms`` per message: a monitoring tool that cannot keep up. Reported: whether the run
-completed, its steps/s, whom it blamed, and how many messages the reader got.
+``--reader-sleep-ms`` per message (a monitoring tool that cannot keep up), then the same run without
+it. Reported: whether the run completed, its steps/s, whom it blamed, how many messages the reader
+got, and ``ratio_reader_to_none`` (steps/s with the reader over steps/s without).
 
     python benchmarks/bench_slow_reader.py --json
 """
@@ -101,7 +102,14 @@ def main(argv=None) -> int:
         out["pairs"].append(pair)
     ratios = sorted(p["ratio"] for p in out["pairs"] if p["ratio"])
     out["ratio_queued_to_lowlatency"] = ratios[len(ratios) // 2] if ratios else None
-    out["slow_reader"] = [slow_reader_run(t, a.reader_duration, a.reader_sleep_ms) for t in ("lowlatency", "queued")]
+    out["slow_reader"] = []
+    for t in ("lowlatency", "queued"):
+        r = slow_reader_run(t, a.reader_duration, a.reader_sleep_ms)
+        alone = run(["fake", "--duration", str(a.reader_duration), "--set", f'runtime.transport="{t}"'])
+        r["steps_per_s_without_reader"] = alone.get("steps_per_s")
+        r["ratio_reader_to_none"] = (r["steps_per_s"] / alone["steps_per_s"]
+                                     if r["status"] == "completed" and alone.get("steps_per_s") else None)
+        out["slow_reader"].append(r)
     out["load_average_after"] = os.getloadavg()[0]
     if a.json:
         print(json.dumps(out, indent=2))
@@ -111,7 +119,8 @@ def main(argv=None) -> int:
         print(f"ratio_queued_to_lowlatency (median of pairs) {out['ratio_queued_to_lowlatency']}")
         for r in out["slow_reader"]:
             print(f"slow reader, {r['transport']}: {r['status']} ({r['steps']} steps, {r['steps_per_s']} steps/s, "
-                  f"blamed {r['blamed']}, reader got {r['reader_messages']})")
+                  f"blamed {r['blamed']}, reader got {r['reader_messages']}); without it "
+                  f"{r['steps_per_s_without_reader']} steps/s, ratio {r['ratio_reader_to_none']}")
         print(f"load average {out['load_average_before']:.2f} -> {out['load_average_after']:.2f}")
     return 0
 

@@ -167,6 +167,11 @@ def test_join_prints_the_participant_commands_and_waits_for_them(procs):
             lines[m.group(1)] = m.group(2)
     assert set(lines) == {"plant", "controller"}
     import shlex
+    # both name the orchestrator's session, so they obey no other session's START, GRANT or END
+    ids = {role: shlex.split(cmd)[shlex.split(cmd).index("--orchestrator-id") + 1] for role, cmd in lines.items()
+           if "--orchestrator-id" in shlex.split(cmd)}
+    assert set(ids) == {"plant", "controller"} and len(set(ids.values())) == 1, lines
+    assert re.fullmatch(r"[0-9a-f]{1,32}", ids["plant"]), ids
     for role, cmd in lines.items():
         argv = shlex.split(cmd)
         # portable: the installed command, the scenario by name, no path of this machine

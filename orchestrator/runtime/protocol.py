@@ -88,8 +88,8 @@ MAX_JOINTS = 64
 OBS_STRUCT = struct.Struct("<IIq")
 #: Most steps one OBSERVATION may carry (``runtime.report_every`` <= ``grant_window`` <= this).
 MAX_BATCH = 1024
-#: Largest message a participant sends, bytes. Zenoh's low-latency transport (this project's
-#: default, ``orchestrator/runtime/zenoh_transport.py``) lost the first message above ~45 KB a session
+#: Largest message a participant sends, bytes. Zenoh's low-latency transport (``runtime.transport =
+#: "lowlatency"``, ``orchestrator/runtime/zenoh_transport.py``) lost the first message above ~45 KB a session
 #: sent, so a plant splits an OBSERVATION batch into messages of at most
 #: :func:`max_observation_records` steps. Decoders accept any valid size.
 MAX_MESSAGE_BYTES = 32 * 1024

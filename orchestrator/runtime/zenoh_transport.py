@@ -11,17 +11,29 @@ router. Of two peers that learn of each other by gossip only the one with
 the greater Zenoh id opens the link (``autoconnect_strategy``
 ``greater-zid``): when both opened it at once, Zenoh's low-latency transport
 closed both links in 3 of 8 trials here and the run never started. The
-unicast transport is Zenoh's low-latency one (``transport/unicast/lowlatency``,
-which needs ``qos/enabled = false``: one priority, no batching): measured
-on a 2-CPU machine, default scenario distributed, plant and controller pinned to a
-core each, 3 runs each, 3,196-3,248 steps/s against 2,714-2,749 with Zenoh's
-default transport; a raw ping-pong 143 against 157 us unpinned, 93 us
-pinned. Every peer of a run must agree on it (a ``--zenoh-config`` file is
-taken as it is, so set it there too, or leave both out). With it Zenoh lost
+unicast transport (scenario key ``runtime.transport``, :data:`TRANSPORTS`) is
+Zenoh's queued one by default, with :data:`QUEUE_BATCHES` batches per link
+queue: congestion control DROP then loses messages for a receiver that does
+not keep up only, so a slow extra reader never stalls a run. Zenoh's
+low-latency one (``"lowlatency"``: ``transport/unicast/lowlatency``, which
+needs ``qos/enabled = false``: one priority, no batching) writes straight to
+each link's socket, and a reader slow enough to fill its socket blocks every
+publisher to it: the run stalls (docs/protocol.md, Congestion and loss).
+Measured on a quiet 2-CPU machine, default scenario distributed, plant and
+controller pinned to a core each, 3 runs each, it gave 3,196-3,248 steps/s
+against 2,714-2,749 with the queued transport (a raw ping-pong 143 against
+157 us unpinned, 93 us pinned); on the same machine loaded (load 6-7), two
+runs of ``benchmarks/bench_slow_reader.py`` (three alternating pairs each) gave
+the queued one a median 1.45 and 0.94 of the low-latency one's steps/s
+(pairs 0.72-2.05), and a reader sleeping 10 ms per message stalled the
+low-latency run both times, the queued one never (docs/protocol.md, Design
+choices). Every peer of a run must agree on the
+transport (a ``--zenoh-config`` file is taken as it is, so set it there too, or
+leave both out). With the low-latency transport Zenoh lost
 the first message above ~45 KB a session sent (a 50 KB message after a few
 small ones, in every trial), so no message of this project exceeds
 :data:`orchestrator.runtime.protocol.MAX_MESSAGE_BYTES` (32 KiB; OBSERVATION batches
-are split) and ``tests/test_zenoh_transport.py`` checks that one of that
+are split) and ``tests/test_transport.py`` checks that one of that
 size arrives first time. The orchestrator listens on ``tcp/127.0.0.1:<port>``; the controller
 and the plant connect to it (``--connect``) and listen on
 ``tcp/127.0.0.1:0`` (a free port), so the plant-controller exchange - the

@@ -670,8 +670,9 @@ def test_a_role_certificate_cannot_announce_another_role_at_start_up(procs, secu
 def test_a_second_holder_of_a_role_certificate_at_start_up_is_the_only_one_heard(procs, secure_dir, other_dir,
                                                                                  role):
     """A squatter with the role's own certificate says a valid HELLO of it first: the orchestrator admits
-    it, refuses the real participant (counted; that one exits naming the session that holds its role) and
-    hears nothing from it; the run ends blaming the role at step 0 (the squatter never steps)."""
+    it and hears nothing of the real participant, which START refuses (it exits naming the session that
+    holds its role; its HELLO, if it came, is counted); the run ends blaming the role at step 0 (the
+    squatter never steps)."""
     from smcspo.orchestrator.runtime.zenoh_transport import free_tcp_port
 
     run_id = f"own-{uuid.uuid4().hex[:8]}"
@@ -687,11 +688,15 @@ def test_a_second_holder_of_a_role_certificate_at_start_up_is_the_only_one_heard
     perr = {r: p.communicate(timeout=60)[1] for r, p in parts.items()}
     summary = json.loads(out)
     assert summary["blamed"] == role and summary["steps"] == 0, (summary.get("error"), err[-2000:])
-    assert summary["refused_sessions"] == {role: 1}, summary
-    assert parts[role].returncode == 1 and f"refused: session" in perr[role] and f"holds the {role} role" in perr[role]
-    # nothing of the refused participant was taken: its later HELLOs were refused, it sent no input
-    assert any(f"HELLO for role {role.upper()}" in r["reason"] and "not the admitted one" in r["reason"]
-               for r in summary["rejections"]), summary["rejections"]
+    # the real participant was refused by START (which named the squatter) and exited saying so
+    assert parts[role].returncode == 1 and "refused: session" in perr[role] and f"holds the {role} role" in perr[role]
+    # if its HELLO reached the orchestrator before that, it was refused as a second claimant and counted
+    # (the run may start on the squatter's HELLO and the real one's token, before the real HELLO arrives)
+    refused = summary.get("refused_sessions", {})
+    assert refused in ({}, {role: 1}), summary
+    if refused:
+        assert any(f"HELLO for role {role.upper()}" in r["reason"] and "not the admitted one" in r["reason"]
+                   for r in summary["rejections"]), summary["rejections"]
     intruder_reports(squatter)
 
 

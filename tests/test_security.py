@@ -10,6 +10,11 @@ positive control, so these tests fail if the intruder is harmless by
 construction: the same reader sees the messages of an insecure run, and in
 the access-control matrix a role's certificate does deliver and receive
 exactly the keys of that role.
+
+A second holder of a role's certificate (``forge:`` and ``claim:`` intruders) does get its
+role's messages through access control: those tests check that the run's sessions refuse them
+for their session (one session per role, START) and that the run completes unchanged, or, when it
+squats its own role first at start-up, that only the admitted session is heard.
 """
 
 from __future__ import annotations

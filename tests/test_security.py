@@ -345,6 +345,12 @@ def test_bad_secure_input_is_one_error_with_exit_2(tmp_path, secure_dir, other_d
     assert "not a certificate signed by" in err(["plant", *SCENARIO, "--run-id", "x", "--secure", str(mixed)])
     # the scenario's [security] dir is checked the same way
     assert "is missing" in err(base + ["--set", f'security.dir="{tmp_path / "nowhere"}"'])
+    # a directory whose rules give the participants protocol 2's shared keys (hello, abort, scenario)
+    old = tmp_path / "old"
+    shutil.copytree(secure_dir, old)
+    conf = old / "plant" / "zenoh.json5"
+    conf.write_text(conf.read_text().replace('"smcspo/*/hello/plant"', '"smcspo/*/hello"'))
+    assert "older `smcspo secure init`" in err(["plant", *SCENARIO, "--run-id", "x", "--secure", str(old)])
 
 
 def test_access_control_gives_each_role_the_keys_the_runtime_uses(monkeypatch):

@@ -219,3 +219,29 @@ def test_a_frozen_plant_is_blamed_at_the_first_step_it_did_not_complete(tmp_path
     assert s["end_code"] == "DEADLINE" and s["blamed"] == "plant", (s.get("error"), err[-2000:])
     assert s["steps"] > 0
     assert f"deadline at step {s['steps']} " in s["error"], s["error"]
+
+
+def test_a_version_2_participant_is_told_in_a_message_it_can_read():
+    """Its HELLO on version 2's shared key: answered with a GRANT (it takes the orchestrator from the
+    first one) and an ABORT in version 2's layout naming both versions; the run ends as a mismatch."""
+    th, out, fake, keys = _orchestrator_alone(config(startup_timeout_s=20.0))
+    fake.subscribe(keys.grant)
+    fake.subscribe(keys.control)
+    old = bytearray(Codec(RUN, NJ, Role.PLANT).hello(1, SHA, "plant", NAMES))
+    old[4:6] = (2).to_bytes(2, "little")
+    fake.publish(keys.legacy_hello, bytes(old))
+    th.join(30.0)
+    res = out["res"]
+    assert (res.end_code, res.blamed) == (EndCode.MISMATCH, Role.PLANT), res.error
+    assert "plant speaks protocol version 2, this orchestrator 3" in str(res.error)
+    got = []
+    while (ev := fake.recv(0.5)) is not None:
+        if type(ev) is Delivery:
+            got.append((ev.key, ev.payload))
+    v2 = [(k, p) for k, p in got if p[4:6] == (2).to_bytes(2, "little")]
+    assert [k for k, _ in v2] == [keys.grant, keys.control], got
+    # what a version-2 codec reads: the same layout as this one's ABORT, but for its version
+    abort = bytearray(v2[1][1])
+    abort[4:6] = (3).to_bytes(2, "little")
+    m = Codec(RUN, NJ).decode(bytes(abort), MessageKind.ABORT)
+    assert m.code == EndCode.MISMATCH and "install the same smcspo version" in m.reason

@@ -22,12 +22,11 @@ publisher to it: the run stalls (docs/protocol.md, Congestion and loss).
 Measured on a quiet 2-CPU machine, default scenario distributed, plant and
 controller pinned to a core each, 3 runs each, it gave 3,196-3,248 steps/s
 against 2,714-2,749 with the queued transport (a raw ping-pong 143 against
-157 us unpinned, 93 us pinned); on the same machine loaded (load 6-7), two
-runs of ``benchmarks/bench_slow_reader.py`` (three alternating pairs each) gave
-the queued one a median 1.45 and 0.94 of the low-latency one's steps/s
-(pairs 0.72-2.05), and a reader sleeping 10 ms per message stalled the
-low-latency run both times, the queued one never (docs/protocol.md, Design
-choices). Every peer of a run must agree on the
+157 us unpinned, 93 us pinned). Three runs of ``benchmarks/bench_slow_reader.py``
+(three alternating pairs each) gave the queued one a median 0.79 of the
+low-latency one's steps/s at load 2-4, 1.45 and 0.94 at load 6-7, and a reader
+sleeping 10 ms per message stalled the low-latency run every time, the queued
+one never (docs/protocol.md, Design choices): hence the default. Every peer of a run must agree on the
 transport (a ``--zenoh-config`` file is taken as it is, so set it there too, or
 leave both out). With the low-latency transport Zenoh lost
 the first message above ~45 KB a session sent (a 50 KB message after a few

@@ -312,7 +312,8 @@ def session_config(run: Run):
     return conf
 
 
-KEYS = ("hello", "scenario", "grant", "sample", "command", "observation", "control", "abort")
+KEYS = ("hello/plant", "hello/controller", "scenario/plant", "scenario/controller", "grant", "sample", "command",
+        "observation", "control", "abort/plant", "abort/controller", "hello")  # "hello": version 2's key
 
 
 class Intruder:
@@ -327,7 +328,7 @@ class Intruder:
         self.z = zenoh
         for _ in range(3):  # until the orchestrator's HELLO subscription is seen (a live link to it)
             self.session = zenoh.open(session_config(run))
-            probe = self.session.declare_publisher(run.keys.hello)
+            probe = self.session.declare_publisher(run.keys.hello(Role.PLANT))
             end = time.monotonic() + 5.0
             while not probe.matching_status.matching and time.monotonic() < end:
                 time.sleep(0.02)
@@ -341,13 +342,13 @@ class Intruder:
         self.sent = 0
 
         def keep(sample):
-            key = str(sample.key_expr).rsplit("/", 1)[-1]
+            key = str(sample.key_expr)[len(self.keys.prefix) + 1:]
             with self._lock:
                 if key in self.captured and len(self.captured[key]) < 50:
                     self.captured[key].append((sample.payload.to_bytes(), sample.source_info))
 
         self.sub = self.session.declare_subscriber(f"{self.keys.prefix}/**", keep)
-        self.pubs = {k: self.session.declare_publisher(getattr(self.keys, k)) for k in KEYS}
+        self.pubs = {k: self.session.declare_publisher(f"{self.keys.prefix}/{k}") for k in KEYS}
 
     def put(self, key, payload, source_info=None):
         self.pubs[key].put(payload, source_info=source_info) if source_info else self.pubs[key].put(payload)
@@ -368,10 +369,12 @@ class Intruder:
         self.put("control", own[Role.ORCHESTRATOR].end(step, step * 0.002, EndCode.OK, Role.NONE, "forged end"))
         self.put("control", other.end(step, step * 0.002, EndCode.OK, Role.NONE, "another run's end"))
         for r in (Role.PLANT, Role.CONTROLLER):
-            self.put("abort", own[r].end(step, step * 0.002, EndCode.PARTICIPANT_ERROR, r, "forged abort",
+            for key in ("abort/plant", "abort/controller"):  # its own role's key and the other's
+                self.put(key, own[r].end(step, step * 0.002, EndCode.PARTICIPANT_ERROR, r, "forged abort",
                                          abort=True))
-        self.put("abort", other.end(step, step * 0.002, EndCode.PARTICIPANT_ERROR, Role.PLANT, "x", abort=True))
-        self.put("hello", own[Role.PLANT].hello(1, bytes(32), "plant", [f"fake_joint_{i + 1}" for i in range(7)]))
+        self.put("abort/plant", other.end(step, step * 0.002, EndCode.PARTICIPANT_ERROR, Role.PLANT, "x", abort=True))
+        self.put("hello/plant", own[Role.PLANT].hello(1, bytes(32), "plant",
+                                                      [f"fake_joint_{i + 1}" for i in range(7)]))
         self.put("sample", other.sample(step, step * 0.002, z7, z7, z7))
         self.put("sample", own[Role.PLANT].sample(step, step * 0.002, np.full(7, np.nan), z7, z7))
         self.put("observation", own[Role.PLANT].observation(0, 0.0, 0, np.zeros((0, 2 + 18 * 7))))
@@ -414,52 +417,55 @@ def test_junk_replayed_duplicated_and_foreign_messages_change_nothing(spawn, tmp
     assert_prefix_of_reference(run.rec, N_STEPS, reference)
 
 
-#: Zenoh settings with its queued unicast transport instead of the low-latency one (our default):
-#: peer mode, no multicast scouting, gossip; every session of the run and the subscriber use it.
-QUEUED_ZENOH = """{
-  mode: "peer",
-  listen: { endpoints: ["tcp/127.0.0.1:0"] },
-  scouting: { multicast: { enabled: false },
-              gossip: { enabled: true, autoconnect_strategy: { peer: { to_router: "always", to_peer: "greater-zid" } } } },
-}
-"""
-
-
 @pytest.mark.slow
-def test_a_slow_extra_subscriber_does_not_stall_the_run(spawn, tmp_path):
-    """A session reading every key of the run with a 10 ms callback, over Zenoh's queued transport,
-    where congestion control DROP applies: the run completes with the undisturbed trajectory.
+@pytest.mark.parametrize("mode", ["insecure", "secure"])
+def test_a_slow_extra_subscriber_does_not_stall_the_run(spawn, tmp_path, mode):
+    """A monitoring session reading the run's keys with a 10 ms callback, on the default transport:
+    the run completes with the undisturbed trajectory and nobody is blamed. Insecure: a session of
+    no role reading every key; secure: one holding the orchestrator's certificate, reading what that
+    role may (the plant's OBSERVATION batches, HELLO, ABORT).
 
-    With the low-latency transport (the default) Zenoh writes straight to each link's socket, so
-    congestion control does not apply: measured, 10 s (5000 steps) fake run, this subscriber: the
-    run stalls at step ~2900 (deadline) with DROP and with BLOCK alike; over the queued transport
-    it completes, in 5.0 s of wall time with DROP, 16.6 s with BLOCK (the slow reader throttles
-    every publisher). See docs/protocol.md, Congestion and loss."""
+    The default is Zenoh's queued transport, where congestion control DROP loses messages for the
+    slow reader only. Over the low-latency one (``runtime.transport = "lowlatency"``) Zenoh writes
+    straight to each link's socket: measured, 10 s (5000 steps) fake run, insecure reader: the run
+    stalls at step ~2900 (a deadline, blamed on a participant). See docs/protocol.md, Congestion
+    and loss, and benchmarks/bench_slow_reader.py."""
     import zenoh
 
+    from smcspo.orchestrator.commands.cli import main as cli_main
     from smcspo.orchestrator.runtime.zenoh_transport import zenoh_config
 
-    conf_file = tmp_path / "queued.json5"
-    conf_file.write_text(QUEUED_ZENOH)
-    overrides = ["time.duration=10"]
+    # insecure: long enough for the low-latency transport to stall (its sockets' buffers fill at
+    # ~2900 steps); secure: shorter, the same property
+    overrides = ["time.duration=10" if mode == "insecure" else "time.duration=4"]
     port = free_tcp_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    run_id = f"fault-slow-{os.getpid()}"
-    args = ["run", "fake", "--json", "--no-record", "--run-id", run_id, "--listen", ep,
-            "--zenoh-config", str(conf_file), "--set", overrides[0]]
-    proc = spawn(SMCSPO + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    wait_listening(type("R", (), {"ep": ep, "proc": proc})())
+    run_id = f"fault-slow-{mode}-{os.getpid()}"
+    args = ["run", "fake", "--json", "--no-record", "--run-id", run_id, "--set", overrides[0]]
+    if mode == "secure":
+        secure = tmp_path / "sec"
+        assert cli_main(["secure", "init", str(secure)]) == 0
+        ep = f"tls/127.0.0.1:{port}"
+        args += ["--secure", str(secure)]
+        reader = ZenohSettings(connect=(ep,), secure_dir=str(secure), role="orchestrator")
+        keys = [f"smcspo/{run_id}/{ch}" for ch in ("observation", "hello/plant", "hello/controller", "abort/plant")]
+    else:
+        ep = f"tcp/127.0.0.1:{port}"
+        reader = ZenohSettings(connect=(ep,))
+        keys = [f"smcspo/{run_id}/**"]
+    proc = spawn(SMCSPO + args + ["--listen", ep], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_listening(type("R", (), {"ep": ep, "proc": proc})())  # (TCP, under TLS too)
     seen = [0]
 
     def slow(sample):
         seen[0] += 1
         time.sleep(0.01)
 
-    session = zenoh.open(zenoh_config(ZenohSettings(connect=(ep,), config_file=str(conf_file))))
+    session = zenoh.open(zenoh_config(reader))
     try:
-        sub = session.declare_subscriber(f"smcspo/{run_id}/**", slow)
+        subs = [session.declare_subscriber(k, slow) for k in keys]
         out, err = proc.communicate(timeout=300)
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
     finally:
         session.close()
     assert proc.returncode == 0, err[-3000:]
@@ -467,7 +473,7 @@ def test_a_slow_extra_subscriber_does_not_stall_the_run(spawn, tmp_path):
     from smcspo.orchestrator.runtime.runs import run_in_process_scenario
 
     ref = run_in_process_scenario(load_scenario("fake", overrides), "ref-slow")
-    assert s["status"] == "completed" and s["steps"] == 5000
+    assert s["status"] == "completed" and s["steps"] == ref.steps and "blamed" not in s
     assert s["trajectory_sha256"] == ref.trajectory_sha256()
     assert seen[0] > 0  # it did subscribe and receive
 

@@ -53,6 +53,8 @@ def handle(args) -> int:
     rec_path = recording_path(scn, args, run_id)
     viewer = start_viewer(args, rec_path)
     transport = ZenohTransport(settings, default_listen=("tcp/127.0.0.1:7447",))
+    print(f"run {run_id}: orchestrator session {transport.id}; start each participant with "
+          f"--orchestrator-id {transport.id}", file=sys.stderr, flush=True)
     try:
         sink = open_sink(scn, rec_path, run_id, "orchestrate", realtime=realtime,
                          live=getattr(args, "live_url", None))

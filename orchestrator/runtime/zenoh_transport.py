@@ -11,17 +11,28 @@ router. Of two peers that learn of each other by gossip only the one with
 the greater Zenoh id opens the link (``autoconnect_strategy``
 ``greater-zid``): when both opened it at once, Zenoh's low-latency transport
 closed both links in 3 of 8 trials here and the run never started. The
-unicast transport is Zenoh's low-latency one (``transport/unicast/lowlatency``,
-which needs ``qos/enabled = false``: one priority, no batching): measured
-on a 2-CPU machine, default scenario distributed, plant and controller pinned to a
-core each, 3 runs each, 3,196-3,248 steps/s against 2,714-2,749 with Zenoh's
-default transport; a raw ping-pong 143 against 157 us unpinned, 93 us
-pinned. Every peer of a run must agree on it (a ``--zenoh-config`` file is
-taken as it is, so set it there too, or leave both out). With it Zenoh lost
+unicast transport (scenario key ``runtime.transport``, :data:`TRANSPORTS`) is
+Zenoh's queued one by default, with :data:`QUEUE_BATCHES` batches per link
+queue: congestion control DROP then loses messages for a receiver that does
+not keep up only, so a slow extra reader never stalls a run. Zenoh's
+low-latency one (``"lowlatency"``: ``transport/unicast/lowlatency``, which
+needs ``qos/enabled = false``: one priority, no batching) writes straight to
+each link's socket, and a reader slow enough to fill its socket blocks every
+publisher to it: the run stalls (docs/protocol.md, Congestion and loss).
+Measured on a quiet 2-CPU machine, default scenario distributed, plant and
+controller pinned to a core each, 3 runs each, it gave 3,196-3,248 steps/s
+against 2,714-2,749 with the queued transport (a raw ping-pong 143 against
+157 us unpinned, 93 us pinned). Three runs of ``benchmarks/bench_slow_reader.py``
+(three alternating pairs each) gave the queued one a median 0.79 of the
+low-latency one's steps/s at load 2-4, 1.45 and 0.94 at load 6-7, and a reader
+sleeping 10 ms per message stalled the low-latency run every time, the queued
+one never (docs/protocol.md, Design choices): hence the default. Every peer of a run must agree on the
+transport (a ``--zenoh-config`` file is taken as it is, so set it there too, or
+leave both out). With the low-latency transport Zenoh lost
 the first message above ~45 KB a session sent (a 50 KB message after a few
 small ones, in every trial), so no message of this project exceeds
 :data:`orchestrator.runtime.protocol.MAX_MESSAGE_BYTES` (32 KiB; OBSERVATION batches
-are split) and ``tests/test_zenoh_transport.py`` checks that one of that
+are split) and ``tests/test_transport.py`` checks that one of that
 size arrives first time. The orchestrator listens on ``tcp/127.0.0.1:<port>``; the controller
 and the plant connect to it (``--connect``) and listen on
 ``tcp/127.0.0.1:0`` (a free port), so the plant-controller exchange - the
@@ -67,6 +78,17 @@ from smcspo.orchestrator.runtime.transport import Delivery, Presence, PresenceTo
 #: ZENOH_RUNTIME yourself to override (Zenoh's own syntax).
 DEFAULT_ZENOH_RUNTIME = "(rx: (worker_threads: 1))"
 
+#: Zenoh's unicast transports a run may use (scenario key ``runtime.transport``; every process of a
+#: run must use the same). ``queued``: Zenoh's default, a queue per link, so congestion control DROP
+#: loses messages for a slow receiver only; ``lowlatency``: written straight to each link's socket,
+#: faster, but a reader slow enough to fill its socket blocks the publisher (docs/protocol.md).
+TRANSPORTS: tuple[str, ...] = ("queued", "lowlatency")
+DEFAULT_TRANSPORT = "queued"
+#: Batches each link's queue holds (the priority the project publishes at) on the queued transport.
+#: Measured on the loaded 2-core machine (load 9), bursts of 50 small messages, 5 rounds: Zenoh's
+#: default 2 lost 0, 12, 2, 16, 16 of 50 (congestion control DROP), 16 lost none.
+QUEUE_BATCHES = 16
+
 #: Of two gossip-discovered peers only the greater Zenoh id connects (see the module docstring).
 AUTOCONNECT_STRATEGY = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
 
@@ -98,6 +120,8 @@ class ZenohSettings:
         Secure mode: the directory of ``smcspo secure init`` whose ``role`` folder is used.
     role : str or None
         ``"orchestrator"``, ``"plant"`` or ``"controller"``; needed with ``secure_dir``.
+    transport : str
+        One of :data:`TRANSPORTS` (ignored with ``config_file``: the file says).
     """
 
     listen: tuple[str, ...] = ()
@@ -105,6 +129,7 @@ class ZenohSettings:
     config_file: str | None = None
     secure_dir: str | None = None
     role: str | None = None
+    transport: str = DEFAULT_TRANSPORT
 
     def cli_args(self) -> list[str]:
         """The command-line flags that reproduce these settings."""
@@ -150,8 +175,17 @@ def zenoh_config(settings: ZenohSettings, default_listen: tuple[str, ...] = ("tc
             conf.insert_json5("scouting/multicast/enabled", "false")
             conf.insert_json5("scouting/gossip/enabled", "true")
             conf.insert_json5("scouting/gossip/autoconnect_strategy", json.dumps(AUTOCONNECT_STRATEGY))
-            conf.insert_json5("transport/unicast/lowlatency", "true")
-            conf.insert_json5("transport/unicast/qos/enabled", "false")
+            if settings.transport == "lowlatency":
+                conf.insert_json5("transport/unicast/lowlatency", "true")
+                conf.insert_json5("transport/unicast/qos/enabled", "false")
+            else:
+                if settings.transport != "queued":
+                    raise TransportError(f"unknown Zenoh transport {settings.transport!r}; use one of "
+                                         f"{', '.join(TRANSPORTS)}")
+                # 16 batches (Zenoh's most; 2 by default) in each link's queue of our priority: a
+                # burst (a split OBSERVATION, START + GRANT) never meets a full queue on a loaded
+                # machine, so DROP loses messages for a receiver that does not keep up only
+                conf.insert_json5("transport/link/tx/queue/size/data", str(QUEUE_BATCHES))
         if settings.secure_dir:
             default_listen = tuple(e.replace("tcp/", "tls/", 1) for e in default_listen)
         listen = tuple(check_endpoint(e) for e in settings.listen) or (
@@ -214,6 +248,8 @@ class ZenohTransport(Transport):
         self._entities: list = []
         self._closed = False
         conf = zenoh_config(settings, default_listen)
+        #: secure mode (TLS and access control; the keys a session may use are the role's only)
+        self.secure = bool(settings.secure_dir)
         try:
             self._session = zenoh.open(conf)
         except Exception as exc:  # noqa: BLE001

@@ -106,6 +106,10 @@ class ControllerConfig:
     cycle_offset : first sample of cycle 0 (>= 0; the start-up hold). Default 0.
     cycle_target : ``es_update = "cycle"``: ES freezes once a cycle's mean cost is below it
         (cost units; 0 = never, default).
+    cycle_settle : ``es_update = "cycle"``: ES freezes once a pair of cycles' normalised cost
+        difference ``|C_+ - C_-|/(C_+ + C_-)`` is below it (in [0, 1); 0 = never, default).
+    cycle_rearm : ``es_update = "cycle"``: a frozen ES re-arms once a cycle's mean cost rises above
+        ``(1 + cycle_rearm)`` times the cost it froze at (a fraction, >= 0; 0 = never, default).
     dt : sampling interval, s (> 0). Default 0.002.
     n_joints : number of joints, optional (see above).
     kernel : implementation of the step: ``"auto"`` (default: ``"native"`` if it can be
@@ -143,6 +147,8 @@ class ControllerConfig:
     cycle_samples: int = 0
     cycle_offset: int = 0
     cycle_target: float = 0.0
+    cycle_settle: float = 0.0
+    cycle_rearm: float = 0.0
     dt: float = 0.002
     n_joints: int | None = None
     kernel: str = "auto"
@@ -173,7 +179,7 @@ class ControllerConfig:
         if not (self.tau_max > 0).all():
             raise ParameterError(f"tau_max must be > 0 (inf for no limit), got {self.tau_max.tolist()}")
         for name in ("h", "omega", "alpha", "gamma", "dt", "lambda_start", "t_start", "fade_start", "fade_end",
-                     "cycle_target"):
+                     "cycle_target", "cycle_settle", "cycle_rearm"):
             setattr(self, name, _finite_scalar(name, getattr(self, name)))
         if self.lambda_start < 0:
             raise ParameterError(f"lambda_start must be >= 0 1/s (0 = no start-up schedule), got {self.lambda_start!r}")
@@ -225,7 +231,8 @@ class ControllerConfig:
                               gamma=self.gamma, lambda_min=self.lambda_min, lambda_max=self.lambda_max,
                               enabled=self.es_enabled, fade_start=self.fade_start, fade_end=self.fade_end,
                               dt=self.dt, update=self.es_update, cycle_samples=self.cycle_samples,
-                              cycle_offset=self.cycle_offset, cycle_target=self.cycle_target)
+                              cycle_offset=self.cycle_offset, cycle_target=self.cycle_target,
+                              cycle_settle=self.cycle_settle, cycle_rearm=self.cycle_rearm)
 
     @property
     def omega_rad_per_sample(self) -> float:
@@ -432,8 +439,10 @@ class AdaptiveController:
                            and (es.gamma, es.alpha, es.omega) == (c.gamma, c.alpha, c.omega_rad_per_sample)
                            and (es.fade_start, es.fade_end, es.dt) == (c.fade_start, c.fade_end, c.dt)
                            and type(es).adapt_cycle is ExtremumSeeker.adapt_cycle
-                           and (es.update_mode, es.cycle_samples, es.cycle_offset, es.cycle_target)
-                           == (c.es_update, c.cycle_samples, c.cycle_offset, c.cycle_target)
+                           and (es.update_mode, es.cycle_samples, es.cycle_offset, es.cycle_target,
+                                es.cycle_settle, es.cycle_rearm)
+                           == (c.es_update, c.cycle_samples, c.cycle_offset, c.cycle_target, c.cycle_settle,
+                               c.cycle_rearm)
                            and np.array_equal(es.lambda_min, c.lambda_min)
                            and np.array_equal(es.lambda_max, c.lambda_max))
             self._py_es = self._es_on and not kn.es_in_c

@@ -23,7 +23,13 @@ cost ``C_c`` the mean of ``J(k)`` over them, and the dither one step per cycle:
   to first order) and ``lambda_hat <- P(lambda_hat - gamma r)``; ``gamma`` is in 1/s and
   bounds the step: ``|r| < 1``
 - freeze: once a cycle's ``C_c < cycle_target`` (``cycle_target > 0``), ``lambda_hat`` is set
-  to that cycle's ``lambda_d`` and neither moves nor dithers again.
+  to that cycle's ``lambda_d``; or, with ``cycle_settle > 0``, once a pair's ``|r| < cycle_settle``
+  (the gradient estimate has vanished: settled), after that pair's step. A frozen seeker neither
+  moves nor dithers. ``C_f``, the cost it froze at, is ``C_c`` (target) or ``(C_+ + C_-)/2``
+  (settle).
+- re-arm (``cycle_rearm > 0``): a frozen seeker whose cycle cost rises above
+  ``(1 + cycle_rearm) C_f`` (the arm changed) resumes the law from the next cycle on, as if it had
+  never frozen (after an even cycle, that cycle's cost is the ``C_-`` of the next pair).
 """
 
 from __future__ import annotations
@@ -40,7 +46,8 @@ from smcspo.common.errors import ParameterError
 ES_UPDATES = ("sample", "cycle")
 
 #: Rows of the cycle state ``EsState.cycle`` (shape (3, m)): the sum of ``J`` over the
-#: current cycle, the cost of the last even (``-alpha``) cycle, frozen (1.0) or not (0.0).
+#: current cycle, the cost of the last even (``-alpha``) cycle (while frozen: ``C_f``, the cost
+#: it froze at), frozen (1.0) or not (0.0).
 CYC_SUM, CYC_MINUS, CYC_FROZEN = range(3)
 
 #: Table I of the paper.
@@ -142,11 +149,17 @@ class ExtremumSeeker:
         ``k0``, the first sample of cycle 0 (>= 0; the start-up hold before it), with ``"cycle"``.
     cycle_target : float
         Freeze once a cycle's mean cost is below it (cost units; 0 = never), with ``"cycle"``.
+    cycle_settle : float
+        Freeze once a pair's ``|r| = |C_+ - C_-|/(C_+ + C_-)`` is below it (0 = never), with ``"cycle"``.
+    cycle_rearm : float
+        Re-arm a frozen seeker once a cycle's mean cost exceeds ``(1 + cycle_rearm)`` times the cost it
+        froze at (a fraction, >= 0; 0 = never), with ``"cycle"``.
     """
 
     def __init__(self, lambda_ini, *, h=0.5, omega=0.4, alpha=0.5, gamma=500.0,
                  lambda_min=1.0, lambda_max=1000.0, enabled=True, fade_start=0.0, fade_end=0.0,
-                 dt=0.002, update="sample", cycle_samples=0, cycle_offset=0, cycle_target=0.0) -> None:
+                 dt=0.002, update="sample", cycle_samples=0, cycle_offset=0, cycle_target=0.0,
+                 cycle_settle=0.0, cycle_rearm=0.0) -> None:
         lam0 = np.array(lambda_ini, dtype=float, ndmin=1)
         m = lam0.shape[0]
         lmin = np.broadcast_to(np.asarray(lambda_min, dtype=float), (m,)).copy()
@@ -166,6 +179,12 @@ class ExtremumSeeker:
         if not (math.isfinite(cycle_target) and cycle_target >= 0.0):
             raise ParameterError(f"cycle_target must be finite and >= 0 (cost units; 0 = no freeze), "
                                  f"got {cycle_target!r}")
+        if not (math.isfinite(cycle_settle) and 0.0 <= cycle_settle < 1.0):
+            raise ParameterError(f"cycle_settle must be in [0, 1) (the pair's |C_+ - C_-|/(C_+ + C_-) below which "
+                                 f"ES freezes; 0 = never), got {cycle_settle!r}")
+        if not (math.isfinite(cycle_rearm) and cycle_rearm >= 0.0):
+            raise ParameterError(f"cycle_rearm must be finite and >= 0 (the rise of the cycle cost above the "
+                                 f"frozen cost, as a fraction, that re-arms ES; 0 = never), got {cycle_rearm!r}")
         if update == "cycle":
             if cycle_samples < 2:
                 raise ParameterError(f'es_update = "cycle" needs cycle_samples >= 2 (samples per cycle of the '
@@ -208,6 +227,8 @@ class ExtremumSeeker:
         self.cycle_samples = int(cycle_samples)
         self.cycle_offset = int(cycle_offset)
         self.cycle_target = float(cycle_target)
+        self.cycle_settle = float(cycle_settle)
+        self.cycle_rearm = float(cycle_rearm)
         self.cycle = np.zeros((3, m))
         self.E = np.zeros((7, m))
         E = self.E
@@ -283,14 +304,19 @@ class ExtremumSeeker:
             np.add(csum, J, out=csum)
             if (i + 1) % M == 0:                               # the last sample of cycle c
                 even = (i // M) % 2 == 0
-                target = self.cycle_target
+                target, settle, rearm = self.cycle_target, self.cycle_settle, self.cycle_rearm
                 for ch in range(self.m):
                     C = float(csum[ch]) / M                    # C_c, the cycle's mean cost
                     csum[ch] = 0.0
                     if cycle[CYC_FROZEN, ch] != 0.0:
+                        if rearm > 0.0 and C > (1.0 + rearm) * float(cycle[CYC_MINUS, ch]):
+                            cycle[CYC_FROZEN, ch] = 0.0        # re-arm: the arm changed
+                            if even:
+                                cycle[CYC_MINUS, ch] = C
                         continue
                     if target > 0.0 and C < target:            # freeze at this cycle's gain
                         cycle[CYC_FROZEN, ch] = 1.0
+                        cycle[CYC_MINUS, ch] = C
                         lh = float(lambda_d[ch])
                     elif even:
                         cycle[CYC_MINUS, ch] = C
@@ -300,6 +326,9 @@ class ExtremumSeeker:
                         den = C + minus
                         r = (C - minus) / den if den > 0.0 else 0.0
                         lh = float(lambda_hat[ch]) - self.gamma * r
+                        if settle > 0.0 and abs(r) < settle:   # settled: freeze after this step
+                            cycle[CYC_FROZEN, ch] = 1.0
+                            cycle[CYC_MINUS, ch] = 0.5 * den
                     lambda_hat[ch] = min(max(lh, float(self.lambda_min[ch])), float(self.lambda_max[ch]))
         i1 = i + 1
         if i1 < 0:

@@ -165,7 +165,8 @@ def _structs(n: int):
                     ("gamma", d), ("lambda_min", D), ("lambda_max", D), ("cost", i), ("cost_unit", i),
                     ("w1", d), ("w2", d), ("w3", d), ("window_samples", i),
                     ("lambda_start", d), ("t_start", d), ("fade_start", d), ("fade_end", d),
-                    ("es_update", i), ("cycle_samples", i), ("cycle_offset", i), ("cycle_target", d)]
+                    ("es_update", i), ("cycle_samples", i), ("cycle_offset", i), ("cycle_target", d),
+                    ("cycle_settle", d), ("cycle_rearm", d)]
 
     class State(ctypes.Structure):
         _fields_ = [("k", ctypes.c_long), ("initialised", i)] + [(f, D) for f in STATE_FIELDS]
@@ -237,6 +238,7 @@ class NativeStep:
         p.fade_start, p.fade_end = c.fade_start, c.fade_end
         p.es_update = _ES_UPDATE[c.es_update]
         p.cycle_samples, p.cycle_offset, p.cycle_target = c.cycle_samples, c.cycle_offset, c.cycle_target
+        p.cycle_settle, p.cycle_rearm = c.cycle_settle, c.cycle_rearm
         self.es_enabled = bool(c.es_enabled)
         self.set_es_in_c(es_in_c)
         msg = ctypes.create_string_buffer(512)

@@ -127,6 +127,8 @@ def fmu_parameters(config) -> dict[str, float | int | bool]:
         "cycle_samples": int(config.cycle_samples),
         "cycle_offset": int(config.cycle_offset),
         "cycle_target": float(config.cycle_target),
+        "cycle_settle": float(config.cycle_settle),
+        "cycle_rearm": float(config.cycle_rearm),
     }
     for name in _PER_JOINT:
         values = np.broadcast_to(np.asarray(getattr(config, name), dtype=float), (n,))
@@ -177,6 +179,7 @@ def controller_config_fields(params) -> dict:
         "fade_start": get("fade_start"), "fade_end": get("fade_end"),
         "es_update": coded("es_update"), "cycle_samples": get("cycle_samples", int),
         "cycle_offset": get("cycle_offset", int), "cycle_target": get("cycle_target"),
+        "cycle_settle": get("cycle_settle"), "cycle_rearm": get("cycle_rearm"),
     }
     for name in _PER_JOINT:
         fields[name] = [get(f"{name}[{j + 1}]") for j in range(n)]

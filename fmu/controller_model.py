@@ -230,6 +230,12 @@ VARIABLES: tuple[Var, ...] = (
     _p("cycle_target", "VR_CYCLE_TARGET", "Real",
        "es_update = cycle: ES freezes once a cycle's mean cost is below it; 0 = never",
        start="SMCSPO_START_CYCLE_TARGET"),
+    _p("cycle_settle", "VR_CYCLE_SETTLE", "Real",
+       "es_update = cycle: ES freezes after a pair whose |C_+ - C_-|/(C_+ + C_-) is below it (settled); 0 = never",
+       start="SMCSPO_START_CYCLE_SETTLE"),
+    _p("cycle_rearm", "VR_CYCLE_REARM", "Real",
+       "es_update = cycle: a frozen ES re-arms once a cycle's mean cost exceeds (1 + cycle_rearm) times the cost "
+       "it froze at; 0 = never", start="SMCSPO_START_CYCLE_REARM"),
     # --- parameters, per joint
     _p("J", "VR_J", "Real", "decoupled inertia J of joint {j} in the model (4), > 0", per_joint=True,
        declared_type="MomentOfInertia", start="SMCSPO_START_J"),

@@ -8,7 +8,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from smcspo.common.errors import ParameterError
-from smcspo.controller.es import CYC_FROZEN, ExtremumSeeker
+from smcspo.controller.es import CYC_FROZEN, CYC_MINUS, ExtremumSeeker
 from smcspo.controller.trajectory import CubicTrajectory, CyclesTrajectory
 
 M, K0 = 50, 20          # samples per cycle, start-up samples before cycle 0
@@ -66,6 +66,75 @@ def test_monotone_cost_freezes_at_the_first_cycle_below_the_target():
     assert free[-1] > lam_d[first] + 5.0
 
 
+def run_changing(f_before, f_after, change_cycle, cycles, **kw):
+    """As run_cycles, the cost map switching from ``f_before`` to ``f_after`` at cycle
+    ``change_cycle`` (the arm changes); also whether the seeker was frozen at each cycle's end."""
+    es = ExtremumSeeker([10.0], alpha=ALPHA, gamma=GAMMA, lambda_min=5.0, lambda_max=80.0,
+                        update="cycle", cycle_samples=M, cycle_offset=K0, **kw)
+    lam_d, frozen = [], []
+    for k in range(K0 + cycles * M):
+        f = f_before if k < K0 + change_cycle * M else f_after
+        end = k >= K0 and (k - K0) % M == M - 1
+        if end:
+            lam_d.append(es.lambda_d[0])
+        es.update(k, f(es.lambda_d[0]))
+        if end:
+            frozen.append(es.cycle[CYC_FROZEN, 0] == 1.0)
+    return np.array(lam_d), np.array(frozen), es
+
+
+def quad(lam_opt):
+    return lambda lam: 1.0 + (lam - lam_opt) ** 2 / 100.0
+
+
+def test_settle_freezes_at_an_interior_minimum_without_a_target():
+    """cycle_settle: the first pair whose |r| is below it freezes lambda_hat after its step; no dither
+    from then on; C_f is the pair's mean cost."""
+    lam_d, frozen, es = run_changing(quad(30.0), quad(30.0), 99, 24, cycle_settle=0.02)
+    first = int(np.argmax(frozen))
+    assert frozen[first] and not frozen[:first].any() and frozen[first:].all()
+    assert first % 2 == 1                                        # after a pair (an odd cycle)
+    c_minus, c_plus = quad(30.0)(lam_d[first - 1]), quad(30.0)(lam_d[first])
+    r = (c_plus - c_minus) / (c_plus + c_minus)
+    assert abs(r) < 0.02
+    if first >= 3:   # the pair before did not settle
+        cm, cp = quad(30.0)(lam_d[first - 3]), quad(30.0)(lam_d[first - 2])
+        assert abs((cp - cm) / (cp + cm)) >= 0.02
+    assert es.cycle[CYC_MINUS, 0] == pytest.approx(0.5 * (c_plus + c_minus), rel=1e-15)
+    lam_f = float(es.lambda_hat[0])
+    assert lam_f == pytest.approx(lam_d[first - 1] + ALPHA - GAMMA * r, rel=1e-14)   # the pair's step, then frozen
+    assert np.all(lam_d[first + 1:] == lam_f) and abs(lam_f - 30.0) < 2.0
+
+
+def test_rearm_when_the_cost_rises_and_settle_again_at_the_new_minimum():
+    """The arm changes at cycle 12 (the minimum moves from 30 to 50): the cost at the frozen gain rises
+    by far more than cycle_rearm = 20 %, ES re-arms at the end of that cycle, climbs and freezes again
+    near 50. With cycle_rearm = 0 it stays frozen at the old gain."""
+    lam_d, frozen, es = run_changing(quad(30.0), quad(50.0), 12, 40, cycle_settle=0.02, cycle_rearm=0.2)
+    assert frozen[11], "frozen before the change"
+    assert not frozen[12], "re-armed at the end of the first changed cycle"
+    assert lam_d[12] == lam_d[11]                                # that cycle still ran frozen (no dither)
+    assert np.any(lam_d[13:] != lam_d[12]), "ES moved again"
+    assert frozen[-1] and abs(float(es.lambda_hat[0]) - 50.0) < 2.0
+    # cycle 12 is even: its cost is the C_- of the next pair (13 runs at lambda_hat + alpha)
+    assert lam_d[13] == lam_d[12] + ALPHA
+    still, frozen0, _ = run_changing(quad(30.0), quad(50.0), 12, 40, cycle_settle=0.02)
+    assert frozen0[11:].all() and np.all(still[11:] == still[11])
+    # a rise below the fraction does not re-arm: the minimum moves by 1 (cost +1 %)
+    _, frozen1, _ = run_changing(quad(30.0), quad(31.0), 12, 40, cycle_settle=0.02, cycle_rearm=0.2)
+    assert frozen1[11:].all()
+
+
+def test_rearm_after_a_target_freeze():
+    """A cycle_target freeze records that cycle's cost as C_f; a rise above (1 + cycle_rearm) C_f re-arms."""
+    f0 = lambda lam: 1e4 / lam ** 3   # noqa: E731
+    f1 = lambda lam: 3e4 / lam ** 3   # noqa: E731  (three times the cost at every gain)
+    lam_d, frozen, es = run_changing(f0, f1, 14, 16, cycle_target=0.5, cycle_rearm=0.5)
+    first = int(np.argmax(frozen))
+    assert first < 14 and frozen[first:14].all() and not frozen[14]
+    assert es.cycle[CYC_MINUS, 0] > 0.0
+
+
 def test_before_cycle_zero_there_is_no_dither():
     es = ExtremumSeeker([10.0], alpha=ALPHA, gamma=GAMMA, lambda_min=5.0, lambda_max=80.0, update="cycle",
                         cycle_samples=M, cycle_offset=K0)
@@ -81,6 +150,8 @@ def test_before_cycle_zero_there_is_no_dither():
     (dict(update="cycle", cycle_samples=1), "cycle_samples"),
     (dict(update="cycle", cycle_samples=10, cycle_offset=-1), "cycle_offset"),
     (dict(update="cycle", cycle_samples=10, cycle_target=-1.0), "cycle_target"),
+    (dict(update="cycle", cycle_samples=10, cycle_settle=1.0), "cycle_settle"),
+    (dict(update="cycle", cycle_samples=10, cycle_rearm=-0.1), "cycle_rearm"),
     (dict(update="cycle", cycle_samples=10, fade_start=0.1, fade_end=0.5), "fade"),
 ])
 def test_bad_cycle_settings_are_named(kw, match):

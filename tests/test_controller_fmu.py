@@ -157,7 +157,25 @@ CASES = {
                                          lambda_start=40.0, t_start=0.1), "es"),
     "1dof-tise-cycle-frozen": (dict(J=[0.5], B=[0.1], cost="tise", es_update="cycle", cycle_samples=80,
                                     alpha=1.0, gamma=20.0, lambda_min=5.0, cycle_target=1e9), "frozen"),
+    # ES over cycles frozen when settled (per joint) or by a target (shared), re-armed by a costlier cycle
+    "7dof-ie-cycle-settle-rearm": (dict(J=_J7, B=0.05, cost="ie", cost_unit="deg", es_update="cycle",
+                                        cycle_samples=100, cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0,
+                                        cycle_settle=0.9, cycle_rearm=1e-3), "rearm"),
+    "7dof-ie-cycle-shared-target-rearm": (dict(J=_J7, B=0.05, cost="ie", es_mode="shared", es_update="cycle",
+                                               cycle_samples=100, cycle_offset=50, alpha=2.0, gamma=30.0,
+                                               lambda_min=5.0, cycle_target=0.45, cycle_rearm=1e-3), "rearm"),
 }
+
+
+def _froze_then_rearmed(lam, lh, M, k0) -> bool:
+    """Some channel ran a whole cycle undithered (frozen: lambda_d = lambda_hat) and dithered again later."""
+    cycles = (lam.shape[0] - k0) // M
+    for ch in range(lam.shape[1]):
+        dith = [bool(np.any(lam[k0 + c * M:k0 + (c + 1) * M, ch] != lh[k0 + c * M:k0 + (c + 1) * M, ch]))
+                for c in range(cycles)]
+        if any(not a and b for i, a in enumerate(dith) for b in dith[i + 1:]):
+            return True
+    return False
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -180,6 +198,8 @@ def test_fmu_matches_python_controller(case, controller_fmu):
         assert np.all(lam[-1] < config.lambda_start)
     elif exercises == "fade":
         assert np.all(lam[-1] == py["lambda_hat"][-1])
+    elif exercises == "rearm":
+        assert _froze_then_rearmed(lam, py["lambda_hat"], config.cycle_samples, config.cycle_offset)
     elif exercises == "frozen":   # ES over cycles, frozen by cycle_target after cycle 0
         assert np.all(lam[80:] == config.lambda_d_ini - config.alpha)
     else:
@@ -592,19 +612,23 @@ def test_fmi3_controller_is_valid_and_declares_arrays(controller_fmu3):
     assert (info.variables["es_mode"].type, info.variables["es_mode"].size) == ("Int32", 1)
 
 
-@pytest.mark.parametrize("case", ["3dof-tise-shared", "7dof-ise-per-joint", "3dof-ie-cycle"])
+@pytest.mark.parametrize("case", ["3dof-tise-shared", "7dof-ise-per-joint", "3dof-ie-cycle", "7dof-ie-cycle-settle-rearm"])
 def test_fmi3_controller_gives_the_fmi2_numbers_bit_for_bit(controller_fmu, controller_fmu3, case):
     """fmpy's FMI 3.0 path (FMU3Slave, arrays) and its FMI 2.0 path on the same closed loop."""
     kw = {"3dof-tise-shared": dict(J=[1.0, 0.5, 0.2], B=0.05, cost="tise", es_mode="shared", shared_cost=1),
           "7dof-ise-per-joint": dict(J=_J7, B=0.05, cost="ise", window_samples=5, cost_unit="deg"),
           "3dof-ie-cycle": dict(J=[1.0, 0.5, 0.2], B=0.05, cost="ie", cost_unit="deg", es_update="cycle",
-                                cycle_samples=50, cycle_offset=10, alpha=2.0, gamma=30.0, lambda_min=5.0)}[case]
+                                cycle_samples=50, cycle_offset=10, alpha=2.0, gamma=30.0, lambda_min=5.0),
+          "7dof-ie-cycle-settle-rearm": CASES["7dof-ie-cycle-settle-rearm"][0]}[case]
     config = ControllerConfig(**kw)
-    _, h2 = _synthetic_loop(config, controller_fmu, 400)
-    _, h3 = _synthetic_loop(config, controller_fmu3, 400)
+    steps = 1500 if "rearm" in case else 400
+    _, h2 = _synthetic_loop(config, controller_fmu, steps)
+    _, h3 = _synthetic_loop(config, controller_fmu3, steps)
     for f in h2:
         assert_array_equal(h3[f], h2[f], err_msg=f)
     assert np.ptp(h2["lambda_d"]) > 0.5  # ES moved the gain
+    if "rearm" in case:
+        assert _froze_then_rearmed(h2["lambda_d"], h2["lambda_hat"], config.cycle_samples, config.cycle_offset)
 
 
 def test_fmi3_controller_in_our_runtime_gives_the_fmi2_trajectory(controller_fmu3):

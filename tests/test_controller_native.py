@@ -119,7 +119,27 @@ CASES = {
                                                  t_start=0.1), "cycle"),
     "7dof-tise-cycle-frozen": (dict(J=J7, B=0.05, cost="tise", es_update="cycle", cycle_samples=100,
                                     cycle_offset=0, alpha=1.0, gamma=20.0, lambda_min=5.0, cycle_target=1e9), "cycle-frozen"),
+    # settle (or target) freezes, the re-arm rule un-freezes at the first costlier cycle: both, repeatedly
+    "7dof-ie-cycle-settle-rearm": (dict(J=J7, B=0.05, cost="ie", cost_unit="deg", es_update="cycle", cycle_samples=100,
+                                        cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0, cycle_settle=0.9,
+                                        cycle_rearm=1e-3), "cycle-rearm"),
+    "7dof-ie-cycle-shared-target-rearm": (dict(J=J7, B=0.05, cost="ie", es_mode="shared", es_update="cycle",
+                                               cycle_samples=100, cycle_offset=50, alpha=2.0, gamma=30.0,
+                                               lambda_min=5.0, cycle_target=0.3, cycle_rearm=1e-3), "cycle-rearm"),
 }
+
+
+def _check_rearm(r, cfg):
+    """Some channel froze (a whole cycle with lambda_d = lambda_hat: no dither) and later dithered again."""
+    lam, lh = r["lambda_d"], r["lambda_hat"]
+    M, k0 = cfg.cycle_samples, cfg.cycle_offset
+    cycles = (lam.shape[0] - k0) // M
+    seen = False
+    for ch in range(lam.shape[1]):
+        dith = [bool(np.any(lam[k0 + c * M:k0 + (c + 1) * M, ch] != lh[k0 + c * M:k0 + (c + 1) * M, ch]))
+                for c in range(cycles)]
+        seen |= any(not a and b for i, a in enumerate(dith) for b in dith[i + 1:])
+    assert seen, "no freeze followed by a re-arm"
 
 
 def _check_startup(r, cfg):
@@ -166,6 +186,8 @@ def test_native_is_bit_identical_to_modular(case):
         assert np.all(ra["lambda_d"] == cfg.lambda_d_ini)
     elif exercises.startswith("start"):
         _check_startup(ra, cfg)
+    elif exercises == "cycle-rearm":
+        _check_rearm(ra, cfg)
     elif exercises.startswith("cycle"):
         _check_cycles(ra, cfg, frozen=exercises == "cycle-frozen")
     elif exercises == "fade":

@@ -112,6 +112,10 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "controller.cycle_offset": ("from the trajectory", "samples", "es_update `cycle`: first sample of cycle 0"),
     "controller.cycle_target": (_FROM_CONFIG, "cost units", "es_update `cycle`: freeze once a cycle's mean cost "
                                 "is below it (0 = never)"),
+    "controller.cycle_settle": (_FROM_CONFIG, "", "es_update `cycle`: freeze after a pair of cycles whose "
+                                "\\|C+ - C-\\|/(C+ + C-) is below it, settled (0 = never)"),
+    "controller.cycle_rearm": (_FROM_CONFIG, "", "es_update `cycle`: a frozen ES re-arms once a cycle's mean cost "
+                               "exceeds (1 + cycle_rearm) x the cost it froze at (0 = never)"),
     "controller.kernel": (_FROM_CONFIG, "", "`auto`, `native` (C), `modular` or `fused` (numpy)"),
     "runtime.step_deadline_s": (5.0, "s", "longest wait for the next message once running"),
     "runtime.startup_timeout_s": (60.0, "s", "longest wait for both participants to say hello"),

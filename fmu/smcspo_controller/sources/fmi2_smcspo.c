@@ -120,6 +120,8 @@ static void set_start_values(smcspo_core_state *c) {
     p->cycle_samples = 0;
     p->cycle_offset = 0;
     p->cycle_target = SMCSPO_START_CYCLE_TARGET;
+    p->cycle_settle = SMCSPO_START_CYCLE_SETTLE;
+    p->cycle_rearm = SMCSPO_START_CYCLE_REARM;
 }
 
 /* ---------- value references ---------- */
@@ -150,6 +152,8 @@ static double *real_ref(smcspo_core_state *c, fmi2ValueReference vr, var_kind *k
     case VR_FADE_START: return &p->fade_start;
     case VR_FADE_END: return &p->fade_end;
     case VR_CYCLE_TARGET: return &p->cycle_target;
+    case VR_CYCLE_SETTLE: return &p->cycle_settle;
+    case VR_CYCLE_REARM: return &p->cycle_rearm;
     default: break;
     }
 #define ARR(base, arr, k) if ((j = joint_of(vr, (base))) >= 0) { *kind = (k); return &(arr)[j]; }

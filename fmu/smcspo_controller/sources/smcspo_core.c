@@ -92,6 +92,12 @@ int smcspo_validate(const smcspo_params *p, char *msg, unsigned long msg_size) {
         FAIL("cycle_samples = %d and cycle_offset = %d must be >= 0 (samples)", p->cycle_samples, p->cycle_offset);
     if (!(isfinite(p->cycle_target) && p->cycle_target >= 0.0))
         FAIL("cycle_target = %g must be finite and >= 0 (cost units; 0 = no freeze)", p->cycle_target);
+    if (!(isfinite(p->cycle_settle) && p->cycle_settle >= 0.0 && p->cycle_settle < 1.0))
+        FAIL("cycle_settle = %g must be in [0, 1) (a pair's |C+ - C-|/(C+ + C-) below which ES freezes; 0 = never)",
+             p->cycle_settle);
+    if (!(isfinite(p->cycle_rearm) && p->cycle_rearm >= 0.0))
+        FAIL("cycle_rearm = %g must be finite and >= 0 (the cost rise above the frozen cost that re-arms ES, a "
+             "fraction; 0 = never)", p->cycle_rearm);
     if (p->es_update == SMCSPO_ES_UPDATE_CYCLE) {
         if (p->cycle_samples < 2)
             FAIL("es_update = cycle needs cycle_samples >= 2 (samples per cycle of the task), got %d",
@@ -174,9 +180,15 @@ static void cycle_update(const smcspo_params *p, const smcspo_state *s, smcspo_s
         if ((i + 1) % M == 0) {                /* the last sample of cycle c = i / M */
             const double C = csum / (double)M; /* C_c, the cycle's mean cost */
             csum = 0.0;
-            if (frozen == 0.0) {
+            if (frozen != 0.0) {
+                if (p->cycle_rearm > 0.0 && C > (1.0 + p->cycle_rearm) * minus) { /* re-arm: the arm changed */
+                    frozen = 0.0;
+                    if ((i / M) % 2 == 0) minus = C;
+                }
+            } else {
                 if (p->cycle_target > 0.0 && C < p->cycle_target) { /* freeze at this cycle's gain */
                     frozen = 1.0;
+                    minus = C;
                     lh = clip(s->lambda_d[ch], p->lambda_min[ch], p->lambda_max[ch]);
                 } else if ((i / M) % 2 == 0) {
                     minus = C;
@@ -184,6 +196,10 @@ static void cycle_update(const smcspo_params *p, const smcspo_state *s, smcspo_s
                     const double den = C + minus;
                     const double r = den > 0.0 ? (C - minus) / den : 0.0;
                     lh = clip(lh - p->gamma * r, p->lambda_min[ch], p->lambda_max[ch]);
+                    if (p->cycle_settle > 0.0 && fabs(r) < p->cycle_settle) { /* settled: freeze after the step */
+                        frozen = 1.0;
+                        minus = 0.5 * den;
+                    }
                 }
             }
         }

@@ -62,11 +62,15 @@ typedef struct {
     /* ES over the cycles of a periodic task (not in the paper; controller/es.py, docs/controller.md):
      * cycle c = samples cycle_offset + c M .. + M - 1 (M = cycle_samples); lambda_d = lambda_hat
      * - alpha (-1)^c; after an odd cycle lambda_hat -= gamma (C_c - C_{c-1})/(C_c + C_{c-1}), C_c the
-     * cycle's mean cost, projected; frozen at a cycle's lambda_d once its C_c < cycle_target > 0. */
+     * cycle's mean cost, projected; frozen at a cycle's lambda_d once its C_c < cycle_target > 0, or
+     * after a pair's step once its |C_+ - C_-|/(C_+ + C_-) < cycle_settle > 0; a frozen seeker re-arms
+     * once a cycle's C_c > (1 + cycle_rearm) C_f (C_f the cost it froze at), cycle_rearm > 0. */
     int es_update;                 /* SMCSPO_ES_UPDATE_SAMPLE (the paper's (24)-(26)) or _CYCLE */
     int cycle_samples;             /* M >= 2 with es_update = cycle */
     int cycle_offset;              /* first sample of cycle 0, >= 0 */
     double cycle_target;           /* cost units, >= 0; 0 = no freeze */
+    double cycle_settle;           /* in [0, 1); 0 = no freeze when settled */
+    double cycle_rearm;            /* fraction, >= 0; 0 = never re-arm */
 } smcspo_params;
 
 /* Explicit controller state at sample k (before step k). */
@@ -79,7 +83,7 @@ typedef struct {
     double zeta[SMCSPO_N];         /* zeta(k-1) per ES channel, (24) */
     double cost_prev[SMCSPO_N];    /* J(k-1) per ES channel */
     double cycle_sum[SMCSPO_N];    /* es_update = cycle: sum of J over the current cycle */
-    double cycle_minus[SMCSPO_N];  /* the mean cost of the last even (-alpha) cycle */
+    double cycle_minus[SMCSPO_N];  /* the mean cost of the last even (-alpha) cycle; frozen: C_f */
     double cycle_frozen[SMCSPO_N]; /* 1.0 once frozen by cycle_target, else 0.0 */
 } smcspo_state;
 

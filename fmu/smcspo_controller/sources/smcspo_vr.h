@@ -10,7 +10,7 @@
 #define SMCSPO_VR_H
 
 /* printf format of the GUID, with SMCSPO_MAX_JOINTS; bump the prefix when the interface changes. */
-#define SMCSPO_GUID_FORMAT "{5e0c3a53-7d1b-4b8e-a1f4-c0de5b%06x}"
+#define SMCSPO_GUID_FORMAT "{5e0c3a54-7d1b-4b8e-a1f4-c0de5b%06x}"
 
 /* scalar parameters */
 #define VR_N_JOINTS 1          /* Integer */
@@ -37,6 +37,8 @@
 #define VR_CYCLE_SAMPLES 22    /* Integer */
 #define VR_CYCLE_OFFSET 23     /* Integer */
 #define VR_CYCLE_TARGET 24
+#define VR_CYCLE_SETTLE 25
+#define VR_CYCLE_REARM 26
 
 /* per-joint inputs (Real) */
 #define VR_Q 100
@@ -93,5 +95,7 @@
 #define SMCSPO_START_FADE_START 0.0
 #define SMCSPO_START_FADE_END 0.0 /* s: no dither fade (the paper) */
 #define SMCSPO_START_CYCLE_TARGET 0.0 /* no freeze */
+#define SMCSPO_START_CYCLE_SETTLE 0.0 /* no freeze when settled */
+#define SMCSPO_START_CYCLE_REARM 0.0  /* never re-arm */
 
 #endif

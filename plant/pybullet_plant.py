@@ -133,6 +133,13 @@ class PyBulletOptions:
     payload_t_attach : float
         Time from which the payload acts, s: the first step with ``t_k >=
         payload_t_attach`` is the first one with the mass (0: from the start).
+    friction_scale_after : float
+        From ``friction_t_change`` on, ``viscous`` and ``coulomb`` are this many times their
+        values (a changed arm: worn gears, cold grease); 1 (default): no change, > 0.
+    friction_t_change : float
+        Time of that change, s: the first step with ``t_k >= friction_t_change`` is the first
+        with the scaled friction (>= 0). The explicit friction step's stability check covers
+        the larger of the two frictions.
     enforce_limits : bool
         After every step clip ``qd`` to the URDF speed limits and stop a joint
         at its position limits (``q`` put on the limit, outward ``qd`` set to 0:
@@ -153,6 +160,8 @@ class PyBulletOptions:
     payload_mass: float = 0.0
     payload_offset: Sequence[float] = (0.0, 0.0, 0.0)
     payload_t_attach: float = 0.0
+    friction_scale_after: float = 1.0
+    friction_t_change: float = 0.0
     enforce_limits: bool = False
 
 
@@ -257,6 +266,16 @@ class PyBulletPlant(Plant):
         vs = self.options.coulomb_velocity_scale
         if isinstance(vs, bool) or not isinstance(vs, (int, float)) or not (math.isfinite(vs) and vs > 0):
             raise PlantError(f"options.coulomb_velocity_scale must be > 0 rad/s, got {vs!r}")
+        self._friction0 = (self.viscous, self.coulomb)
+        fs, ft = self.options.friction_scale_after, self.options.friction_t_change
+        for name, val, ok in (("friction_scale_after", fs, "> 0 (x viscous and coulomb; 1: no change)"),
+                              ("friction_t_change", ft, ">= 0 s")):
+            if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or not (
+                    val > 0 if name == "friction_scale_after" else val >= 0):
+                raise PlantError(f"options.{name} must be {ok}, got {val!r}")
+        #: (scale, t) of the friction change, None without one
+        self._friction_change = (float(fs), float(ft)) if fs != 1.0 else None
+        self._friction_changed = False
         self._friction_on = bool(np.any(self.viscous > 0) or np.any(self.coulomb > 0))
         self._payload = self._resolve_payload()
         self._payload_on = False
@@ -465,6 +484,14 @@ class PyBulletPlant(Plant):
         self._disable_velocity_motors()
         self._payload_on = on
 
+    def _set_friction(self, changed: bool) -> None:
+        """The friction before (``changed`` False) or after the change of ``friction_t_change``."""
+        v0, c0 = self._friction0
+        s = self._friction_change[0] if changed else 1.0
+        self.viscous, self.coulomb = v0 * s, c0 * s
+        self._friction_on = bool(np.any(self.viscous > 0) or np.any(self.coulomb > 0))
+        self._friction_changed = changed
+
     def _check_friction_step(self) -> None:
         """Refuse friction that the explicit step makes unstable (see PyBulletOptions.coulomb)."""
         if not self._friction_on:
@@ -472,7 +499,9 @@ class PyBulletPlant(Plant):
         q = np.asarray(self.robot.q_initial, dtype=float)
         M = self.mass_matrix(q)
         M[np.diag_indices_from(M)] += self.armature
-        slope = self.viscous + self.coulomb / float(self.options.coulomb_velocity_scale)
+        s = max(1.0, self._friction_change[0]) if self._friction_change is not None else 1.0
+        v0, c0 = self._friction0
+        slope = s * (v0 + c0 / float(self.options.coulomb_velocity_scale))
         factor = self.dt * slope * np.diag(np.linalg.inv(M))
         if np.any(factor > 2.0):
             bad = {self.joint_names[i]: round(float(factor[i]), 3) for i in np.flatnonzero(factor > 2.0)}
@@ -522,6 +551,8 @@ class PyBulletPlant(Plant):
         self._disable_velocity_motors()
         if self._payload is not None:
             self._set_payload(self._payload[2] <= 0.0)
+        if self._friction_change is not None:
+            self._set_friction(self._friction_change[1] <= 0.0)
         self._k = 0
         q, qd = self._read_state()
         self._q, self._qd = q, qd
@@ -544,6 +575,9 @@ class PyBulletPlant(Plant):
             self.check_torque(tau)
         if self._payload is not None and not self._payload_on and self._k * self.dt >= self._payload[2] - 1e-9 * self.dt:
             self._set_payload(True)  # the first step with t_k >= payload_t_attach
+        if (self._friction_change is not None and not self._friction_changed
+                and self._k * self.dt >= self._friction_change[1] - 1e-9 * self.dt):
+            self._set_friction(True)  # the first step with t_k >= friction_t_change
         applied = [hi if x > hi else (-hi if x < -hi else x) for x, hi in zip(values, self._tau_max_list)]
         if self._armature_on:
             sent = self._with_armature(applied)

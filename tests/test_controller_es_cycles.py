@@ -191,7 +191,12 @@ def test_smcspo_run_paper_sim_cycles_summary(capsys):
     assert out["status"] == "completed" and out["cycle_joint"] == 2
     cyc = out["cycles"]
     assert [c["index"] for c in cyc] == [0, 1]
-    assert set(cyc[0]) == {"index", "mean_abs_ehat_deg", "lambda_d_end", "t_end_s"}
+    assert set(cyc[0]) == {"index", "mean_abs_ehat_deg", "lambda_d_end", "t_end_s", "cost"}
+    # the cost is ES's: cost "ie", weights (0, 1, 0), deg: J(k) = (|ehat_2(k-1)| + |ehat_2(k)|)/2 in deg
+    # (the trapezoid over one sample), so its cycle mean is the criterion shifted by half a sample
+    for c in cyc:
+        assert c["cost"] == pytest.approx(c["mean_abs_ehat_deg"], rel=1e-3)
+        assert c["cost"] != c["mean_abs_ehat_deg"]
     assert [c["lambda_d_end"] for c in cyc] == [10.0 - 2.0, 10.0 + 2.0]   # lambda_d_ini -+ alpha
     assert [c["t_end_s"] for c in cyc] == [7.0, 13.0]
     assert cyc[0]["mean_abs_ehat_deg"] > cyc[1]["mean_abs_ehat_deg"] > 0.0   # the lower gain tracks worse

@@ -36,9 +36,10 @@ from smcspo.common.errors import RecordingError
 from smcspo.orchestrator.recording.robot_view import _quat_from_rpy, _RobotJoint, build_blueprint, robot_view_eye
 from smcspo.orchestrator.recording.schema import (_BOOL_FIELDS, _F8_SET, _FLOAT_INDEX, _JOINT_FIELDS, _STEP_INDEX,
                                            APPLICATION_ID, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY,
-                                           ERROR_PATH, ES_STYLE, FAULTS_PATH, MULTI_JOINT_FIELDS,
+                                           CYCLES_PATH, ERROR_PATH, ES_STYLE, FAULTS_PATH, MULTI_JOINT_FIELDS,
                                            PER_JOINT_ES_FIELDS, PER_JOINT_FIELDS, PROP_END,
                                            PROP_ENVIRONMENT, PROP_METADATA, PROP_RUN, PROP_SCENARIO, Q_COLOR,
+                                           cycles_of,
                                            Q_REF_COLOR, ROBOT_JOINTS_PATH, ROBOT_PATH, ROBOT_TF_STATIC_PATH,
                                            SCHEMA_VERSION, STEP_FIELDS, _json_default, _property_values,
                                            _rerun, _tobytes, _utc_now, cost_unit_of, git_commit, joint_path,
@@ -282,7 +283,7 @@ class Recorder:
             self._rec.save(self.path, default_blueprint=build_blueprint(
                 names, robot_name=self._tree.name if self._tree is not None else None,
                 robot_eye=robot_view_eye(self._tree) if self._tree is not None else None,
-                cost_unit=cost_unit_of(scenario_text)))
+                cost_unit=cost_unit_of(scenario_text), cycles=cycles_of(scenario_text)))
             self._rec.send_recording_name(f"{scenario_name} {self.started_utc}")
             self._send_properties(scenario_name, scenario_text, metadata)
             self._send_static()
@@ -445,6 +446,26 @@ class Recorder:
                 rec.reset_time()
         except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint
             raise RecordingError(f"cannot record the faults in {self.path}: {exc}") from exc
+
+    def log_cycle(self, index: int, k_end: int, cost: float, lambda_d: float) -> None:
+        """One point per completed cycle of a periodic task (:mod:`.cycles`): ``/cycles/cost`` (the
+        cycle's mean ES cost) and ``/cycles/lambda_d`` (1/s) at the cycle's last step ``k_end``, also on
+        the ``cycle`` timeline (``index + 1``)."""
+        rr, rec = self._rr, self._rec
+        try:
+            if not getattr(self, "_cycles_named", False):
+                for name in ("cost", "lambda_d"):
+                    rec.log(f"{CYCLES_PATH}/{name}", rr.SeriesLines(names=f"cycle {name}"),
+                            rr.SeriesPoints(names=f"cycle {name}", marker_sizes=4.0), static=True)
+                self._cycles_named = True
+            idx = [rr.TimeColumn("step", sequence=[int(k_end)]),
+                   rr.TimeColumn("sim_time", duration=np.array([round(k_end * self.dt * 1e9)],
+                                                               dtype="timedelta64[ns]")),
+                   rr.TimeColumn("cycle", sequence=[int(index) + 1])]
+            for name, value in (("cost", cost), ("lambda_d", lambda_d)):
+                rec.send_columns(f"{CYCLES_PATH}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=[value]))
+        except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint
+            raise RecordingError(f"cannot record cycle {index + 1} in {self.path}: {exc}") from exc
 
     @property
     def steps_logged(self) -> int:
@@ -727,6 +748,9 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
         meta["faults"] = [f.as_dict() for f in scn.faults]
     kwargs = dict(scenario_name=scn.name, scenario_text=scn.text, joint_names=tuple(scn.joint_names),
                   dt=scn.dt, metadata=meta, urdf_path=scn.urdf_path, exclusive=True)
+    from smcspo.orchestrator.recording.cycles import cycle_layout
+
+    cycles = cycle_layout(scn)
     faults = None
     if scn.faults:
         from smcspo.orchestrator.runtime.faults import fault_summary
@@ -735,14 +759,18 @@ def open_sink(scn, path: str | None, run_id: str, mode: str, extra_metadata: dic
         import functools
 
         from smcspo.orchestrator.recording.process_sink import ProcessSink
-        return ProcessSink(functools.partial(build_recorder, path, kwargs, faults), path)
+        return ProcessSink(functools.partial(build_recorder, path, kwargs, faults, cycles=cycles), path)
     from smcspo.orchestrator.runtime.orchestrator import BackgroundSink
-    return BackgroundSink(build_recorder(path, kwargs, faults))
+    return BackgroundSink(build_recorder(path, kwargs, faults, cycles=cycles))
 
 
-def build_recorder(path, kwargs: dict, faults=None, handle_signals: bool = True) -> "Recorder":
-    """``Recorder(path, **kwargs)``, with the run's faults logged (``open_sink``'s recorder)."""
+def build_recorder(path, kwargs: dict, faults=None, handle_signals: bool = True, cycles=None):
+    """``Recorder(path, **kwargs)``, with the run's faults logged (``open_sink``'s recorder); with
+    ``cycles = (k0, M, joint)`` behind a :class:`~.cycles.CycleSink` (one point per cycle)."""
     rec = Recorder(path, handle_signals=handle_signals, **kwargs)
     if faults:
         rec.log_faults(faults)
+    if cycles is not None:
+        from smcspo.orchestrator.recording.cycles import CycleSink
+        return CycleSink(rec, *cycles)
     return rec

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smcspo.orchestrator.recording.schema import ERROR_PATH, ROBOT_PATH, _rerun, joint_path
+from smcspo.orchestrator.recording.schema import CYCLES_PATH, ERROR_PATH, ROBOT_PATH, _rerun, joint_path
 
 
 # --------------------------------------------------------------------------- #
@@ -108,7 +108,8 @@ def robot_view_eye(tree) -> tuple[tuple[float, float, float], tuple[float, float
 
 
 def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None,
-                    robot_eye: tuple[Sequence[float], Sequence[float]] | None = None, cost_unit: str = "rad"):
+                    robot_eye: tuple[Sequence[float], Sequence[float]] | None = None, cost_unit: str = "rad",
+                    cycles: bool = False):
     """The default viewer layout of a recording.
 
     Left: the 3D robot (when a URDF was given, in half the column: its visual geometry, not the
@@ -118,6 +119,8 @@ def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None
     joint (its errors in ``cost_unit``, the scenario's ``[controller] cost_unit``).
     Middle: ``q`` vs ``q_ref`` per joint (tabs of up to 4 per page).
     Right: tracking errors and torques. The time panel starts on ``sim_time``.
+    With ``cycles`` (a periodic task) the ES tabs open on one point per cycle: the cycle cost and
+    ``lambda_d`` (``/cycles``).
     """
     rr = _rerun()
     import rerun.blueprint as rrb
@@ -144,7 +147,12 @@ def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None
              for j in joint_names]
     costs = [rrb.TimeSeriesView(name=f"{j}: ES cost J (errors in {cost_unit})", contents=[joint_path(j, "cost")])
              for j in joint_names]
-    left.append(rrb.Tabs(*paged(gains, "lambda joints"), *paged(costs, "cost joints")))
+    per_cycle = [rrb.Vertical(
+        rrb.TimeSeriesView(name=f"cycle cost: mean ES cost J per cycle (errors in {cost_unit})",
+                           contents=[f"{CYCLES_PATH}/cost"]),
+        rrb.TimeSeriesView(name="cycle gain lambda_d (1/s)", contents=[f"{CYCLES_PATH}/lambda_d"]),
+        name="per cycle")] if cycles else []
+    left.append(rrb.Tabs(*per_cycle, *paged(gains, "lambda joints"), *paged(costs, "cost joints")))
     joints = [rrb.TimeSeriesView(name=f"{j}: q vs q_ref (rad)",
                                  contents=[joint_path(j, "q"), joint_path(j, "q_ref")]) for j in joint_names]
     pages = paged(joints, "joints")

@@ -92,6 +92,16 @@ def cost_unit_of(scenario_text: str) -> str:
         return "rad"
 
 
+def cycles_of(scenario_text: str) -> bool:
+    """Whether a scenario's TOML text has a ``[trajectory] kind = "cycles"`` (a periodic task)."""
+    import tomllib
+
+    try:
+        return tomllib.loads(scenario_text or "").get("trajectory", {}).get("kind") == "cycles"
+    except (tomllib.TOMLDecodeError, AttributeError):
+        return False
+
+
 #: Per-step scalars: StepRecord field -> entity path.
 STEP_FIELDS: tuple[tuple[str, str], ...] = (
     ("t", "/timing/t"),
@@ -104,6 +114,12 @@ STEP_FIELDS: tuple[tuple[str, str], ...] = (
 #: step series (1 while the fault acts), and ``/faults/<i>_.../event``, a text entry at the
 #: first and one past the last active step.
 FAULTS_PATH = "/faults"
+
+
+#: A ``cycles`` trajectory's one point per completed cycle (orchestrator.recording.cycles):
+#: ``/cycles/cost`` (the cycle's mean ES cost ``J``, cost units) and ``/cycles/lambda_d`` (1/s),
+#: at the cycle's last step, on the ``step``, ``sim_time`` and ``cycle`` (1-based) timelines.
+CYCLES_PATH = "/cycles"
 
 
 #: Entity under which the URDF robot model is logged (static).

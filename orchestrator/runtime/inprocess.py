@@ -168,7 +168,9 @@ def run_fast(orch_config: OrchestratorConfig, plant, q0, qd0, controller, trajec
     c_qref, c_lam = c_c + _F["q_ref"] * n, c_c + _F["lambda_d"] * n
     c_sat = c_c + _F["saturated"] * n
     c_xh1 = c_c + _F["xhat1"] * n
+    c_cost = c_c + _F["cost"] * n
     Q, QREF, LAM, XH1 = np.zeros((N, n)), np.zeros((N, n)), np.zeros((N, n)), np.zeros((N, n))
+    COST = np.zeros((N, n))
     grant_wall, done_wall = np.zeros(N), np.zeros(N)
     zs, zc = np.zeros(3 * n), np.zeros(15 * n)
     isfinite = math.isfinite
@@ -195,6 +197,7 @@ def run_fast(orch_config: OrchestratorConfig, plant, q0, qd0, controller, trajec
         QREF[k0:k0 + m] = r[:, c_qref:c_qref + n]
         LAM[k0:k0 + m] = r[:, c_lam:c_lam + n]
         XH1[k0:k0 + m] = r[:, c_xh1:c_xh1 + n]
+        COST[k0:k0 + m] = r[:, c_cost:c_cost + n]
         if sink is not None:
             v = [r[:, c_s + i * n:c_s + (i + 1) * n] for i in range(18)]
             log_block(sink, StepBlock(
@@ -341,7 +344,7 @@ def run_fast(orch_config: OrchestratorConfig, plant, q0, qd0, controller, trajec
     wall = now() - (grant_wall[0] if done else wall0)
     result = RunResult(cfg, done, wall, Q[:done], QREF[:done], LAM[:done], grant_wall[:done], done_wall[:done],
                        {}, error, getattr(error, "code", EndCode.OK), getattr(error, "role", Role.NONE),
-                       xhat1=XH1[:done])
+                       xhat1=XH1[:done], cost=COST[:done])
     if sink is not None:
         sink.close(result.status)
     return result

@@ -219,6 +219,7 @@ class RunResult:
     participants: dict = field(default_factory=dict)      # in-process: role -> Participant
     rejected_examples: dict[str, list] = field(default_factory=dict)  # reason -> first few messages
     xhat1: np.ndarray | None = None   # (steps, n) the controller's position estimate, rad (ehat = xhat1 - q_ref)
+    cost: np.ndarray | None = None    # (steps, n) the ES cost J(k) (shared ES: the shared cost on every joint)
 
     @property
     def ok(self) -> bool:
@@ -527,6 +528,7 @@ class Orchestrator:
         QREF = np.zeros((N, n))
         LAM = np.zeros((N, n))
         self._XH1 = XH1 = np.zeros((N, n))
+        self._COST = COST = np.zeros((N, n))
         grant_wall = np.zeros(N)
         done_wall = np.zeros(N)
         wall0 = time.perf_counter()
@@ -552,7 +554,7 @@ class Orchestrator:
                            grant_wall[:done], done_wall[:done], dict(self.rejected), error,
                            getattr(error, "code", EndCode.OK), getattr(error, "role", Role.NONE),
                            rejected_examples={r: list(e) for r, e in self.rejections.examples.items()},
-                           xhat1=XH1[:done])
+                           xhat1=XH1[:done], cost=COST[:done])
         if self.sink is not None:
             self.sink.close(result.status)
         return result
@@ -602,6 +604,7 @@ class Orchestrator:
         self._QREF[k0:k0 + cnt] = rec[:, self._c_qref:self._c_qref + n]
         self._LAM[k0:k0 + cnt] = rec[:, self._c_lam:self._c_lam + n]
         self._XH1[k0:k0 + cnt] = rec[:, self._c_xh1:self._c_xh1 + n]
+        self._COST[k0:k0 + cnt] = rec[:, self._c_cost:self._c_cost + n]
         self._done_wall[k0:k0 + cnt] = now
         sink = self.sink
         if sink is not None:
@@ -672,6 +675,7 @@ class Orchestrator:
         self._c_qref = 2 + (3 + _F["q_ref"]) * n
         self._c_lam = 2 + (3 + _F["lambda_d"]) * n
         self._c_xh1 = 2 + (3 + _F["xhat1"]) * n
+        self._c_cost = 2 + (3 + _F["cost"]) * n
         self._produced = -1
         grant_msg = self.codec.grant
         put_grant = self._grant

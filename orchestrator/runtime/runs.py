@@ -126,12 +126,15 @@ CYCLE_JOINT_DEFAULT = 1
 
 
 def cycle_metrics(xhat1, q_ref, lambda_d, dt: float, t_hold: float, t_cycle: float, cycles: int,
-                  joint: int) -> list[dict]:
+                  joint: int, cost=None) -> list[dict]:
     """Per completed cycle of a ``"cycles"`` trajectory: ``index`` (0-based),
     ``mean_abs_ehat_deg`` (mean ``|xhat1 - q_ref|`` of ``joint`` over the cycle's samples, deg;
     the paper's criterion), ``lambda_d_end`` (``lambda_d`` of ``joint`` at the cycle's last
-    sample, 1/s) and ``t_end_s`` (time the cycle ends, s). Cycle ``c`` holds the samples
-    ``k0 + c M .. k0 + (c+1) M - 1``, ``k0 = round(t_hold/dt)``, ``M = round(t_cycle/dt)``."""
+    sample, 1/s: the gain of the cycle once the start-up schedule is over), ``t_end_s`` (time
+    the cycle ends, s) and, given ``cost`` (the controller's ``J(k)``, (steps, n)), ``cost``: the
+    mean of ``J(k)`` of ``joint`` over the cycle, the cycle cost ``C_c`` ES over cycles acts on
+    (cost units). Cycle ``c`` holds the samples ``k0 + c M .. k0 + (c+1) M - 1``,
+    ``k0 = round(t_hold/dt)``, ``M = round(t_cycle/dt)``."""
     import numpy as np
 
     k0, M = int(round(t_hold / dt)), int(round(t_cycle / dt))
@@ -144,6 +147,8 @@ def cycle_metrics(xhat1, q_ref, lambda_d, dt: float, t_hold: float, t_cycle: flo
         ehat = np.rad2deg(np.abs(np.asarray(xhat1[a:b, joint]) - np.asarray(q_ref[a:b, joint])))
         out.append({"index": c, "mean_abs_ehat_deg": float(np.mean(ehat)),
                     "lambda_d_end": float(lambda_d[b - 1, joint]), "t_end_s": b * dt})
+        if cost is not None:
+            out[-1]["cost"] = float(np.mean(np.asarray(cost[a:b, joint])))
     return out
 
 
@@ -209,7 +214,7 @@ def run_summary(result, scn, mode: str, recording: str | None = None, realtime: 
             joint = min(joint, scn.n_joints - 1)
             summary["cycle_joint"] = joint + 1
             summary["cycles"] = cycle_metrics(result.xhat1, result.q_ref, result.lambda_d, scn.dt, scn.t_hold,
-                                              mv["cycle_s"], scn.cycles, joint)
+                                              mv["cycle_s"], scn.cycles, joint, result.cost)
             summary["lambda_d_final"] = (float(result.lambda_d[-1, joint]) if result.steps
                                          else float("nan"))
     return summary

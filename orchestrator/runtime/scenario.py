@@ -275,6 +275,15 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
                 if key in table:
                     raise pl.err(key, f"is given both in [plant] and in [plant.{sub}]; keep one")
             pyb[key] = fmu[key] = raw["plant"][key]
+    for key in ("friction_scale_after", "friction_t_change"):   # a changed arm: PyBullet only
+        if key in raw.get("plant", {}):
+            if key in pyb:
+                raise pl.err(key, "is given both in [plant] and in [plant.pybullet]; keep one")
+            pyb[key] = raw["plant"][key]
+    if "friction_scale_after" in pyb and plant_kind != "pybullet" and pyb["friction_scale_after"] != 1.0:
+        raise pl.err("friction_scale_after", f"acts on the pybullet plant only (our arm FMU's friction is a fixed "
+                     f"parameter), and the plant is {plant_kind!r}: set plant.kind = \"pybullet\" (--plant pybullet) "
+                     "or drop the key")
     if plant_kind == "fake":
         robot = rb.get("name", "fake3")
         if not (isinstance(robot, str) and robot.startswith("fake") and robot[4:].isdigit()):

@@ -109,7 +109,8 @@ class ControllerConfig:
     cycle_settle : ``es_update = "cycle"``: ES freezes once a pair of cycles' normalised cost
         difference ``|C_+ - C_-|/(C_+ + C_-)`` is below it (in [0, 1); 0 = never, default).
     cycle_rearm : ``es_update = "cycle"``: a frozen ES re-arms once a cycle's mean cost rises above
-        ``(1 + cycle_rearm)`` times the cost it froze at (a fraction, >= 0; 0 = never, default).
+        ``(1 + cycle_rearm)`` times the cost it froze at (a fraction, >= 0; 0 = never; default 0.25, chosen
+        from measurement: docs/controller.md, "ES over cycles").
     dt : sampling interval, s (> 0). Default 0.002.
     n_joints : number of joints, optional (see above).
     kernel : implementation of the step: ``"auto"`` (default: ``"native"`` if it can be
@@ -148,7 +149,7 @@ class ControllerConfig:
     cycle_offset: int = 0
     cycle_target: float = 0.0
     cycle_settle: float = 0.0
-    cycle_rearm: float = 0.0
+    cycle_rearm: float = 0.25
     dt: float = 0.002
     n_joints: int | None = None
     kernel: str = "auto"

@@ -153,13 +153,14 @@ class ExtremumSeeker:
         Freeze once a pair's ``|r| = |C_+ - C_-|/(C_+ + C_-)`` is below it (0 = never), with ``"cycle"``.
     cycle_rearm : float
         Re-arm a frozen seeker once a cycle's mean cost exceeds ``(1 + cycle_rearm)`` times the cost it
-        froze at (a fraction, >= 0; 0 = never), with ``"cycle"``.
+        froze at (a fraction, >= 0; 0 = never; default 0.25: above the cycle-to-cycle spread of a frozen
+        cost, below the rise a changed arm causes, docs/controller.md), with ``"cycle"``.
     """
 
     def __init__(self, lambda_ini, *, h=0.5, omega=0.4, alpha=0.5, gamma=500.0,
                  lambda_min=1.0, lambda_max=1000.0, enabled=True, fade_start=0.0, fade_end=0.0,
                  dt=0.002, update="sample", cycle_samples=0, cycle_offset=0, cycle_target=0.0,
-                 cycle_settle=0.0, cycle_rearm=0.0) -> None:
+                 cycle_settle=0.0, cycle_rearm=0.25) -> None:
         lam0 = np.array(lambda_ini, dtype=float, ndmin=1)
         m = lam0.shape[0]
         lmin = np.broadcast_to(np.asarray(lambda_min, dtype=float), (m,)).copy()

@@ -118,7 +118,7 @@ def test_rearm_when_the_cost_rises_and_settle_again_at_the_new_minimum():
     assert frozen[-1] and abs(float(es.lambda_hat[0]) - 50.0) < 2.0
     # cycle 12 is even: its cost is the C_- of the next pair (13 runs at lambda_hat + alpha)
     assert lam_d[13] == lam_d[12] + ALPHA
-    still, frozen0, _ = run_changing(quad(30.0), quad(50.0), 12, 40, cycle_settle=0.02)
+    still, frozen0, _ = run_changing(quad(30.0), quad(50.0), 12, 40, cycle_settle=0.02, cycle_rearm=0.0)
     assert frozen0[11:].all() and np.all(still[11:] == still[11])
     # a rise below the fraction does not re-arm: the minimum moves by 1 (cost +1 %)
     _, frozen1, _ = run_changing(quad(30.0), quad(31.0), 12, 40, cycle_settle=0.02, cycle_rearm=0.2)

@@ -96,6 +96,6 @@
 #define SMCSPO_START_FADE_END 0.0 /* s: no dither fade (the paper) */
 #define SMCSPO_START_CYCLE_TARGET 0.0 /* no freeze */
 #define SMCSPO_START_CYCLE_SETTLE 0.0 /* no freeze when settled */
-#define SMCSPO_START_CYCLE_REARM 0.0  /* never re-arm */
+#define SMCSPO_START_CYCLE_REARM 0.25 /* re-arm at a 25 % cost rise (the Python default) */
 
 #endif

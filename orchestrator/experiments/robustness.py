@@ -344,3 +344,202 @@ def write(data: dict, out_dir: Path, joint: int = 1) -> dict:
     figure(data, paths["figure"], joint)
     paths["report"].write_text(render(data, joint, figure=paths["figure"].name))
     return paths
+
+
+# --------------------------------------------------------------------------- ES over cycles
+# ``smcspo robustness --es-cycles``: what ES is for, on a periodic task. Per condition of a payload x
+# friction x noise grid, ES over cycles from a low gain and from the nominal tuned gain, against a
+# sweep of fixed gains (ES off) of the same condition.
+
+#: The cycles task (a scenario with a ``"cycles"`` trajectory and ``es_update = "cycle"``).
+CYCLES_SCENARIO = "self-tune"
+#: The grid: payload carried from the start (kg), friction x the scenario's own, extra read noise.
+CYCLES_PAYLOADS = (0.0, 2.0)
+CYCLES_FRICTION = (1.0, 2.0)
+#: Read noise with "noise on", rad on every q (replaces the scenario's; the encoder's quantization stays).
+CYCLES_NOISE_STD = 1e-4
+#: Fixed gains of each condition's sweep, 1/s, and the nominal tuned gain among them (the best of the
+#: sweep on the nominal arm, measured: docs/robustness/robustness-cycles.md).
+CYCLES_GAINS = (40.0, 80.0, 120.0, 140.0)
+CYCLES_LAMBDA_TUNED = 140.0
+#: Cycles of each ES run and of each fixed-gain run; the ES cost is the mean over the last CYCLES_LAST.
+CYCLES_ES_CYCLES = 12
+CYCLES_SWEEP_CYCLES = 4
+CYCLES_LAST = 4
+
+
+def cycles_condition_overrides(c: Condition) -> list[str]:
+    """Overrides that put a cycles scenario's arm in condition ``c`` (payload and friction from t = 0)."""
+    out = []
+    if c.friction_scale != 1.0:
+        out += [f"plant.friction_scale_after={c.friction_scale!r}", "plant.friction_t_change=0.0"]
+    if c.payload_kg > 0:
+        out += [f"plant.payload_mass={c.payload_kg!r}", f"plant.payload_offset={list(PAYLOAD_OFFSET)}",
+                "plant.payload_t_attach=0.0"]
+    if c.noise:
+        out += [f"imperfections.q_noise_std={CYCLES_NOISE_STD!r}"]
+    return out
+
+
+def _cycles_job(scenario: str, overrides: tuple, cond: dict, what: str, lam: float, cycles: int) -> dict:
+    """One run of the cycles study: ES from ``lam`` (``what`` "es_low" / "es_tuned") or the fixed gain ``lam``."""
+    from smcspo.controller.trajectory import cycle_period
+    from smcspo.orchestrator.experiments.es_cycles import _run
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+
+    base = load_scenario(scenario, list(overrides))
+    ov = list(overrides) + [f"controller.lambda_d_ini={lam!r}", f"trajectory.cycles={cycles}",
+                            f"time.duration={base.t_hold + cycles * cycle_period(base.t_move, base.t_hold)!r}"]
+    if what == "fixed":
+        ov.append("controller.es_enabled=false")
+    s = _run(scenario, ov)
+    return {"condition": cond, "what": what, "lambda_start": lam, "ok": s["status"] == "completed",
+            "cycles": [{"cost": c["cost"], "lambda_d": c["lambda_d_end"]} for c in s["cycles"]],
+            "wall_time_s": s["wall_time_s"], "alpha": s["controller"]["alpha"]}
+
+
+def settle_cycle(lam: Sequence[float], alpha: float) -> int | None:
+    """The first cycle (1-based) from which every cycle's gain is within ``alpha + 5 %`` of the last
+    cycle's (the dither, and a little more); None without cycles."""
+    if not lam:
+        return None
+    final = lam[-1]
+    tol = alpha + 0.05 * abs(final)
+    c = len(lam)
+    while c >= 2 and abs(lam[c - 2] - final) <= tol:
+        c -= 1
+    return c
+
+
+def cycles_study(scenario: str = CYCLES_SCENARIO, *, payloads: Sequence[float] = CYCLES_PAYLOADS,
+                 friction_scales: Sequence[float] = CYCLES_FRICTION, noise: Sequence[bool] = NOISE,
+                 gains: Sequence[float] = CYCLES_GAINS, lambda_tuned: float = CYCLES_LAMBDA_TUNED,
+                 es_cycles: int = CYCLES_ES_CYCLES, sweep_cycles: int = CYCLES_SWEEP_CYCLES,
+                 overrides: Sequence[str] = (), log: Callable[[str], None] = lambda m: None, engine=None) -> dict:
+    """ES over cycles across the grid: per condition the two ES runs (from the scenario's
+    ``lambda_d_ini`` and from ``lambda_tuned``) and the fixed-gain sweep (``gains`` plus ``lambda_tuned``)."""
+    from smcspo.common.errors import ScenarioError
+    from smcspo.orchestrator.experiments.engine import Engine
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+
+    engine = engine if engine is not None else Engine.serial()
+    base = load_scenario(scenario, list(overrides))
+    if base.trajectory_kind != "cycles" or base.controller.get("es_update") != "cycle":
+        raise ScenarioError(f"--es-cycles needs a scenario with a \"cycles\" trajectory and es_update = \"cycle\" "
+                            f"(e.g. {CYCLES_SCENARIO}); {base.name} has trajectory {base.trajectory_kind!r}")
+    low = float(np.asarray(base.controller.get("lambda_d_ini"), dtype=float).ravel()[0])
+    sweep = sorted(set(float(g) for g in gains) | {float(lambda_tuned)})
+    t0 = time.perf_counter()
+    jobs = []
+    for pl, fs, nz in itertools.product(payloads, friction_scales, noise):
+        cond = Condition(float(pl), float(fs), bool(nz))
+        ov = tuple(overrides) + tuple(cycles_condition_overrides(cond))
+        cd = dataclasses.asdict(cond)
+        jobs += [(scenario, ov, cd, "es_low", low, es_cycles), (scenario, ov, cd, "es_tuned", float(lambda_tuned),
+                                                                 es_cycles)]
+        jobs += [(scenario, ov, cd, "fixed", g, sweep_cycles) for g in sweep]
+    runs = engine.map(_cycles_job, jobs, done=lambda i: log(
+        f"robustness --es-cycles: {Condition(**jobs[i][2]).label}: {jobs[i][3]} {jobs[i][4]:g}"))
+    return {"setup": {"scenario": base.name, "robot": base.robot, "plant": base.plant_kind,
+                      "cycle_s": round(2 * (base.t_move + base.t_hold), 12), "t_hold_s": base.t_hold,
+                      "lambda_low": low, "lambda_tuned": float(lambda_tuned), "gains": sweep,
+                      "es_cycles": es_cycles, "sweep_cycles": sweep_cycles, "last": CYCLES_LAST,
+                      "payload_offset_m": list(PAYLOAD_OFFSET), "noise_std_rad": CYCLES_NOISE_STD,
+                      "cost": {k: base.controller.get(k) for k in ("cost", "weights", "cost_unit", "shared_cost")},
+                      "overrides": list(overrides)},
+            "runs": runs, "conditions": summarise_cycles(runs, float(lambda_tuned), CYCLES_LAST),
+            "wall_time_s": time.perf_counter() - t0}
+
+
+def summarise_cycles(runs: list[dict], lambda_tuned: float, last: int = CYCLES_LAST) -> list[dict]:
+    """Per condition: the best fixed gain (mean cycle cost over the sweep's cycles after the first), the
+    tuned gain's cost, and per ES run the settle cycle, the settled gain and its cost (mean over the
+    last ``last`` cycles) against both."""
+    out = []
+    keys = []
+    for r in runs:
+        k = tuple(sorted(r["condition"].items()))
+        if k not in keys:
+            keys.append(k)
+    for k in keys:
+        rs = [r for r in runs if tuple(sorted(r["condition"].items())) == k]
+        fixed = {r["lambda_start"]: float(np.mean([c["cost"] for c in r["cycles"][1:]]))
+                 for r in rs if r["what"] == "fixed" and r["ok"] and len(r["cycles"]) >= 2}
+        row = {"condition": dict(k), "fixed": fixed}
+        if fixed:
+            best = min(fixed, key=fixed.get)
+            row.update(best_gain=best, best_cost=fixed[best], tuned_cost=fixed.get(lambda_tuned))
+        for r in rs:
+            if r["what"] == "fixed":
+                continue
+            lam = [c["lambda_d"] for c in r["cycles"]]
+            e = {"ok": r["ok"], "lambda_start": r["lambda_start"], "settle_cycle": settle_cycle(lam, r["alpha"]),
+                 "gain": lam[-1] if lam else None,
+                 "cost": float(np.mean([c["cost"] for c in r["cycles"][-last:]])) if r["cycles"] else None}
+            if e["cost"] is not None and row.get("best_cost"):
+                e["vs_best"] = e["cost"] / row["best_cost"] - 1.0
+                e["vs_tuned"] = e["cost"] / row["tuned_cost"] - 1.0 if row.get("tuned_cost") else None
+                e["gain_vs_best"] = e["gain"] / row["best_gain"] - 1.0
+            row[r["what"]] = e
+        out.append(row)
+    return out
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:+.1f} %"
+
+
+def render_cycles(data: dict) -> str:
+    """Markdown of :func:`cycles_study`: the setup and one row per condition."""
+    s = data["setup"]
+    c = s["cost"]
+    lines = [
+        "# Robustness study: ES over cycles on a periodic task", "",
+        f"Generated by `smcspo robustness --es-cycles` on {s['scenario']} ({s['robot']}, plant {s['plant']}, "
+        f"cycles of {s['cycle_s']:g} s after a {s['t_hold_s']:g} s hold). Per condition: ES over cycles from "
+        f"lambda_d = {s['lambda_low']:g} 1/s (the scenario's low start) and from the nominal tuned gain "
+        f"{s['lambda_tuned']:g} 1/s, {s['es_cycles']} cycles each; fixed gains (ES off) {s['gains']} 1/s, "
+        f"{s['sweep_cycles']} cycles each. Payload at {s['payload_offset_m']} m in the flange frame, carried from "
+        f"t = 0; friction x the scenario's own (viscous) from t = 0; noise on: {s['noise_std_rad']:g} rad read "
+        f"noise on every q instead of the scenario's (the encoder's quantization stays). Cost: the ES cost "
+        f"({c['cost']}, weights {c['weights']}, {c['cost_unit']}, joint {int(c['shared_cost']) + 1 if isinstance(c['shared_cost'], int) else c['shared_cost']}), "
+        f"a cycle's mean; fixed gains: the mean over their cycles after the first; ES: the mean over its last "
+        f"{s['last']} cycles (dither included when not frozen). Settles at: the first cycle from which the gain "
+        f"stays within alpha + 5 % of its last value. Wall time {data['wall_time_s']:.0f} s.", "",
+        "| payload (kg) | friction | noise | best fixed gain (cost) | tuned gain's cost | ES from low: settles at "
+        "cycle, gain, cost vs best / vs tuned | ES from tuned: settles at cycle, gain, cost vs best / vs tuned |",
+        "|---|---|---|---|---|---|---|"]
+    for row in data["conditions"]:
+        cd = row["condition"]
+        head = f"| {cd['payload_kg']:g} | x{cd['friction_scale']:g} | {'on' if cd['noise'] else 'off'} |"
+        if "best_gain" not in row:
+            lines.append(head + " failed | | | |")
+            continue
+        cells = [f"{row['best_gain']:g} ({row['best_cost']:.5f})",
+                 "-" if row.get("tuned_cost") is None else f"{row['tuned_cost']:.5f}"]
+        for what in ("es_low", "es_tuned"):
+            e = row.get(what)
+            if not e or not e["ok"]:
+                cells.append("failed")
+                continue
+            cells.append(f"{e['settle_cycle']}, {e['gain']:.1f}, {e['cost']:.5f}: {_pct(e.get('vs_best'))} / "
+                         f"{_pct(e.get('vs_tuned'))}")
+        lines.append(head + " " + " | ".join(cells) + " |")
+    lines += ["", "## Per condition, per cycle (cost / lambda_d)", ""]
+    for r in data["runs"]:
+        if r["what"] == "fixed":
+            continue
+        cd = Condition(**r["condition"])
+        lines.append(f"- {cd.label}, {r['what']} (from {r['lambda_start']:g}): "
+                     + "; ".join(f"{c['cost']:.5f} / {c['lambda_d']:.1f}" for c in r["cycles"]))
+    return "\n".join(lines) + "\n"
+
+
+def write_cycles(data: dict, out_dir: Path) -> dict:
+    """``robustness-cycles.json`` and ``robustness-cycles.md`` in ``out_dir``; return their paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"json": out_dir / "robustness-cycles.json", "report": out_dir / "robustness-cycles.md"}
+    paths["json"].write_text(json.dumps(data, indent=1, allow_nan=True))
+    paths["report"].write_text(render_cycles(data))
+    return paths

@@ -119,25 +119,31 @@ def test_friction_change_on_the_fmu_plant_is_refused_by_name(capsys):
 
 @pytest.mark.slow
 def test_es_settles_within_six_cycles_near_the_best_fixed_gain():
-    """From lambda_d = 20: from cycle 6 on every cycle costs within 10 % of the best of the 4-gain fixed
-    sweep (ES off) over the same cycles, and the gain is frozen by the settle rule (8 cycles, 24.5 s)."""
-    es = st.es_run(None, cycles=8)
-    sw = st.fixed_sweep(st.SWEEP_GAINS, None, cycles=8)
-    jd = st.judge(es, sw, st.SETTLED_FROM)
+    """From lambda_d = 20: in cycles 6-9 every cycle costs within 10 % of the best of the 4-gain fixed
+    sweep (ES off; 4-cycle runs, their cycles 2-4: a fixed gain's cycle cost is steady after the first
+    cycle), and the settle rule has frozen the gain (9 cycles, 27.5 s simulated)."""
+    es = st.es_run(None, cycles=9)
+    sw = st.fixed_sweep(st.SWEEP_GAINS, None, cycles=4)
+    jd = st.judge(es, sw, st.SETTLED_FROM, sweep_from=2)
     assert jd["ok"], jd
+    assert jd["best_gain"] == 150.0 and jd["fixed_mean_costs"][20.0] > 50 * jd["best_cost"]   # 20 is far off
     assert es["cycles"][0]["lambda_d_end"] == 12.0 and es["cycles"][-1]["lambda_d_end"] > 100.0
-    assert es["frozen_from"] and es["frozen_from"][-1][1] == 8, es["frozen_from"]   # settled, frozen
+    # settled and frozen after the pair of cycles 7-8: cycle 9 runs at that pair's lambda_hat moved by less
+    # than gamma cycle_settle = 3 1/s, with no dither (not lambda_hat - alpha, 8 1/s below)
+    lam = [c["lambda_d_end"] for c in es["cycles"]]
+    assert abs(lam[8] - (lam[6] + lam[7]) / 2) < 100.0 * 0.03, lam
 
 
 @pytest.mark.slow
 def test_payload_at_cycle_10_re_arms_es_and_it_settles_again():
     """A 2 kg payload attached at the end of cycle 10: the frozen ES re-arms at the end of cycle 11
-    (the cost rose > 25 %), and from cycle 16 on the cost is within 10 % of the best fixed gain of
-    the loaded arm (cycles 16-17; the fixed sweep with the same payload at the same time)."""
+    (the cost rose > 25 %), and in cycles 16-17 the cost is within 10 % of the best fixed gain of the
+    loaded arm (the 4-gain sweep with the payload attached at the end of cycle 1, its cycles 3-4)."""
     es = st.es_run("payload", cycles=17)
     lam = [c["lambda_d_end"] for c in es["cycles"]]
     assert lam[9] == lam[10], "frozen before the payload"
     assert lam[11] != lam[10], "re-armed after the first loaded cycle"
-    sw = st.fixed_sweep(st.SWEEP_GAINS, "payload", cycles=17)
-    jd = st.judge(es, sw, st.RETUNED_FROM)
+    assert es["cycles"][10]["cost"] > 1.25 * es["cycles"][9]["cost"]
+    sw = st.fixed_sweep(st.SWEEP_GAINS, "payload", cycles=4, after_cycle=1)
+    jd = st.judge(es, sw, st.RETUNED_FROM, sweep_from=3)
     assert jd["ok"], jd

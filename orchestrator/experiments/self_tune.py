@@ -113,14 +113,21 @@ def fixed_sweep(gains: Sequence[float] = SWEEP_GAINS, change: str | None = None,
     return {"change": change, "cycles": int(cycles), "points": pts}
 
 
-def judge(es: dict, sweep: dict, from_cycle: int, to_cycle: int | None = None) -> dict:
+def judge(es: dict, sweep: dict, from_cycle: int, to_cycle: int | None = None,
+          sweep_from: int | None = None) -> dict:
     """Cycles ``from_cycle .. to_cycle`` (1-based, inclusive; default: to the end of the ES run): the
-    ES run's worst and mean cycle cost against the best fixed gain's mean cost over the same cycles."""
+    ES run's worst and mean cycle cost against the best fixed gain's mean cost over the same cycles
+    (or, given ``sweep_from``, over the sweep's cycles ``sweep_from ..`` to its end: a shorter sweep whose
+    arm is already in the same state, for tests)."""
     n = len(es["cycles"]) if to_cycle is None else to_cycle
     a = from_cycle - 1
     mine = [c["cost"] for c in es["cycles"][a:n]]
-    fixed = {p["lambda_d"]: float(np.mean(p["costs"][a:n])) for p in sweep["points"]
-             if p["ok"] and len(p["costs"]) >= n}
+    if sweep_from is None:
+        fixed = {p["lambda_d"]: float(np.mean(p["costs"][a:n])) for p in sweep["points"]
+                 if p["ok"] and len(p["costs"]) >= n}
+    else:
+        fixed = {p["lambda_d"]: float(np.mean(p["costs"][sweep_from - 1:])) for p in sweep["points"]
+                 if p["ok"] and len(p["costs"]) >= sweep_from}
     if not mine or not fixed:
         return {"ok": False, "from_cycle": from_cycle, "to_cycle": n}
     best = min(fixed, key=fixed.get)

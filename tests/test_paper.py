@@ -116,3 +116,14 @@ def test_es_over_cycles_part(quick_report):
     assert r["noise_es"]["lambda_hat_per_pair"] == [10.0]
     md = (quick_report / "report.md").read_text()
     assert f"{r['sweep']['cost_min_deg']:.4f}" in md and "| 2 | 13 | 12.000 |" in md
+
+
+def test_self_tune_part(quick_report):
+    """The self-tune part in quick mode: the ES run's two cycles (-alpha, +alpha around 20) and the two
+    fixed gains, in the results and the report."""
+    r = json.loads((quick_report / "results.json").read_text())["self_tune"]
+    (run,) = r["runs"]
+    assert run["change"] is None and [c["lambda_d_end"] for c in run["es"]["cycles"]] == [12.0, 28.0]
+    assert [p["lambda_d"] for p in run["sweep"]["points"]] == [20.0, 150.0] and all(p["ok"] for p in run["sweep"]["points"])
+    md = (quick_report / "report.md").read_text()
+    assert "## ES where it pays" in md and "1: 697.7" in md

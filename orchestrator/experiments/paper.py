@@ -19,7 +19,7 @@ import numpy as np
 from smcspo.orchestrator.experiments.paper_figures import (_fig_baselines, fig_delta_lambda, fig_experiment,
                                                     fig_lambda_iterations, fig_mean_error, fig_tracking)
 from smcspo.orchestrator.experiments.paper_report import _best_index, render_report
-from smcspo.orchestrator.experiments import es_cycles
+from smcspo.orchestrator.experiments import es_cycles, self_tune
 from smcspo.orchestrator.experiments.engine import Engine
 from smcspo.orchestrator.experiments.paper_runs import (COST_LABELS, COSTS, PAPER_TABLE_II, ArraySink, RunData,
                                                  _adaptive, armature_of, baseline_names, baseline_run,
@@ -144,6 +144,8 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
         calls[f"{s.name}: start-up with and without the start-up gain schedule"] = (startup_comparison, (s,))
     calls["paper-sim-cycles: ES over cycles in one run (ideal arm, noise sweep, noisy arm)"] = (
         es_cycles.run_all, (quick, None, plant))
+    calls["self-tune: ES over cycles from a low gain against fixed gains, before and after a change"] = (
+        self_tune.run_all, (quick, plant))
     labels = list(calls)
     log(f"{len(labels)} independent parts on {engine.description}")
     t_part = time.perf_counter()
@@ -166,6 +168,7 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     data["startup"] = {s.name: part[f"{s.name}: start-up with and without the start-up gain schedule"]
                        for s in (sim, exp)}
     data["es_cycles"] = part["paper-sim-cycles: ES over cycles in one run (ideal arm, noise sweep, noisy arm)"]
+    data["self_tune"] = part["self-tune: ES over cycles from a low gain against fixed gains, before and after a change"]
 
     # Table II: the paper's protocol for each cost
     results: dict[str, TuningResult] = {}

@@ -311,6 +311,9 @@ def render_report(data: dict, results: dict, secant: TuningResult) -> str:
     if "es_cycles" in data:
         from smcspo.orchestrator.experiments.es_cycles import render as render_cycles
         L += render_cycles(data["es_cycles"], data.get("figures", {}).get("es_cycles"))
+    if "self_tune" in data:
+        from smcspo.orchestrator.experiments.self_tune import render as render_self_tune
+        L += render_self_tune(data["self_tune"], heading=True)
     if "robustness" in data:
         rb = data["robustness"]
         s = rb["setup"]

@@ -139,21 +139,44 @@ def judge(es: dict, sweep: dict, from_cycle: int, to_cycle: int | None = None,
 
 
 def study(cycles: int = 20, engine=None, changes: Sequence[str | None] = (None, "payload", "friction"),
-          overrides: Sequence[str] = ()) -> dict:
+          overrides: Sequence[str] = (), gains: Sequence[float] = SWEEP_GAINS) -> dict:
     """For the arm as it is and each change: the ES run, the fixed sweep, and the judgement."""
-    out = {"scenario": SCENARIO, "cycles": cycles, "gains": list(SWEEP_GAINS), "change_after": CHANGE_AFTER,
-           "tolerance": TOLERANCE, "runs": []}
+    t0 = time.perf_counter()
+    out = {"scenario": SCENARIO, "cycles": cycles, "gains": list(gains), "change_after": CHANGE_AFTER,
+           "tolerance": TOLERANCE, "overrides": list(overrides), "runs": []}
     for ch in changes:
         es = es_run(ch, cycles, overrides)
-        sw = fixed_sweep(SWEEP_GAINS, ch, cycles, overrides=overrides, engine=engine)
+        sw = fixed_sweep(gains, ch, cycles, overrides=overrides, engine=engine)
         frm = SETTLED_FROM if ch is None else RETUNED_FROM
         out["runs"].append({"change": ch, "es": es, "sweep": sw, "judged": judge(es, sw, frm)})
+    out["wall_time_s"] = time.perf_counter() - t0
     return out
 
 
-def render(data: dict) -> list[str]:
-    """Markdown lines: per change, the ES run per cycle and the fixed sweep, and the verdict."""
+def run_all(quick: bool = False, plant: str | None = None) -> dict:
+    """``smcspo paper``'s part: :func:`study` (quick: 2 cycles, the arm as it is, 2 fixed gains);
+    ``plant`` overrides ``plant.kind`` (the friction change acts on the PyBullet plant only)."""
+    ov = [f'plant.kind="{plant}"'] if plant else []
+    if quick:
+        return study(2, changes=(None,), overrides=ov, gains=(SWEEP_GAINS[0], SWEEP_GAINS[-1]))
+    changes = (None, "payload", "friction") if plant in (None, "pybullet") else (None, "payload")
+    return study(changes=changes, overrides=ov)
+
+
+def render(data: dict, heading: bool = False) -> list[str]:
+    """Markdown lines: per change, the ES run per cycle and the fixed sweep, and the verdict (with
+    ``heading``: under a section heading with the setup, as ``smcspo paper``'s report shows it)."""
     lines = []
+    if heading:
+        lines += ["## ES where it pays: finding the gain on the default arm (beyond the paper)", "",
+                  f"`{SCENARIO}.toml`: the default geared KUKA with 20-bit encoders, pick-and-place cycles of 3 s, "
+                  "ES over cycles from lambda_d = 20 1/s with the settle freeze (cycle_settle) and the re-arm rule "
+                  "(cycle_rearm) (docs/controller.md, \"ES over cycles\"). Judged against a sweep of fixed gains "
+                  f"(ES off) {', '.join(f'{g:g}' for g in data['gains'])} 1/s of the same scenario and the same "
+                  f"change of the arm: from cycle {SETTLED_FROM} on (the arm as it is) and from cycle {RETUNED_FROM} "
+                  f"on (after the change at the end of cycle {data['change_after']}), every ES cycle within "
+                  f"{data['tolerance'] * 100:g} % of the best fixed gain's mean cost over the same cycles. "
+                  f"{data['cycles']} cycles per run; wall time {data.get('wall_time_s', float('nan')):.0f} s.", ""]
     for r in data["runs"]:
         es, sw, jd = r["es"], r["sweep"], r["judged"]
         label = LABELS[r["change"]].format(c=data["change_after"])

@@ -11,7 +11,9 @@ A scenario file has these tables (every key optional unless said; see
                  viscous qd + coulomb tanh(qd / coulomb_velocity_scale)); payload_mass (kg),
                  payload_offset (m, flange frame), payload_t_attach (s): a point mass the
                  last link picks up; enforce_limits (true: the URDF position and speed limits
-                 act after every step, the same model on both plants)
+                 act after every step, the same model on both plants);
+                 friction_scale_after, friction_t_change (s): from that time viscous and
+                 coulomb are that many times their values (PyBullet plant only)
     [plant.pybullet]  link_damping, joint_damping, num_solver_iterations, num_substeps,
                  armature, viscous, coulomb, coulomb_velocity_scale
     [plant.fmu]  path (a user FMU; default: our arm FMU for the robot), the variable

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smcspo.orchestrator.recording.schema import EXACT_FIELDS, EXACT_PATH, ROBOT_PATH, VIEW_FIELDS, VIEW_PATH, _rerun
+from smcspo.orchestrator.recording.schema import CYCLES_PATH, EXACT_FIELDS, EXACT_PATH, ROBOT_PATH, VIEW_FIELDS, VIEW_PATH, _rerun
 
 
 # --------------------------------------------------------------------------- #
@@ -108,7 +108,8 @@ def robot_view_eye(tree) -> tuple[tuple[float, float, float], tuple[float, float
 
 
 def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None,
-                    robot_eye: tuple[Sequence[float], Sequence[float]] | None = None, cost_unit: str = "s rad^2"):
+                    robot_eye: tuple[Sequence[float], Sequence[float]] | None = None, cost_unit: str = "s rad^2",
+                    cycles: bool = False):
     """The default viewer layout of a recording.
 
     Left: the 3D robot (when a URDF was given, in half the column: its visual geometry, not the
@@ -118,6 +119,8 @@ def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None
     joint in ``cost_unit`` (recording.schema.cost_unit_label: ``s rad^2`` for the default cost).
     Middle: ``q`` vs ``q_ref`` per joint (tabs of up to 4 per page).
     Right: tracking errors and torques. The time panel starts on ``sim_time``.
+    With ``cycles`` (a periodic task) the ES tabs open on one point per cycle: the cycle cost and
+    ``lambda_d`` (``/cycles``).
     """
     rr = _rerun()
     import rerun.blueprint as rrb
@@ -166,7 +169,12 @@ def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None
              for j, name in enumerate(joint_names)]
     costs = [series(view={"cost": [j]}, name=f"{name}: ES cost J ({cost_unit})")
              for j, name in enumerate(joint_names)]
-    left.append(rrb.Tabs(*paged(gains, "lambda joints"), *paged(costs, "cost joints")))
+    per_cycle = [rrb.Vertical(
+        rrb.TimeSeriesView(name=f"cycle cost: mean ES cost J per cycle ({cost_unit})",
+                           contents=[f"{CYCLES_PATH}/cost"]),
+        rrb.TimeSeriesView(name="cycle gain lambda_d (1/s)", contents=[f"{CYCLES_PATH}/lambda_d"]),
+        name="per cycle")] if cycles else []
+    left.append(rrb.Tabs(*per_cycle, *paged(gains, "lambda joints"), *paged(costs, "cost joints")))
     joints = [series(view={"q": [j], "q_ref": [j]}, name=f"{name}: q vs q_ref (deg)")
               for j, name in enumerate(joint_names)]
     pages = paged(joints, "joints")

@@ -122,6 +122,16 @@ def cost_unit_label(scenario_text: str, overrides=()) -> str:
     return COST_UNITS.get(cost, "{u}-based").format(u=unit)
 
 
+def cycles_of(scenario_text: str) -> bool:
+    """Whether a scenario's TOML text has a ``[trajectory] kind = "cycles"`` (a periodic task)."""
+    import tomllib
+
+    try:
+        return tomllib.loads(scenario_text or "").get("trajectory", {}).get("kind") == "cycles"
+    except (tomllib.TOMLDecodeError, AttributeError):
+        return False
+
+
 #: Per-step scalars of a StepRecord, in the order of the logging buffer's columns after ``k``
 #: (``t`` is the last instance of :data:`EXACT_PATH`, the others are in :data:`FLOAT32_PATH`).
 STEP_FIELDS: tuple[str, ...] = ("t", "exchange_latency_s", "step_wall_s")
@@ -131,6 +141,12 @@ STEP_FIELDS: tuple[str, ...] = ("t", "exchange_latency_s", "step_wall_s")
 #: step series (1 while the fault acts), and ``/faults/<i>_.../event``, a text entry at the
 #: first and one past the last active step.
 FAULTS_PATH = "/faults"
+
+
+#: A ``cycles`` trajectory's one point per completed cycle (orchestrator.recording.cycles):
+#: ``/cycles/cost`` (the cycle's mean ES cost ``J``, cost units) and ``/cycles/lambda_d`` (1/s),
+#: at the cycle's last step, on the ``step``, ``sim_time`` and ``cycle`` (1-based) timelines.
+CYCLES_PATH = "/cycles"
 
 
 #: Entity under which the URDF robot model is logged (static).

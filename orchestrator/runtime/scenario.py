@@ -11,7 +11,9 @@ A scenario file has these tables (every key optional unless said; see
                  viscous qd + coulomb tanh(qd / coulomb_velocity_scale)); payload_mass (kg),
                  payload_offset (m, flange frame), payload_t_attach (s): a point mass the
                  last link picks up; enforce_limits (true: the URDF position and speed limits
-                 act after every step, the same model on both plants)
+                 act after every step, the same model on both plants);
+                 friction_scale_after, friction_t_change (s): from that time viscous and
+                 coulomb are that many times their values (PyBullet plant only)
     [plant.pybullet]  link_damping, joint_damping, num_solver_iterations, num_substeps,
                  armature, viscous, coulomb, coulomb_velocity_scale
     [plant.fmu]  path (a user FMU; default: our arm FMU for the robot), the variable
@@ -337,6 +339,15 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
                     raise ScenarioError(f"{where}: plant.{sub}.{key}: is also given in [plant] (plant.{key}); "
                                         "keep one")
             pyb[key] = fmu_shared[key] = raw["plant"][key]
+    for key in ("friction_scale_after", "friction_t_change"):   # a changed arm: PyBullet only
+        if key in raw.get("plant", {}):
+            if key in pyb:
+                raise pl.err(key, "is given both in [plant] and in [plant.pybullet]; keep one")
+            pyb[key] = raw["plant"][key]
+    if "friction_scale_after" in pyb and plant_kind != "pybullet" and pyb["friction_scale_after"] != 1.0:
+        raise pl.err("friction_scale_after", f"acts on the pybullet plant only (our arm FMU's friction is a fixed "
+                     f"parameter), and the plant is {plant_kind!r}: set plant.kind = \"pybullet\" (--plant pybullet) "
+                     "or drop the key")
     mjc = _mujoco_options(where, raw, pyb)
     limits = None  # the robot's joint position limits (rad), where the plant is ours
     if plant_kind == "fake":
@@ -723,6 +734,8 @@ _PLANT_RULES = {
     "num_solver_iterations": _integer_rule(1),
     "num_substeps": _integer_rule(0),
     "n_substeps": _integer_rule(1),
+    "friction_scale_after": _number_rule(">= 0", "x"),
+    "friction_t_change": _number_rule(">= 0", "s"),
 }
 
 

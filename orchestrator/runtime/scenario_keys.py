@@ -30,6 +30,8 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "plant.payload_mass": (0.0, "kg", "a payload on the last link, PyBullet, MuJoCo and our arm FMU (not your FMU)"),
     "plant.payload_offset": ("[0, 0, 0]", "m", "payload position in the last link's frame"),
     "plant.payload_t_attach": (0.0, "s", "time from which the payload acts"),
+    "plant.friction_scale_after": (1.0, "x", "PyBullet plant: viscous and Coulomb friction times this from friction_t_change on (1 = no change)"),
+    "plant.friction_t_change": (0.0, "s", "PyBullet plant: time of the friction change"),
     "plant.enforce_limits": ("false", "", "clip speeds and stop joints at their limits (our arm FMU's model), every plant"),
     "plant.pybullet.link_damping": (0.0, "-", "PyBullet's per-link linear and angular damping"),
     "plant.pybullet.joint_damping": ("\"none\"", "N m s/rad", "PyBullet joint damping: \"none\", \"urdf\" or values"),
@@ -42,6 +44,8 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "plant.pybullet.payload_mass": (0.0, "kg", "PyBullet only (prefer plant.payload_mass)"),
     "plant.pybullet.payload_offset": ("[0, 0, 0]", "m", "PyBullet only (prefer plant.payload_offset)"),
     "plant.pybullet.payload_t_attach": (0.0, "s", "PyBullet only (prefer plant.payload_t_attach)"),
+    "plant.pybullet.friction_scale_after": (1.0, "x", "as plant.friction_scale_after"),
+    "plant.pybullet.friction_t_change": (0.0, "s", "as plant.friction_t_change"),
     "plant.pybullet.enforce_limits": ("false", "", "PyBullet only (prefer plant.enforce_limits)"),
     "plant.fmu.path": ("our arm FMU", "", "a plant FMU (FMI 2.0/3.0 co-simulation) to run instead"),
     "plant.fmu.viscous": (0.0, "N m s/rad", "our arm FMU: viscous friction (prefer plant.viscous)"),
@@ -114,6 +118,10 @@ KEY_DOCS: dict[str, tuple[object, str, str]] = {
     "controller.cycle_offset": ("from the trajectory", "samples", "es_update `cycle`: first sample of cycle 0"),
     "controller.cycle_target": (_FROM_CONFIG, "cost units", "es_update `cycle`: freeze once a cycle's mean cost "
                                 "is below it (0 = never)"),
+    "controller.cycle_settle": (_FROM_CONFIG, "", "es_update `cycle`: freeze after a pair of cycles whose "
+                                "\\|C+ - C-\\|/(C+ + C-) is below it, settled (0 = never)"),
+    "controller.cycle_rearm": (_FROM_CONFIG, "", "es_update `cycle`: a frozen ES re-arms once a cycle's mean cost "
+                               "exceeds (1 + cycle_rearm) x the cost it froze at (0 = never)"),
     "controller.kernel": (_FROM_CONFIG, "", "`auto`, `native` (C), `modular` or `fused` (numpy)"),
     "runtime.step_deadline_s": (5.0, "s", "longest wait for the next message once running"),
     "runtime.startup_timeout_s": (60.0, "s", "longest wait for both participants to say hello"),

@@ -556,7 +556,8 @@ def readme_variable_table(defs: dict[str, str] | None = None) -> str:
         start = _start_literal(v, defs) if v.causality != "output" else ""
         text = v.description + (f"; code {codes_text(v.name)}" if v.name in CODES else "")
         name = f"{v.name}[j]" if v.per_joint else v.name
-        rows.append(f"| `{name}` | {v.causality} | {v.kind} | {unit} | {start or ''} | {text.format(j='j')} |")
+        cell = text.format(j="j").replace("|", "\\|")  # a pipe inside a cell would split it
+        rows.append(f"| `{name}` | {v.causality} | {v.kind} | {unit} | {start or ''} | {cell} |")
     return "\n".join(rows) + "\n"
 
 

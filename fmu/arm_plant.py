@@ -22,7 +22,8 @@ def arm_fmu_plant(robot: str = "kuka_iiwa", dt: float = 0.002, *,
               viscous=0.0, coulomb=0.0, coulomb_velocity_scale: float | None = None,
               armature=0.0, n_substeps: int | None = None, gravity: float | Sequence[float] = 9.81,
               effort_limit=None, payload_mass: float = 0.0, payload_offset=(0.0, 0.0, 0.0),
-              payload_t_attach: float = 0.0, enforce_limits: bool = False, build: bool = True, fmu_path: str | Path | None = None,
+              payload_t_attach: float = 0.0, enforce_limits: bool = False, build: bool = True,
+              fmu_path: str | Path | None = None,
               fmi_version: str = "2.0") -> FmuPlant:
     """Our arm FMU for ``robot`` (``"kuka_iiwa"``, ``"indy7"``), built from source if missing.
 
@@ -120,7 +121,8 @@ def arm_fmu_plant(robot: str = "kuka_iiwa", dt: float = 0.002, *,
 
 #: Keys of a scenario's ``[plant.fmu]`` table for our arm FMU (see :func:`fmu_plant_from_config`).
 ROBOT_KEYS = ("robot", "viscous", "coulomb", "coulomb_velocity_scale", "armature", "n_substeps",
-              "gravity", "effort_limit", "payload_mass", "payload_offset", "payload_t_attach", "enforce_limits", "fmi_version", "dt")
+              "gravity", "effort_limit", "payload_mass", "payload_offset", "payload_t_attach", "enforce_limits",
+              "fmi_version", "dt")
 
 def fmu_plant_from_config(config: Mapping, base_dir: str | Path | None = None,
                 dt: float | None = None, where: str = "[plant.fmu]") -> FmuPlant:

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from smcspo.common.errors import FmuError, ParameterError
-from smcspo.fmu.controller_model import (CONTROLLER_SOURCE_DIR, HEADER_FILES, HEADER_FILES_FMI3, MAX_JOINTS, MODEL_IDENTIFIER,
+from smcspo.fmu.controller_model import (CONTROLLER_SOURCE_DIR, HEADER_FILES, HEADER_FILES_FMI3, MAX_JOINTS,
+                                  MODEL_IDENTIFIER,
                                   MODEL_IDENTIFIER_FMI3, MODEL_IDENTIFIER_FMI3_SCALARS, SOURCE_FILES,
                                   SOURCE_FILES_FMI3, code_of, write_build_description, write_model_description)
 

@@ -166,7 +166,8 @@ VARIABLES: tuple[Var, ...] = (
         "ES cost J(k) of joint {j}, (46)/(47) and Table II, from g = w1 ehat' + w2 ehat + w3 xtilde2 "
         "in the unit chosen by cost_unit (shared ES: the shared cost, on every joint)", per_joint=True),
     Var("cost_hp", "VR_COST_HP", "Real", "output",
-        "high-passed cost eta(k) = J(k) - (1 + h) zeta(k) that ES demodulates, (24)-(25) (shared mode: the shared loop's)",
+        "high-passed cost eta(k) = J(k) - (1 + h) zeta(k) that ES demodulates, (24)-(25) "
+        "(shared mode: the shared loop's)",
         per_joint=True),
     Var("xhat1", "VR_XHAT1", "Real", "output", "observer position estimate xhat1 of joint {j} used at this step, (9)",
         per_joint=True, declared_type="Angle"),
@@ -247,9 +248,11 @@ VARIABLES: tuple[Var, ...] = (
        declared_type="Angle", start="SMCSPO_START_EPS_O"),
     _p("eps_c", "VR_EPS_C", "Real", "sliding-surface boundary layer eps_c of joint {j}, (19), > 0", per_joint=True,
        declared_type="AngularVelocity", start="SMCSPO_START_EPS_C"),
-    _p("tau_max", "VR_TAU_MAX", "Real", "torque limit of joint {j}: tau is clipped to [-tau_max, tau_max] (start 1e6: effectively none)",
+    _p("tau_max", "VR_TAU_MAX", "Real",
+       "torque limit of joint {j}: tau is clipped to [-tau_max, tau_max] (start 1e6: effectively none)",
        per_joint=True, declared_type="Torque", start="SMCSPO_START_TAU_MAX"),
-    _p("lambda_d_ini", "VR_LAMBDA_D_INI", "Real", "initial gain lambda_hat(0) of joint {j} (ES off: the fixed lambda_d)",
+    _p("lambda_d_ini", "VR_LAMBDA_D_INI", "Real",
+       "initial gain lambda_hat(0) of joint {j} (ES off: the fixed lambda_d)",
        per_joint=True, declared_type="Rate", start="SMCSPO_START_LAMBDA_D_INI"),
     _p("lambda_min", "VR_LAMBDA_MIN", "Real", "ES projection: lower bound of lambda_hat of joint {j}, > alpha",
        per_joint=True, declared_type="Rate", start="SMCSPO_START_LAMBDA_MIN"),

@@ -55,9 +55,11 @@ def model_description_xml() -> str:
                 "0.0" if causality == "parameter" else None)
     unknowns = "\n".join(f'      <Unknown index="{i}" dependencies=""/>' for i in outputs)
     initial = "\n".join(f'      <Unknown index="{i}"/>' for i in outputs)
+    description = ("Joint reference: hold at q_start until t_hold, cubic move to q_goal over t_move, hold "
+                   f"(up to {MAX_JOINTS} joints)")
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="{MODEL_IDENTIFIER}" guid="{GUID}"
-  description="Joint reference: hold at q_start until t_hold, cubic move to q_goal over t_move, hold (up to {MAX_JOINTS} joints)"
+  description="{description}"
   generationTool="smcspo-cosim fmu/reference_fmu.py" variableNamingConvention="structured"
   numberOfEventIndicators="0">
   <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" needsExecutionTool="false"

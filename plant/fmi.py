@@ -611,7 +611,8 @@ class FmuStepIO:
                              inst._names(self._set_vrs, REAL_TYPES))
         if call == "step":
             raise inst._fail("fmi2DoStep", inst._status_error("fmi2DoStep", status), f"t = {t:.6g} s, h = {h:.6g} s")
-        raise inst._fail("fmi2GetReal", inst._status_error("fmi2GetReal", status), inst._names(self._get_vrs, REAL_TYPES))
+        raise inst._fail("fmi2GetReal", inst._status_error("fmi2GetReal", status),
+                         inst._names(self._get_vrs, REAL_TYPES))
 
     def step(self, t: float, h: float) -> None:
         """Set :attr:`inputs`, step ``[t, t + h]`` (s), fill :attr:`outputs`."""

@@ -148,7 +148,8 @@ class FmuMapping:
                 raise FmuError(f"{where}: {k!r} has {len(v)} entries, torque_inputs has {n} (one per joint)")
 
 
-def _check_var(info: FmuInfo, name: str, role: str, causalities: tuple[str, ...], types: tuple[str, ...]) -> FmuVariable:
+def _check_var(info: FmuInfo, name: str, role: str, causalities: tuple[str, ...],
+               types: tuple[str, ...]) -> FmuVariable:
     v = info.variable(name, role=role)
     if v.causality not in causalities:
         raise FmuError(f"{info.label}: {role} {name!r} has causality {v.causality!r}, expected "

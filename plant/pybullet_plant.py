@@ -573,7 +573,8 @@ class PyBulletPlant(Plant):
         values = tau.tolist()
         if not all(map(math.isfinite, values)):
             self.check_torque(tau)
-        if self._payload is not None and not self._payload_on and self._k * self.dt >= self._payload[2] - 1e-9 * self.dt:
+        if (self._payload is not None and not self._payload_on
+                and self._k * self.dt >= self._payload[2] - 1e-9 * self.dt):
             self._set_payload(True)  # the first step with t_k >= payload_t_attach
         if (self._friction_change is not None and not self._friction_changed
                 and self._k * self.dt >= self._friction_change[1] - 1e-9 * self.dt):

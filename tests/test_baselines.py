@@ -79,7 +79,9 @@ def test_plain_smc_tracks_moving_reference_without_perturbation():
     # exact model, no perturbation, start on the reference: s stays 0 up to Euler error
     J, B = 1.0, 0.5
     ctrl = PlainSMC(J=J, B=B, c=10.0, K=5.0, eps_c=0.1, tau_max=1e6)
-    ref = lambda t: (np.sin(t), np.cos(t), -np.sin(t))
+
+    def ref(t):
+        return np.sin(t), np.cos(t), -np.sin(t)
     dt = 1e-3
     qs, _ = _simulate_1dof(ctrl, J, B, 0.0, 0.0, 1.0, dt, 3000, ref=ref)
     t = np.arange(qs.size) * dt
@@ -130,9 +132,12 @@ def _arm_h(q, qd):
 
 def _ctc_max_error(dt, T=2.0):
     ctrl = ComputedTorqueController(_arm_M, _arm_h, Kp=100.0, Kd=20.0, tau_max=1e6, n=2)
-    ref = lambda t: (np.array([0.5 * np.sin(2 * t), 0.3 * np.cos(3 * t)]),
-                     np.array([np.cos(2 * t), -0.9 * np.sin(3 * t)]),
-                     np.array([-2 * np.sin(2 * t), -2.7 * np.cos(3 * t)]))
+
+    def ref(t):
+        return (np.array([0.5 * np.sin(2 * t), 0.3 * np.cos(3 * t)]),
+                np.array([np.cos(2 * t), -0.9 * np.sin(3 * t)]),
+                np.array([-2 * np.sin(2 * t), -2.7 * np.cos(3 * t)]))
+
     x = np.concatenate(ref(0.0)[:2])  # start on the reference
 
     def f(x, tau):
@@ -144,7 +149,10 @@ def _ctc_max_error(dt, T=2.0):
         t = k * dt
         qr, qdr, qddr = ref(t)
         tau = ctrl.step(k, t, x[:2], x[2:], qr, qdr, qddr).tau  # zero-order hold over dt
-        k1 = f(x, tau); k2 = f(x + dt / 2 * k1, tau); k3 = f(x + dt / 2 * k2, tau); k4 = f(x + dt * k3, tau)
+        k1 = f(x, tau)
+        k2 = f(x + dt / 2 * k1, tau)
+        k3 = f(x + dt / 2 * k2, tau)
+        k4 = f(x + dt * k3, tau)
         x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         err = max(err, float(np.max(np.abs(x[:2] - ref(t + dt)[0]))))
     return err

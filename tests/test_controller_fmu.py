@@ -612,7 +612,8 @@ def test_fmi3_controller_is_valid_and_declares_arrays(controller_fmu3):
     assert (info.variables["es_mode"].type, info.variables["es_mode"].size) == ("Int32", 1)
 
 
-@pytest.mark.parametrize("case", ["3dof-tise-shared", "7dof-ise-per-joint", "3dof-ie-cycle", "7dof-ie-cycle-settle-rearm"])
+@pytest.mark.parametrize("case", ["3dof-tise-shared", "7dof-ise-per-joint", "3dof-ie-cycle",
+                                  "7dof-ie-cycle-settle-rearm"])
 def test_fmi3_controller_gives_the_fmi2_numbers_bit_for_bit(controller_fmu, controller_fmu3, case):
     """fmpy's FMI 3.0 path (FMU3Slave, arrays) and its FMI 2.0 path on the same closed loop."""
     kw = {"3dof-tise-shared": dict(J=[1.0, 0.5, 0.2], B=0.05, cost="tise", es_mode="shared", shared_cost=1),

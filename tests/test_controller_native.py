@@ -18,7 +18,7 @@ import sys
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose, assert_array_equal
+from numpy.testing import assert_array_equal
 
 from smcspo.controller import native
 from smcspo.controller.adaptive import AdaptiveController, ControllerConfig
@@ -109,11 +109,12 @@ CASES = {
     # ES over cycles: 0.2 s cycles after 0.1 s (7 pairs in the 3 s run); with a target every
     # cycle meets and no re-arm, it freezes after cycle 0 for good
     "7dof-ie-cycle-per-joint": (dict(J=J7, B=0.05, cost="ie", cost_unit="deg", es_update="cycle",
-                                     cycle_samples=100, cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0), "cycle"),
+                                     cycle_samples=100, cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0),
+                                "cycle"),
     "7dof-ie-cycle-shared-joint2-startup": (dict(J=J7, B=0.05, cost="ie", es_mode="shared", shared_cost=1,
                                                  weights=(0.0, 1.0, 0.0), es_update="cycle", cycle_samples=100,
-                                                 cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0, lambda_start=40.0,
-                                                 t_start=0.1), "cycle"),
+                                                 cycle_offset=50, alpha=2.0, gamma=30.0, lambda_min=5.0,
+                                                 lambda_start=40.0, t_start=0.1), "cycle"),
     "7dof-tise-cycle-frozen": (dict(J=J7, B=0.05, cost="tise", es_update="cycle", cycle_samples=100,
                                     cycle_offset=0, alpha=1.0, gamma=20.0, lambda_min=5.0, cycle_target=1e9,
                                     cycle_rearm=0.0), "cycle-frozen"),

@@ -20,7 +20,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from smcspo.fmu.arm_plant import arm_fmu_plant
 from smcspo.common.errors import FmuError
 from smcspo.fmu import arm_build as fmu_build
-from smcspo.fmu.arm_build import ARM_SOURCE_DIR, build_arm_fmu, build_fmu, fmi_headers_dir
+from smcspo.fmu.arm_build import build_arm_fmu, build_fmu, fmi_headers_dir
 
 ROBOTS = ("kuka_iiwa", "indy7")
 
@@ -59,7 +59,8 @@ TINY_MD = """<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="tiny" guid="{00000000-0000-0000-0000-000000000001}">
   <CoSimulation modelIdentifier="tiny"/>
   <ModelVariables>
-    <ScalarVariable name="u" valueReference="1" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
+    <ScalarVariable name="u" valueReference="1" causality="input" variability="continuous">
+      <Real start="0"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure/>
 </fmiModelDescription>

@@ -376,7 +376,8 @@ def test_step_order_of_a_gauss_seidel_master(scenario, loop, runtime_run, tmp_pa
     from smcspo.orchestrator.runtime.runs import run_in_process_scenario
     from smcspo.orchestrator.runtime.scenario import load_scenario
 
-    delay0 = load_scenario("paper-sim", [o for o in OVERRIDES if "delay" not in o] + ["runtime.actuation_delay_steps=0"])
+    delay0 = load_scenario("paper-sim",
+                           [o for o in OVERRIDES if "delay" not in o] + ["runtime.actuation_delay_steps=0"])
     run0 = run_in_process_scenario(delay0, "gauss-seidel-reference")
     assert run0.ok, run0.error
     controller_first = _gauss_seidel(loop, scenario.n_steps, "CPR", tmp_path / "cpr")

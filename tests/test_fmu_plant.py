@@ -172,7 +172,8 @@ ME_ONLY = """<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="me" guid="{0}" numberOfEventIndicators="0">
   <ModelExchange modelIdentifier="me"/>
   <ModelVariables>
-    <ScalarVariable name="tau" valueReference="0" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
+    <ScalarVariable name="tau" valueReference="0" causality="input" variability="continuous">
+      <Real start="0"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure/>
 </fmiModelDescription>
@@ -229,7 +230,8 @@ def test_dostep_failure_mid_run_names_step_and_time(kuka_fmu):
         for _ in range(3):
             p.step(np.zeros(7))
         with pytest.raises(FmuError, match=r"step 3 from t = 0.006 s to 0.008 s failed; the run stops here: "
-                                           r"fmi2DoStep \(t = 0.006 s, h = 0.002 s\) failed.*FMU log: .*fmi2DoStep: t = 0.006"):
+                                           r"fmi2DoStep \(t = 0.006 s, h = 0.002 s\) failed.*"
+                                           r"FMU log: .*fmi2DoStep: t = 0.006"):
             p.step(np.full(7, 1e300))
         with pytest.raises(FmuError, match="failed earlier"):
             p.step(np.zeros(7))

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_fmu_variables import DT, VARIANTS, Walker, _size, build
+from test_fmu_variables import DT, VARIANTS, Walker, build
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 #: ``../shared/tools`` beside the checkout; ``$SMCSPO_TOOLS_DIR`` names another folder (a worktree elsewhere).

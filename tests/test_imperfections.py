@@ -469,7 +469,6 @@ def test_enforced_limits_cap_the_speed_and_stop_the_joint_at_its_position_limit(
     from smcspo.plant.robots import get_robot
 
     info = get_robot("kuka_iiwa")
-    q0 = np.array(info.q_initial)
     A = np.array([1.0, 1.0, 0.5, 0.5, 0.2, 0.2, 0.02])
     if kind == "pybullet":
         from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant

@@ -201,7 +201,8 @@ def test_realtime_reaches_every_thread_those_before_and_after_and_leaving_undoes
     assert out.returncode == 0, out.stderr[-2000:]
     if out.stdout.startswith("SKIP"):
         pytest.skip(out.stdout.strip())
-    assert "FIFO True" in out.stdout and "FROZEN True True" in out.stdout and "BACK True True True" in out.stdout, out.stdout
+    assert ("FIFO True" in out.stdout and "FROZEN True True" in out.stdout
+            and "BACK True True True" in out.stdout), out.stdout
 
 
 def test_a_plant_wrapper_with_faults_is_stepped_through_its_own_step(tmp_path):

@@ -16,7 +16,8 @@ from numpy.testing import assert_array_equal
 from smcspo.common.errors import ParticipantError
 from smcspo.orchestrator.runtime.fakes import FakeController, FakePlant, FakeTrajectory
 from smcspo.orchestrator.runtime.orchestrator import ListSink, Orchestrator, OrchestratorConfig
-from smcspo.orchestrator.runtime.participants import EXIT_ABORTED, EXIT_ERROR, EXIT_OK, ParticipantConfig, run_in_process
+from smcspo.orchestrator.runtime.participants import (EXIT_ABORTED, EXIT_ERROR, EXIT_OK, ParticipantConfig,
+                                                      run_in_process)
 from smcspo.orchestrator.runtime.protocol import (Codec, EndCode, Keys, MessageKind, PROTOCOL_VERSION, Role,
                                                  observation_record_size)
 from smcspo.orchestrator.runtime.transport import InProcessBus

@@ -111,7 +111,6 @@ def test_one_step_equals_the_arm_fmu_with_the_same_rk4(robot):
     from smcspo.fmu.arm_plant import arm_fmu_plant
 
     info = get_robot(robot)
-    rng = np.random.default_rng(7)
     extra = dict(armature=info.armature.tolist(), viscous=info.viscous.tolist())
     with MuJoCoPlant(robot, options=MuJoCoOptions(integrator="RK4", n_substeps=2, **extra)) as mj, \
             arm_fmu_plant(robot, n_substeps=2, **extra) as fmu:

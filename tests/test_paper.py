@@ -124,6 +124,7 @@ def test_self_tune_part(quick_report):
     r = json.loads((quick_report / "results.json").read_text())["self_tune"]
     (run,) = r["runs"]
     assert run["change"] is None and [c["lambda_d_end"] for c in run["es"]["cycles"]] == [12.0, 28.0]
-    assert [p["lambda_d"] for p in run["sweep"]["points"]] == [20.0, 150.0] and all(p["ok"] for p in run["sweep"]["points"])
+    points = run["sweep"]["points"]
+    assert [p["lambda_d"] for p in points] == [20.0, 150.0] and all(p["ok"] for p in points)
     md = (quick_report / "report.md").read_text()
     assert "## ES where it pays" in md and "1: 697.7" in md

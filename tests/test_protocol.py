@@ -220,7 +220,8 @@ def test_hello_abort_and_scenario_are_on_keys_of_the_senders_role():
 def test_start_names_the_admitted_sessions_and_only_the_orchestrator_sends_it():
     orch, plant = Codec("run-a", N, Role.ORCHESTRATOR), Codec("run-a", N, Role.PLANT)
     m = plant.decode(orch.start("a" * 32, "b1"), MessageKind.START)
-    assert (m.plant, m.controller, m.session(Role.PLANT), m.session(Role.CONTROLLER)) == ("a" * 32, "b1", "a" * 32, "b1")
+    assert ((m.plant, m.controller, m.session(Role.PLANT), m.session(Role.CONTROLLER))
+            == ("a" * 32, "b1", "a" * 32, "b1"))
     with pytest.raises(ProtocolError, match="START from role PLANT"):
         orch.decode(plant.start("a", "b"))
     with pytest.raises(ProtocolError, match="longer than 32"):
@@ -244,7 +245,8 @@ def test_doc_examples_decode_and_are_current():
     assert set(doc) == set(code) == {k.name for k in MessageKind}
     codec = Codec("example", 2)
     for name, buf in doc.items():
-        assert buf == code[name], f"docs/protocol.md example {name} is stale: regenerate with python -m smcspo.orchestrator.runtime.protocol"
+        assert buf == code[name], (f"docs/protocol.md example {name} is stale: "
+                                   "regenerate with python -m smcspo.orchestrator.runtime.protocol")
         assert codec.decode(buf).__class__.__name__ in ("Hello", "Grant", "Sample", "Command", "End",
                                                         "Observation", "Start")
     assert examples_markdown().strip() in (ROOT / "docs" / "protocol.md").read_text()

@@ -16,6 +16,7 @@ def test_ci_runs_the_readme_test_command():
     assert len(test_cmds) == 1, blocks
     ci = (ROOT / ".ci" / "run").read_text()
     assert test_cmds[0] in ci.splitlines(), "the README's test command must appear verbatim in .ci/run"
+    assert re.search(r"&& ruff check \. && pytest$", test_cmds[0]), "the linter runs before the tests"
 
 
 def test_readme_run_command_installs_and_runs_default():

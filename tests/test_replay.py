@@ -25,8 +25,8 @@ from smcspo.common.errors import RecordingError, SmcspoError
 from smcspo.orchestrator.commands.cli import main
 from smcspo.orchestrator.recording import Recorder, read_recording
 from smcspo.orchestrator.runtime.records import StepRecord
-from smcspo.orchestrator.recording.replay import (controller_config_of, has_display, recorded_scenario, replay_controller,
-                                 replay_plant)
+from smcspo.orchestrator.recording.replay import (controller_config_of, has_display, recorded_scenario,
+                                                  replay_controller, replay_plant)
 
 ROOT = Path(__file__).resolve().parents[1]
 N_STEPS = 150

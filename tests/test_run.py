@@ -211,7 +211,8 @@ def test_launcher_template_and_realtime_report(procs):
                          "--set", 'launcher.hosts.plant="p"', "--set", 'launcher.hosts.controller="c"'])
     assert s["steps"] == 200 and s["participant_exit"] == {"plant": 0, "controller": 0}
     tm = s["timing"]
-    assert set(tm) == {"step_time_s", "grant_jitter_s", "deadline_misses", "deadline_miss_steps", "deadline_miss_overrun_s"}
+    assert set(tm) == {"step_time_s", "grant_jitter_s", "deadline_misses", "deadline_miss_steps",
+                       "deadline_miss_overrun_s"}
     assert len(tm["deadline_miss_steps"]) == min(tm["deadline_misses"], 20)
     assert set(tm["step_time_s"]) == {"p50", "p99", "max"}
     # paced to the wall clock: 200 steps of 2 ms cannot take less than 0.398 s (199 slots)
@@ -303,7 +304,8 @@ def test_bad_overrides_are_rejected_before_anything_starts(overrides, match):
     # what the plant refused at reset or once built (exit 1 or a recording left), now before anything
     (["initial.q0_deg=[500, 0, 0, 0, 0, 0, 0]"], r"initial\.q0_deg: joints \['lbr_iiwa_joint_1'\] start outside "
                                                 r"their position limits"),
-    (['security.dir="/nonexistent-smcspo"'], r"security\.dir: /nonexistent-smcspo is missing \(not a directory\): make it with "
+    (['security.dir="/nonexistent-smcspo"'], r"security\.dir: /nonexistent-smcspo is missing \(not a directory\): "
+                                             r"make it with "
                                              r"`smcspo secure init DIR`"),
     (['recording.path=""'], r"recording\.path: must be a file path string, got ''"),
     (["plant.pybullet.link_damping=0.1"], r"plant\.pybullet\.link_damping: must be 0 when plant\.armature is set"),

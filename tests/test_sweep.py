@@ -381,7 +381,9 @@ def test_paper_on_a_cluster_gives_the_serial_results(cluster, tmp_path, capsys):
     b = json.loads((tmp_path / "dask" / "results.json").read_text())
     assert list(a) == list(b)
     assert _without_wall_times(a) == _without_wall_times(b)
-    assert (tmp_path / "serial" / "report.md").read_text().count("\n") == (tmp_path / "dask" / "report.md").read_text().count("\n")
+    def n_lines(name):
+        return (tmp_path / name / "report.md").read_text().count("\n")
+    assert n_lines("serial") == n_lines("dask")
 
 
 def test_tune_several_costs_on_a_cluster(cluster, capsys):

@@ -92,7 +92,8 @@ def test_divergence_stops_the_protocol():
     def run_once(lam):
         m = 10
         t = np.arange(m) * 0.002
-        q = np.zeros((m, 2)); q[-1, 0] = np.radians(90.0)
+        q = np.zeros((m, 2))
+        q[-1, 0] = np.radians(90.0)
         return iteration_metrics(t, q, np.zeros((m, 2)), q, np.full((m, 2), lam),
                                  lambda_d_ini=lam, joint=1)
     res = tune(run_once, 10.0, TuningProtocol(joint=1))

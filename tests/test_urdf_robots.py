@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from smcspo.common.errors import PlantError, RecordingError, ScenarioError
+from smcspo.common.errors import PlantError, ScenarioError
 from smcspo.orchestrator.commands.cli import main
 from smcspo.plant.robots import ARMATURE_FLOOR, ARMATURE_POSES, DOMINANCE, default_poses, get_robot, resolve_urdf
 from smcspo.plant.robots.rigid import mass_matrix

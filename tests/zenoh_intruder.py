@@ -191,7 +191,7 @@ class Intruder:
 
     def _forge_certified(self) -> None:
         """Forgeries a second holder of a role's certificate may publish (``forge:``, ``claim:``)."""
-        n, remote, run = self.n, zenoh.Locality.REMOTE, self.run_id
+        n, run = self.n, self.run_id
         codecs = {r: Codec(run, n, r) for r in (Role.ORCHESTRATOR, Role.PLANT, Role.CONTROLLER)}
         other = {Role.PLANT: Role.CONTROLLER, Role.CONTROLLER: Role.PLANT}
         pubs = {ch: self.forger.declare_publisher(f"smcspo/{run}/{ch}") for ch in self.publish_on}

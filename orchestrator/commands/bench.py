@@ -73,7 +73,8 @@ def format_report(r: dict) -> str:
             f"{r['ratio_inprocess_fmu_to_fmpy_loop']:.2f}x; same trajectory: {r['fmpy_loop_trajectory_equal']})",
             f"    libcosim        {_f(r['libcosim_steps_per_s'])} steps/s"
             + (f"  (in-process is {r['ratio_inprocess_fmu_to_libcosim']:.2f}x)"
-               if r.get("ratio_inprocess_fmu_to_libcosim") else f"  ({r.get('libcosim_note') or r.get('libcosim_error')})"),
+               if r.get("ratio_inprocess_fmu_to_libcosim")
+               else f"  ({r.get('libcosim_note') or r.get('libcosim_error')})"),
             f"    per CPU second (steps/s): in-process {_f(r['inprocess_fmu_cpu_steps_per_s'])}, fmpy loop "
             f"{_f(r['fmpy_loop_cpu_steps_per_s'])}, libcosim {_f(r['libcosim_cpu_steps_per_s'])}",
         ]
@@ -101,7 +102,8 @@ def realtime_60(duration_s: float = 60.0, in_process: bool = False) -> dict:
     """``smcspo run --realtime --duration 60 --json`` (distributed unless ``in_process``): its timing."""
     from smcspo.orchestrator.bench.lockstep import _run_summary
 
-    args = ["default", "--realtime", "--duration", str(duration_s), "--no-record"] + (["--in-process"] if in_process else [])
+    args = (["default", "--realtime", "--duration", str(duration_s), "--no-record"]
+            + (["--in-process"] if in_process else []))
     try:
         s = _run_summary(args, timeout=duration_s * 3 + 120)
     except Exception as exc:  # noqa: BLE001 - reported in the bench output

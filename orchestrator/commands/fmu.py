@@ -44,8 +44,11 @@ def register(subparsers) -> None:
                    help="build the SMCSPO+ES controller FMU (smcspo_controller.fmu) from fmu/smcspo_controller "
                         "(with --fmi3 also smcspo_controller_fmi3.fmu)")
     b.add_argument("--reference", action="store_true",
-                   help="build the joint-reference FMU (smcspo_reference.fmu: hold, cubic move, hold) from fmu/reference")
-    b.add_argument("--out", type=Path, default=None, help="output directory (default: fmu/ in the cache: build/ of a checkout, else ~/.cache/smcspo or $SMCSPO_CACHE_DIR)")
+                   help="build the joint-reference FMU (smcspo_reference.fmu: hold, cubic move, hold) "
+                        "from fmu/reference")
+    b.add_argument("--out", type=Path, default=None,
+                   help="output directory (default: fmu/ in the cache: build/ of a checkout, "
+                        "else ~/.cache/smcspo or $SMCSPO_CACHE_DIR)")
     b.add_argument("--force", action="store_true", help="rebuild even when up to date")
     b.add_argument("--fmi3", action="store_true",
                    help="also build the FMI 3.0 variant <robot>_arm_fmi3.fmu (same model)")

@@ -42,7 +42,8 @@ def _handler(args) -> int:
     else:
         print(report.format_report(run, metrics) if run.n_steps else
               f"{run.path}: scenario {run.scenario_name!r}, 0 steps (the run ended before its first step), "
-              f"status {run.status if run.complete else 'INCOMPLETE (the run was killed before closing its recording)'}")
+              "status " + (run.status if run.complete
+                             else "INCOMPLETE (the run was killed before closing its recording)"))
         for name, path in plots.items():
             print(f"  {name:<9} {path}")
     return 0

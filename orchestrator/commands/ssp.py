@@ -27,7 +27,8 @@ from smcspo.common.errors import ScenarioError
 def register(subparsers) -> None:
     from smcspo.orchestrator.runtime.scenario import add_scenario_arguments
 
-    p = subparsers.add_parser("ssp", help="export the closed loop as an SSP package (plant, controller, reference FMUs)",
+    p = subparsers.add_parser("ssp",
+                              help="export the closed loop as an SSP package (plant, controller, reference FMUs)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="ssp_command", metavar="ACTION")
     e = sub.add_parser("export", help="write SCENARIO's closed loop to OUT.ssp",

@@ -1,4 +1,5 @@
-"""The paper's runs: its two set-ups, one run through the lock-step runtime, the tuning protocol, baselines, design checks.
+"""The paper's runs: its two set-ups, one run through the lock-step runtime, the tuning protocol, baselines,
+design checks.
 
 Every run goes through the project's lock-step runtime
 (:func:`orchestrator.runtime.inprocess.run_fast`, what ``smcspo run --in-process``
@@ -383,7 +384,8 @@ BASELINE_LABELS = {
 
 
 def run_metrics(scn, run: RunData) -> dict:
-    """Per-joint metrics over ``t >= t_hold`` (orchestrator.recording.report definitions) plus the whole-run max error."""
+    """Per-joint metrics over ``t >= t_hold`` (orchestrator.recording.report definitions) plus the whole-run max
+    error."""
     from smcspo.orchestrator.recording.report import joint_metrics
     if run.steps == 0:
         return {"ok": False, "error": run.error, "joints": []}

@@ -71,7 +71,8 @@ class Condition:
 
     @property
     def label(self) -> str:
-        return f"payload {self.payload_kg:g} kg, friction x{self.friction_scale:g}, noise {'on' if self.noise else 'off'}"
+        return (f"payload {self.payload_kg:g} kg, friction x{self.friction_scale:g}, "
+                f"noise {'on' if self.noise else 'off'}")
 
 
 class _TruthTap(Plant):
@@ -249,7 +250,8 @@ def render(data: dict, joint: int = 1, figure: str | None = None) -> str:
               "torque RMS (N m) | chattering (N m) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in data["runs"]:
         c, sm = r["condition"], _summary(r, joint)
-        head = f"| {c['payload_kg']:g} | x{c['friction_scale']:g} | {'on' if c['noise'] else 'off'} | {r['controller']} |"
+        head = (f"| {c['payload_kg']:g} | x{c['friction_scale']:g} | {'on' if c['noise'] else 'off'} "
+                f"| {r['controller']} |")
         if not sm.get("ok"):
             lines.append(head + " failed | | | | |")
             continue
@@ -502,7 +504,8 @@ def render_cycles(data: dict) -> str:
         f"{s['sweep_cycles']} cycles each. Payload at {s['payload_offset_m']} m in the flange frame, carried from "
         f"t = 0; friction x the scenario's own (viscous) from t = 0; noise on: {s['noise_std_rad']:g} rad read "
         f"noise on every q instead of the scenario's (the encoder's quantization stays). Cost: the ES cost "
-        f"({c['cost']}, weights {c['weights']}, {c['cost_unit']}, joint {int(c['shared_cost']) + 1 if isinstance(c['shared_cost'], int) else c['shared_cost']}), "
+        f"({c['cost']}, weights {c['weights']}, {c['cost_unit']}, "
+        f"joint {int(c['shared_cost']) + 1 if isinstance(c['shared_cost'], int) else c['shared_cost']}), "
         f"a cycle's mean; fixed gains: the mean over their cycles after the first; ES: the mean over its last "
         f"{s['last']} cycles (dither included when not frozen). Settles at: the first cycle from which the gain "
         f"stays within alpha + 5 % of its last value. Wall time {data['wall_time_s']:.0f} s.", "",

@@ -178,12 +178,12 @@ def render(data: dict, heading: bool = False) -> list[str]:
                   f"{data['tolerance'] * 100:g} % of the best fixed gain's mean cost over the same cycles. "
                   f"{data['cycles']} cycles per run; wall time {data.get('wall_time_s', float('nan')):.0f} s.", ""]
     for r in data["runs"]:
-        es, sw, jd = r["es"], r["sweep"], r["judged"]
+        es, jd = r["es"], r["judged"]
         label = LABELS[r["change"]].format(c=data["change_after"])
         lines += [f"**{label}** (ES run {es['wall_time_s']:.0f} s wall): cycle cost (mean |ehat_2|, "
                   "1e-3 deg) / lambda_d (1/s) per cycle:", "",
                   " ".join(f"{c['index'] + 1}: {c['cost'] * 1e3:.3f} / {c['lambda_d_end']:.1f};" for c in es["cycles"]),
-                  "", f"Frozen (same gain in consecutive cycles): cycles "
+                  "", "Frozen (same gain in consecutive cycles): cycles "
                   + (", ".join(f"{a}-{b}" for a, b in es["frozen_from"]) or "none") + "."]
         if jd.get("best_cost") is not None:
             fixed = ", ".join(f"{g:g}: {c * 1e3:.3f}" for g, c in jd["fixed_mean_costs"].items())

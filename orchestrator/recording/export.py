@@ -108,7 +108,8 @@ def recording_columns(run) -> list[Column]:
 
 def recording_metadata(run) -> dict[str, Any]:
     """Identity of the recorded run, stored with an exported table."""
-    return {"source": run.path.name, "scenario_name": run.scenario_name, "run_id": run.metadata.get("run_id", run.run.get("run_id")),
+    return {"source": run.path.name, "scenario_name": run.scenario_name,
+            "run_id": run.metadata.get("run_id", run.run.get("run_id")),
             "dt": run.dt, "joint_names": list(run.joint_names), "status": run.status,
             "recording_schema_version": run.schema_version, "n_steps": run.n_steps}
 

@@ -35,14 +35,16 @@ import numpy as np
 from smcspo.common.errors import RecordingError
 from smcspo.orchestrator.recording.robot_view import _quat_from_rpy, _RobotJoint, build_blueprint, robot_view_eye
 from smcspo.orchestrator.recording.schema import (_BOOL_FIELDS, _F8_SET, _FLOAT_INDEX, _JOINT_FIELDS, _STEP_INDEX,
-                                                  APPLICATION_ID, CYCLES_PATH, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY, ES_STYLE,
+                                                  APPLICATION_ID, CYCLES_PATH, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY,
+                                                  ES_STYLE,
                                                   EXACT_FIELDS, EXACT_PATH, FAULTS_PATH, FLOAT32_COMPONENT,
                                                   FLOAT32_FIELDS, FLOAT32_PATH, FLOAT32_STEP_FIELDS, JOINT_COLORS,
                                                   PROP_END, PROP_ENVIRONMENT, PROP_METADATA, PROP_RUN, PROP_SCENARIO,
                                                   Q_COLOR, Q_REF_COLOR, ROBOT_JOINTS_PATH, ROBOT_PATH,
                                                   ROBOT_TF_STATIC_PATH, SATURATED_COMPONENT, SCHEMA_VERSION,
                                                   STEP_FIELDS, VIEW_FIELDS, VIEW_PATH, _json_default,
-                                                  _property_values, _rerun, _tobytes, _utc_now, cost_unit_label, cycles_of,
+                                                  _property_values, _rerun, _tobytes, _utc_now, cost_unit_label,
+                                                  cycles_of,
                                                   git_commit, package_versions)
 from smcspo.orchestrator.runtime.records import StepBlock, StepRecord
 
@@ -380,7 +382,8 @@ class Recorder:
 
         return pa.schema([
             pa.field("step", pa.int64(), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"step"}),
-            pa.field("sim_time", pa.duration("ns"), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"sim_time"}),
+            pa.field("sim_time", pa.duration("ns"),
+                     metadata={b"rerun:kind": b"index", b"rerun:index_name": b"sim_time"}),
             data_field(EXACT_PATH, "Scalars:scalars", pa.float64(), b"rerun.archetypes.Scalars",
                        b"rerun.components.Scalar"),
             data_field(FLOAT32_PATH, FLOAT32_COMPONENT, pa.float32()),
@@ -563,7 +566,8 @@ class Recorder:
                     got = f"{type(arr).__name__} {getattr(arr, 'dtype', '')} of shape {np.shape(arr)}"
                     raise RecordingError(f"StepBlock.{name} is {got}, expected a {np.dtype(want).name} array "
                                          f"of shape ({m}, {self.n}) for joints {self.joint_names}")
-            raise RecordingError(f"StepBlock from step {k0}: per-joint arrays of inconsistent shapes")  # pragma: no cover
+            raise RecordingError(  # pragma: no cover
+                f"StepBlock from step {k0}: per-joint arrays of inconsistent shapes")
         if self._last_k is None:
             self._first_k = k0
         sat = sat.copy()

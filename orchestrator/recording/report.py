@@ -101,7 +101,8 @@ def joint_metrics(joint_names, t, q, q_ref, tau, lambda_d, saturated=None) -> li
     effort = np.sqrt(np.mean(tau ** 2, axis=0))
     chatter = np.sum(np.abs(np.diff(tau, axis=0)), axis=0)
     sat = np.zeros(n) if saturated is None else np.mean(np.asarray(saturated, dtype=bool), axis=0)
-    return [JointMetrics(name=str(name), rmse_deg=float(rmse[j] * _DEG), max_abs_err_deg=float(abs_e[:, j].max() * _DEG),
+    return [JointMetrics(name=str(name), rmse_deg=float(rmse[j] * _DEG),
+                         max_abs_err_deg=float(abs_e[:, j].max() * _DEG),
                          mean_abs_err_deg=float(abs_e[:, j].mean() * _DEG), iae=float(iae[j]), ise=float(ise[j]),
                          itae=float(itae[j]), effort_rms_nm=float(effort[j]), chattering_nm=float(chatter[j]),
                          saturated_frac=float(sat[j]), lambda_d_final=float(lambda_d[-1, j]))

@@ -138,7 +138,8 @@ def reproduction(run: RecordedRun, q_rerun: np.ndarray) -> Reproduction:
     diff = np.abs(q_rerun[:m] - run.q[:m])
     bad = np.flatnonzero(np.any(diff != 0, axis=1))
     src, new = trajectory_sha256(run.q), trajectory_sha256(q_rerun)
-    return Reproduction(steps=m, source_steps=run.n_steps, rerun_steps=int(q_rerun.shape[0]), identical=src == new, source_sha256=src, rerun_sha256=new,
+    return Reproduction(steps=m, source_steps=run.n_steps, rerun_steps=int(q_rerun.shape[0]),
+                        identical=src == new, source_sha256=src, rerun_sha256=new,
                         first_step=int(run.k[bad[0]]) if bad.size else None,
                         max_abs_q_deg=float(np.degrees(diff.max())) if diff.size else 0.0)
 

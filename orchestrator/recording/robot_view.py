@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from smcspo.orchestrator.recording.schema import CYCLES_PATH, EXACT_FIELDS, EXACT_PATH, ROBOT_PATH, VIEW_FIELDS, VIEW_PATH, _rerun
+from smcspo.orchestrator.recording.schema import (CYCLES_PATH, EXACT_FIELDS, EXACT_PATH, ROBOT_PATH, VIEW_FIELDS,
+                                                  VIEW_PATH, _rerun)
 
 
 # --------------------------------------------------------------------------- #

@@ -9,7 +9,8 @@ steps/s pinned against 2,714-2,749 unpinned; docs/protocol.md, Performance).
 ``smcspo controller``):
 
 - ``"auto"`` (default; not in ``--realtime`` runs, see :func:`participant_cpus`):
-  each participant `smcspo run` starts on this machine claims a CPU that no other participant on this machine holds: an exclusive
+  each participant `smcspo run` starts on this machine claims a CPU that no other participant on this
+  machine holds: an exclusive
   ``flock`` on ``<tmp>/smcspo-cpus/cpu<N>.lock`` (the folder: ``$SMCSPO_CPU_CLAIMS_DIR`` if set,
   so tests and separate groups of runs can keep their claims apart), held for the process's life
   (the kernel drops it when the process ends, also on a crash). The plant and

@@ -225,7 +225,8 @@ def run_fast(orch_config: OrchestratorConfig, plant, q0, qd0, controller, trajec
             s0 = stage.reset()
             nxt[:n], nxt[n:2 * n], nxt[2 * n:] = s0.q, s0.qd, s0.tau_applied
         except Exception as exc:  # noqa: BLE001
-            error = fail(EndCode.PARTICIPANT_ERROR, Role.PLANT, 0, f"plant failed at step 0: {type(exc).__name__}: {exc}")
+            error = fail(EndCode.PARTICIPANT_ERROR, Role.PLANT, 0,
+                         f"plant failed at step 0: {type(exc).__name__}: {exc}")
         if pacer is not None:
             pacer.start()  # step 0's slot: when the loop reaches it
         if error is None and pacer is None and not actuation_delay_steps and not plant_hooks and native:

@@ -752,7 +752,8 @@ def _check_plant_options(where: str, pyb: dict, fmu: dict, n: int, shared: set) 
                 raise ScenarioError(f"{where}: {name}: {reason}, got {value!r}")
     arm = pyb.get("armature", 0.0)
     if pyb.get("link_damping", 0.0) != 0.0 and not _is_off(arm):
-        raise ScenarioError(f"{where}: plant.pybullet.link_damping: must be 0 when {'plant' if 'armature' in shared else 'plant.pybullet'}"
+        arm_key = 'plant' if 'armature' in shared else 'plant.pybullet'
+        raise ScenarioError(f"{where}: plant.pybullet.link_damping: must be 0 when {arm_key}"
                             f".armature is set (PyBullet's link damping is not a joint torque, so the armature "
                             f"cannot be added exactly with it), got {pyb['link_damping']!r}")
 

@@ -1,4 +1,5 @@
-"""A validated scenario as data: :class:`Scenario`, the table schema it is checked against, and where scenario files live.
+"""A validated scenario as data: :class:`Scenario`, the table schema it is checked against, and where scenario
+files live.
 
 The file format is described in :mod:`orchestrator.runtime.scenario`, which
 parses and checks a TOML file into a :class:`Scenario`; a :class:`Scenario`

@@ -574,7 +574,8 @@ def locked_joints(model: UrdfModel) -> frozenset[str]:
 
     revolute = [j for j in model.joints if j.type in REVOLUTE_TYPES]
     if not revolute:
-        raise PlantError(f"{model.path}: no movable joints (no revolute or continuous joint); a serial arm needs at least one")
+        raise PlantError(f"{model.path}: no movable joints (no revolute or continuous joint); "
+                         "a serial arm needs at least one")
     paths = {j.name: path(j) for j in revolute}
     last = max(revolute, key=lambda j: len(paths[j.name]))
     arm = paths[last.name]

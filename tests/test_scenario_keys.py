@@ -14,7 +14,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
 def test_every_accepted_key_is_documented_and_nothing_else():
     keys = schema_keys()
     assert len(keys) == len(set(keys))
-    assert sorted(KEY_DOCS) == sorted(keys)
+    assert keys == list(KEY_DOCS)  # the parser's SCHEMA is made from the key description, in its order
     assert all(meaning for _, _, meaning in KEY_DOCS.values())
 
 

@@ -1,4 +1,5 @@
-"""``smcspo scenarios``: the shipped scenarios with their descriptions (``--keys``: every key)."""
+"""``smcspo scenarios``: the shipped scenarios with their descriptions (``--keys``: every key; ``--schema``: the
+JSON Schema of a scenario file, for an editor's TOML support)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,18 @@ def register(subparsers) -> None:
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--keys", action="store_true",
                    help="print every scenario key with its default, unit and meaning (docs/scenarios.md)")
+    p.add_argument("--schema", action="store_true",
+                   help="print the JSON Schema of a scenario file (the shipped scenario.schema.json; an editor's "
+                        "TOML support reads it: docs/scenarios.md)")
     p.set_defaults(handler=_handler)
 
 
 def _handler(args) -> int:
+    if args.schema:
+        from smcspo.orchestrator.runtime.scenario_keys import json_schema_text
+
+        sys.stdout.write(json_schema_text())
+        return 0
     if args.keys:
         from smcspo.orchestrator.runtime.scenario_keys import markdown
 

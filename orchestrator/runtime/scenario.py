@@ -65,12 +65,17 @@ an error about a key a flag set names that flag (``--duration -3.0: time.duratio
 ...``) instead of the file. The physics options of ``[plant]`` and its sub-tables are
 checked against the rule table ``_PLANT_RULES``; what only the plant's model can check
 (PyBullet's damping stable at ``dt``) :func:`check_plant_builds` checks by building it.
+
+Where the parts live: :mod:`.scenario_model` (:class:`Scenario`, the table schema ``SCHEMA``,
+where scenario files live), :mod:`.scenario_tables` (reading raw tables, overrides, the flag
+an error names), :mod:`.scenario_plant` (the ``[plant]`` rule table and your own FMU's checks),
+:mod:`.scenario_flags` (the command-line flags), :mod:`.scenario_keys` (every key's default,
+unit and meaning); this module reads each table in turn (:func:`parse_scenario`).
 """
 
 from __future__ import annotations
 
 import copy
-import difflib
 import math
 import sys
 import tomllib
@@ -78,113 +83,13 @@ from pathlib import Path
 
 import numpy as np
 
-from smcspo.common.errors import ParameterError, PlantError, ScenarioError, SmcspoError
-from smcspo.orchestrator.runtime.scenario_model import (_FMU_MAPPING_KEYS, REPO_ROOT, SCENARIO_DIR, SCHEMA, Scenario,
-                                                 scenario_path)
-
-
-def _check_keys(where: str, table: dict, schema, prefix: str) -> None:
-    allowed = schema if isinstance(schema, (tuple, list)) else tuple(schema)
-    for key, value in table.items():
-        dotted = f"{prefix}{key}"
-        if key not in allowed:
-            hint = difflib.get_close_matches(key, allowed, n=1)
-            raise ScenarioError(f"{where}: unknown key {dotted!r}"
-                                + (f"; did you mean '{prefix}{hint[0]}'?" if hint
-                                   else f"; allowed in [{prefix.rstrip('.')}]: {', '.join(allowed)}"))
-        sub = schema.get(key) if isinstance(schema, dict) else None
-        if isinstance(sub, (tuple, list, dict)):
-            if not isinstance(value, dict):
-                raise ScenarioError(f"{where}: {dotted!r} must be a table")
-            _check_keys(where, value, sub, f"{dotted}.")
-
-
-def _parse_value(text: str):
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text  # a bare word: a string
-
-
-def apply_override(raw: dict, assignment: str, where: str) -> None:
-    """Apply ``table.key=value`` (value in TOML syntax; a bare word is a string) to ``raw``."""
-    path, sep, value = assignment.partition("=")
-    path = path.strip()
-    if not sep or not path or "." not in path:
-        raise ScenarioError(f"{where}: override {assignment!r} must look like table.key=value "
-                            f"(e.g. controller.eps_o=0.1)")
-    *tables, key = path.split(".")
-    node = raw
-    for t in tables:
-        node = node.setdefault(t, {})
-        if not isinstance(node, dict):
-            raise ScenarioError(f"{where}: override {assignment!r}: {t!r} is not a table")
-    if tables == ["robot"] and key in _ROBOT_KEYS:  # robot.name and robot.urdf replace each other
-        for other in _ROBOT_KEYS:
-            node.pop(other, None)
-    node[key] = _parse_value(value.strip())
-
-
-#: The two ways of naming the robot ([robot] name = registry name, urdf = file); exclusive.
-_ROBOT_KEYS = ("name", "urdf")
-
-
-class _Reader:
-    """Typed access to one raw table with file/key-naming errors."""
-
-    def __init__(self, where: str, raw: dict, table: str):
-        self.where, self.table = where, table
-        self.d = raw.get(table, {})
-
-    def err(self, key: str, reason: str) -> ScenarioError:
-        return ScenarioError(f"{self.where}: {self.table}.{key}: {reason}")
-
-    def get(self, key, default=None):
-        return self.d.get(key, default)
-
-    def number(self, key, default, *, positive=False, minimum=None):
-        v = self.d.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.err(key, f"must be a finite number, got {v!r}")
-        if positive and v <= 0:
-            raise self.err(key, f"must be > 0, got {v!r}")
-        if minimum is not None and v < minimum:
-            raise self.err(key, f"must be >= {minimum}, got {v!r}")
-        return float(v)
-
-    def choice(self, key, default, choices):
-        v = self.d.get(key, default)
-        if v not in choices:
-            hint = difflib.get_close_matches(str(v), [str(c) for c in choices], n=1)
-            raise self.err(key, f"must be one of {list(choices)}, got {v!r}"
-                           + (f"; did you mean {hint[0]!r}?" if hint else ""))
-        return v
-
-    def boolean(self, key, default):
-        v = self.d.get(key, default)
-        if not isinstance(v, bool):
-            raise self.err(key, f"must be true or false, got {v!r}")
-        return v
-
-    def vector(self, key, n, *, scale=1.0):
-        v = self.d[key]
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            v = [v] * n
-        if not isinstance(v, list) or len(v) != n or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
-            raise self.err(key, f"must be {n} finite numbers (one per joint), got {v!r}")
-        return tuple(float(x) * scale for x in v)
-
-
-def _resolve_path(text: str, base: Path) -> Path:
-    p = Path(text)
-    if p.is_absolute():
-        return p
-    for root in (base, REPO_ROOT, Path.cwd()):
-        if (root / p).is_file():
-            return (root / p).resolve()
-    return (base / p).resolve()
-
+from smcspo.common.errors import ParameterError, ScenarioError, SmcspoError
+from smcspo.orchestrator.runtime.scenario_flags import add_scenario_arguments, scenario_overrides_from_args
+from smcspo.orchestrator.runtime.scenario_model import REPO_ROOT, SCENARIO_DIR, SCHEMA, Scenario, scenario_path
+from smcspo.orchestrator.runtime.scenario_plant import (_Arm, _check_fmu_file, _check_plant_options, _is_number,
+                                                        _parse_plant)
+from smcspo.orchestrator.runtime.scenario_tables import (FlagOverride, _blame_flag, _check_keys, _flag_of, _Reader,
+                                                         _resolve_path, apply_override)
 
 def load_scenario(name_or_path: str | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
     """Read, override and validate a scenario; raise ScenarioError naming file, key and reason."""
@@ -206,48 +111,10 @@ def load_scenario(name_or_path: str | None = None, overrides: list[str] | tuple[
         raise _blame_flag(exc, where, overrides) from exc
 
 
-class FlagOverride(str):
-    """A ``table.key=value`` override set by a command-line flag; ``flag`` is that flag as typed
-    (``--duration -3.0``), so that an error about its key names the flag, not the scenario file."""
-
-    flag: str | None
-
-    def __new__(cls, text: str, flag: str | None = None):
-        obj = super().__new__(cls, text)
-        obj.flag = flag
-        return obj
-
-
-def _flag_of(override: str) -> str:
-    """How the user gave ``override``: its flag, or ``--set table.key=value``."""
-    return getattr(override, "flag", None) or f"--set {override}"
-
-
-def _blame_flag(exc: ScenarioError, where: str, overrides) -> ScenarioError:
-    """``exc`` with the flag that set the key it names in place of the file ``where``.
-
-    Messages of :func:`parse_scenario` read ``WHERE: table.key: reason`` (or ``WHERE:
-    [controller]: key reason`` for the controller's own checks); when an override set that
-    key, the last one that did is named instead of the file."""
-    import re
-
-    msg, prefix = str(exc), f"{where}: "
-    if not overrides or not msg.startswith(prefix):
-        return exc
-    rest = msg[len(prefix):]
-    m = (re.match(r"\[(\w+)\]: (\w+)\b", rest) or re.match(r"([\w.]+): ", rest)
-         or re.match(r"unknown key '([\w.]+)'", rest))
-    if m is None:
-        return exc
-    key = f"{m.group(1)}.{m.group(2)}" if m.lastindex == 2 else m.group(1)
-    for o in reversed(tuple(overrides)):
-        if o.partition("=")[0].strip() == key:
-            return ScenarioError(f"{_flag_of(o)}: {rest}")
-    return exc
-
-
 def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, ...] = (),
                    base: Path | None = None) -> Scenario:
+    """Validate the raw tables of a scenario (overrides applied) into a :class:`Scenario`; each
+    table is read in turn, those after ``[plant]`` knowing the robot's joints."""
     base = base or Path.cwd()
     _check_keys(where, raw, SCHEMA, "")
 
@@ -256,136 +123,55 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     if not isinstance(name, str) or not name or any(c in name for c in "/\\ "):
         raise sc.err("name", f"must be a non-empty word usable in a file name, got {name!r}")
 
-    rb = _Reader(where, raw, "robot")
-    pl = _Reader(where, raw, "plant")
-    plant_kind = pl.choice("kind", "pybullet", ("pybullet", "fmu", "mujoco", "fake"))
-    fmu = dict(pl.get("fmu", {}))
-    pyb = dict(pl.get("pybullet", {}))
-    user_fmu = plant_kind == "fmu" and "path" in fmu and any(k in fmu for k in _FMU_MAPPING_KEYS)
-    # [plant] armature (reflected rotor inertia, kg m^2 per joint) is a property of
-    # the arm, so it applies to whichever plant runs: PyBullet adds it exactly
-    # (PyBulletOptions.armature), our FMU natively (its armature parameters).
-    # "robot" for [plant] armature or viscous: the robot's geared model
-    # (plant.robots.RobotInfo.armature / .viscous), so one scenario serves every robot.
-    geared = False
+    arm = _parse_plant(where, raw, overrides, base)
+    dt, duration = _parse_time(where, raw)
+    q0, qd0 = _parse_initial(where, raw, arm)
+    traj_kind, t_hold, t_move, cycles, q_goal = _parse_trajectory(where, raw, arm, q0)
+    controller, implementation, controller_fmu_path, identified_path = _parse_controller(
+        where, raw, arm, base, dt, traj_kind, t_hold, t_move)
+    rt = _parse_runtime(where, raw)
+    template, hosts = _parse_launcher(where, raw)
+    rec_enabled, rec_path = _parse_recording(where, raw)
+    security_dir = _parse_security(where, raw, base)
 
-    robot_sha = ""
-    if "urdf" in rb.d:
-        # any serial revolute arm from its URDF (plant.robots.get_robot): the scenario's
-        # robot is the file's absolute path, its content hash part of the scenario's hash
-        if "name" in rb.d:
-            raise rb.err("urdf", "give [robot] name (a registry robot) or urdf (a file), not both")
-        if plant_kind == "fake":
-            raise rb.err("urdf", 'a fake plant takes robot.name = "fakeN", not a URDF')
-        spec = rb.d["urdf"]
-        if not isinstance(spec, str) or not spec:
-            raise rb.err("urdf", f"must be the path of a URDF file (a string), got {spec!r}")
-        from smcspo.plant.robots import PYBULLET_DATA_PREFIX, get_robot, is_urdf_spec, resolve_urdf
-        if not is_urdf_spec(spec):
-            raise rb.err("urdf", f"must name a .urdf file (or pybullet_data:REL.urdf), got {spec!r}")
-        try:
-            path = resolve_urdf(spec, base)
-            urdf_info = get_robot(str(path))
-        except PlantError as exc:
-            raise rb.err("urdf", str(exc)) from None
-        # pybullet_data:REL stays as written: each host finds its own PyBullet's copy
-        robot_key = spec if spec.startswith(PYBULLET_DATA_PREFIX) else str(path)
-        robot_sha = urdf_info.urdf_sha256
-    elif plant_kind != "fake":
-        try:
-            robot_key = rb.choice("name", "kuka_iiwa", ("kuka_iiwa", "indy7"))
-        except ScenarioError as exc:
-            raise ScenarioError(f"{exc} (or any serial arm's URDF: robot.urdf = \"PATH.urdf\", "
-                                f"--robot PATH.urdf)") from None
+    n = arm.n
+    _check_plant_options(where, arm.pyb, arm.fmu, n, shared=set(raw.get("plant", {})))
+    if arm.plant_kind == "fmu" and "path" in arm.fmu:
+        _check_fmu_file(where, arm.fmu)
 
-    def _geared(key: str):
-        if plant_kind == "fake":
-            raise pl.err(key, '"robot" needs a registry robot (kuka_iiwa, indy7) or a URDF arm, not a fake plant')
-        from smcspo.plant.robots import get_robot as _get
-        return [float(x) for x in getattr(_get(robot_key), key)]
+    imperfections = _parse_imperfections(where, raw, n)
+    from smcspo.orchestrator.runtime.faults import parse_faults
+    faults = parse_faults(raw.get("faults"), n, where)
 
-    # your own FMU (plant.fmu.path with its variable mapping) is its own model of the arm: the
-    # arm properties of [plant] describe the arm PyBullet and our arm FMU simulate, and do not
-    # reach it (a shipped scenario's geared model stays with those plants); set by a flag, a
-    # property that would change something is refused, naming where your FMU takes it instead
-    if user_fmu:
-        _check_user_fmu_options(where, raw.get("plant", {}), fmu, overrides)
-        _check_fmu_mapping(where, fmu)  # its shape first: the number of joints comes from it
-    fmu_shared = {} if user_fmu else fmu  # where the [plant] arm properties go for the FMU plant
-    if "armature" in raw.get("plant", {}):
-        for sub, table in (("pybullet", pyb), ("fmu", fmu)):
-            if "armature" in table:
-                raise ScenarioError(f"{where}: plant.{sub}.armature: is also given in [plant] (plant.armature); "
-                                    "keep one")
-        value = raw["plant"]["armature"]
-        if value == "robot":
-            value, geared = _geared("armature"), True
-        pyb["armature"] = fmu_shared["armature"] = value
-    # friction is the arm's too, the same model on both plants (PyBulletOptions.viscous/coulomb)
-    for key in ("viscous", "coulomb", "coulomb_velocity_scale"):
-        if key in raw.get("plant", {}):
-            for sub, table in (("pybullet", pyb), ("fmu", fmu)):
-                if key in table:
-                    raise ScenarioError(f"{where}: plant.{sub}.{key}: is also given in [plant] (plant.{key}); "
-                                        "keep one")
-            value = raw["plant"][key]
-            if key == "viscous" and value == "robot":
-                value = _geared("viscous")
-            pyb[key] = fmu_shared[key] = value
-    for key in ("payload_mass", "payload_offset", "payload_t_attach", "enforce_limits"):
-        if key in raw.get("plant", {}):
-            for sub, table in (("pybullet", pyb), ("fmu", fmu)):
-                if key in table:
-                    raise ScenarioError(f"{where}: plant.{sub}.{key}: is also given in [plant] (plant.{key}); "
-                                        "keep one")
-            pyb[key] = fmu_shared[key] = raw["plant"][key]
-    for key in ("friction_scale_after", "friction_t_change"):   # a changed arm: PyBullet only
-        if key in raw.get("plant", {}):
-            if key in pyb:
-                raise pl.err(key, "is given both in [plant] and in [plant.pybullet]; keep one")
-            pyb[key] = raw["plant"][key]
-    if "friction_scale_after" in pyb and plant_kind != "pybullet" and pyb["friction_scale_after"] != 1.0:
-        raise pl.err("friction_scale_after", f"acts on the pybullet plant only (our arm FMU's friction is a fixed "
-                     f"parameter), and the plant is {plant_kind!r}: set plant.kind = \"pybullet\" (--plant pybullet) "
-                     "or drop the key")
-    mjc = _mujoco_options(where, raw, pyb)
-    limits = None  # the robot's joint position limits (rad), where the plant is ours
-    if plant_kind == "fake":
-        robot = rb.get("name", "fake3")
-        if not (isinstance(robot, str) and robot.startswith("fake") and robot[4:].isdigit()):
-            raise rb.err("name", f"a fake plant takes robot 'fakeN' (N joints), got {robot!r}")
-        joint_names = tuple(f"fake_joint_{i + 1}" for i in range(int(robot[4:])))
-        q_initial = np.zeros(len(joint_names))
-        effort = np.full(len(joint_names), 50.0)
-        robot_goal = None
-    else:
-        from smcspo.plant.robots import get_robot  # pure: no PyBullet
-        robot = robot_key
-        info = get_robot(robot)
-        joint_names = tuple(info.joint_names)
-        q_initial = np.asarray(info.q_initial, dtype=float)
-        robot_goal = tuple(float(x) for x in info.q_goal)
-        effort = np.asarray(info.effort_limit, dtype=float)
-        limits = (np.asarray(info.lower, dtype=float), np.asarray(info.upper, dtype=float))
-        if plant_kind == "fmu" and fmu.get("joint_names"):
-            joint_names = tuple(fmu["joint_names"])
-        elif (user_fmu and isinstance(fmu.get("torque_inputs"), list)
-              and len(fmu["torque_inputs"]) != len(joint_names)):
-            joint_names = tuple(str(x) for x in fmu["torque_inputs"])  # as FmuPlant names them
-    n = len(joint_names)
-    gravity = pl.number("gravity", 9.81)
-    if plant_kind == "fmu" and "path" in fmu:
-        fp = _resolve_path(str(fmu["path"]), base)
-        if not fp.is_file():
-            raise ScenarioError(f"{where}: plant.fmu.path: FMU {fp} does not exist")
-        fmu["path"] = str(fp)
+    desc = sc.get("description", "")
+    return Scenario(
+        name=name, description=str(desc), robot=arm.robot, plant_kind=arm.plant_kind, gravity=arm.gravity,
+        pybullet_options=arm.pyb, fmu_options=arm.fmu, dt=dt, duration=duration, q0=q0, qd0=qd0,
+        trajectory_kind=traj_kind, t_hold=t_hold, t_move=t_move, q_goal=q_goal, cycles=int(cycles),
+        controller=controller, identified_path=identified_path, step_deadline_s=rt["deadline"],
+        startup_timeout_s=rt["startup"], actuation_delay_steps=int(rt["delay"]), realtime=rt["realtime"],
+        grant_window=rt["window"], report_every=rt["report_every"], pin_cpus=rt["pin"],
+        controller_implementation=implementation,
+        launcher_template=template, launcher_hosts=hosts, recording_enabled=rec_enabled,
+        recording_path=rec_path, joint_names=arm.joint_names, source=where, text=text,
+        overrides=tuple(overrides), controller_fmu_path=controller_fmu_path,
+        imperfections=imperfections, faults=faults, security_dir=security_dir, robot_sha256=arm.robot_sha,
+        mujoco_options=arm.mjc, zenoh_transport=rt["transport"])
 
+
+def _parse_time(where: str, raw: dict) -> tuple[float, float]:
+    """``[time]``: ``dt`` and ``duration`` (s), at least one step."""
     tm = _Reader(where, raw, "time")
     dt = tm.number("dt", 0.002, positive=True)
     duration = tm.number("duration", 6.0, positive=True)
     if round(duration / dt) < 1:
         raise tm.err("duration", f"{duration} s is shorter than one step of dt = {dt} s")
+    return dt, duration
 
+
+def _parse_initial(where: str, raw: dict, arm: _Arm) -> tuple[tuple, tuple]:
+    """``[initial]``: ``q0`` (rad) and ``qd0`` (rad/s), inside the joints' limits."""
+    n, fmu, joint_names = arm.n, arm.fmu, arm.joint_names
     ini = _Reader(where, raw, "initial")
     if "q0" in ini.d and "q0_deg" in ini.d:
         raise ini.err("q0", "give q0 (rad) or q0_deg, not both")
@@ -394,12 +180,12 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     elif "q0_deg" in ini.d:
         q0 = ini.vector("q0_deg", n, scale=math.pi / 180.0)
     else:
-        if len(q_initial) != n:  # your FMU has another number of joints than the robot
-            raise ini.err("q0", f"your FMU (plant.fmu.path) has {n} joints, the robot {robot!r} whose q_initial "
-                                f"is the default has {len(q_initial)}: set initial.q0 (rad) or initial.q0_deg, "
-                                f"{n} values")
-        q0 = tuple(float(x) for x in q_initial)
-    if user_fmu:
+        if len(arm.q_initial) != n:  # your FMU has another number of joints than the robot
+            raise ini.err("q0", f"your FMU (plant.fmu.path) has {n} joints, the robot {arm.robot!r} whose "
+                                f"q_initial is the default has {len(arm.q_initial)}: set initial.q0 (rad) or "
+                                f"initial.q0_deg, {n} values")
+        q0 = tuple(float(x) for x in arm.q_initial)
+    if arm.user_fmu:
         for key, bad in (("lower", lambda q, b: q < b), ("upper", lambda q, b: q > b)):
             bound = fmu.get(key)
             if isinstance(bound, (int, float)) and not isinstance(bound, bool):
@@ -410,16 +196,24 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
                     raise ini.err("q0" if "q0" in ini.d or "q0_deg" not in ini.d else "q0_deg",
                                   f"joints {[joint_names[i] for i in out]} start outside plant.fmu.{key} "
                                   f"({[bound[i] for i in out]} rad): q0 = {list(q0)} rad")
-    if limits is not None and not user_fmu and len(limits[0]) == n:
+    limits = arm.limits
+    if limits is not None and not arm.user_fmu and len(limits[0]) == n:
         out = [i for i in range(n) if not limits[0][i] <= q0[i] <= limits[1][i]]
         if out:  # both plants refuse such a start at reset: say so now, naming the key
             key = "q0_deg" if "q0_deg" in ini.d else "q0"
-            deg = lambda x: round(math.degrees(float(x)), 4)  # noqa: E731
+
+            def deg(x):
+                return round(math.degrees(float(x)), 4)
             raise ini.err(key, f"joints {[joint_names[i] for i in out]} start outside their position limits: "
                                f"q0 = {[deg(q0[i]) for i in out]} deg, limits "
                                f"{[(deg(limits[0][i]), deg(limits[1][i])) for i in out]} deg")
     qd0 = ini.vector("qd0", n) if "qd0" in ini.d else (0.0,) * n
+    return q0, qd0
 
+
+def _parse_trajectory(where: str, raw: dict, arm: _Arm, q0: tuple):
+    """``[trajectory]``: its kind, ``t_hold``, ``t_move`` (s), ``cycles`` and the goal (rad)."""
+    n, robot_goal = arm.n, arm.robot_goal
     tr = _Reader(where, raw, "trajectory")
     traj_kind = tr.choice("kind", "cubic", ("cubic", "hold", "cycles"))
     t_hold = tr.number("t_hold", 1.0, minimum=0.0)
@@ -440,7 +234,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         if robot_goal is None:
             raise tr.err("q_goal", '"robot" needs a registry robot (kuka_iiwa, indy7) or a URDF arm, not a fake plant')
         if len(robot_goal) != n:
-            raise tr.err("q_goal", f'"robot" is the goal of {robot!r} ({len(robot_goal)} joints), your FMU '
+            raise tr.err("q_goal", f'"robot" is the goal of {arm.robot!r} ({len(robot_goal)} joints), your FMU '
                                    f"(plant.fmu.path) has {n}: set trajectory.q_goal, q_goal_deg or "
                                    f"goal_offset_deg, {n} values")
         q_goal = robot_goal
@@ -451,7 +245,52 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     else:
         off = tr.vector("goal_offset_deg", n, scale=math.pi / 180.0)
         q_goal = tuple(a + b for a, b in zip(q0, off))
+    return traj_kind, t_hold, t_move, cycles, q_goal
 
+
+def _identified(ct: _Reader, controller: dict, base: Path, arm: _Arm) -> str:
+    """``controller.identified``: fill J and B (with ``identified_table = "recommended"`` also eps_o,
+    eps_c, lambda_d_ini) from that file, unless the table gives them; the file's path."""
+    table = ct.choice("identified_table", "controller", ("controller", "recommended"))
+    if ct.d["identified"] == "auto":
+        # the committed identification of this robot on PyBullet (our arm FMU is
+        # the same rigid-body model: plant/robots/identified/)
+        # (a URDF arm's: identified on first use and cached, plant.identify.ensure_identified)
+        from smcspo.plant.identify import ensure_identified
+        try:
+            ip = ensure_identified(arm.robot, arm.geared, log=lambda line: print(line, file=sys.stderr))
+        except SmcspoError as exc:
+            raise ct.err("identified", f"identifying {arm.robot}: {exc}") from None
+    else:
+        ip = _resolve_path(str(ct.d["identified"]), base)
+    try:
+        ident = tomllib.loads(ip.read_text())
+    except OSError as exc:
+        raise ct.err("identified", f"cannot read {ip}: {exc.strerror or exc} "
+                                   f"(run `smcspo identify` or give J and B)") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ct.err("identified", f"{ip} is not valid TOML: {exc}") from exc
+    idc = ident.get(table, {})
+    for k in ("J", "B"):
+        if k not in idc:
+            raise ct.err("identified", f"{ip} has no [{table}] {k}")
+        controller.setdefault(k, idc[k])
+    if table == "recommended":  # the closed-loop settings found stable with these J, B
+        for k in ("eps_o", "eps_c", "lambda_d_ini"):
+            if k in idc:
+                controller.setdefault(k, idc[k])
+    names = ident.get("identification", {}).get("joint_names")
+    if names is not None and tuple(names) != arm.joint_names:
+        raise ct.err("identified", f"{ip} was identified for joints {names}, the plant has {list(arm.joint_names)}")
+    return str(ip)
+
+
+def _parse_controller(where: str, raw: dict, arm: _Arm, base: Path, dt: float, traj_kind: str,
+                      t_hold: float, t_move: float):
+    """``[controller]``: the controller's table (defaults filled: identified J and B, the cycle of a
+    cycle-synchronous seeker, the torque limits), checked by ``ControllerConfig``; its
+    implementation, the controller FMU's path and the identified file's path."""
+    n, plant_kind = arm.n, arm.plant_kind
     ct = _Reader(where, raw, "controller")
     controller = {k: v for k, v in ct.d.items()
                   if k not in ("implementation", "fmu_path", "identified", "identified_table")}
@@ -467,45 +306,16 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
             raise ct.err("fmu_path", f"controller FMU {cp} does not exist")
         controller_fmu_path = str(cp)
     identified_path = None
-    table = ct.choice("identified_table", "controller", ("controller", "recommended"))
+    ct.choice("identified_table", "controller", ("controller", "recommended"))
     if "identified_table" in ct.d and "identified" not in ct.d:
         raise ct.err("identified_table", "needs identified = FILE")
     if "identified" in ct.d:
-        if ct.d["identified"] == "auto":
-            # the committed identification of this robot on PyBullet (our arm FMU is
-            # the same rigid-body model: plant/robots/identified/)
-            # (a URDF arm's: identified on first use and cached, plant.identify.ensure_identified)
-            from smcspo.plant.identify import ensure_identified
-            try:
-                ip = ensure_identified(robot, geared, log=lambda line: print(line, file=sys.stderr))
-            except SmcspoError as exc:
-                raise ct.err("identified", f"identifying {robot}: {exc}") from None
-        else:
-            ip = _resolve_path(str(ct.d["identified"]), base)
-        identified_path = str(ip)
-        try:
-            ident = tomllib.loads(ip.read_text())
-        except OSError as exc:
-            raise ct.err("identified", f"cannot read {ip}: {exc.strerror or exc} "
-                                       f"(run `smcspo identify` or give J and B)") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ct.err("identified", f"{ip} is not valid TOML: {exc}") from exc
-        idc = ident.get(table, {})
-        for k in ("J", "B"):
-            if k not in idc:
-                raise ct.err("identified", f"{ip} has no [{table}] {k}")
-            controller.setdefault(k, idc[k])
-        if table == "recommended":  # the closed-loop settings found stable with these J, B
-            for k in ("eps_o", "eps_c", "lambda_d_ini"):
-                if k in idc:
-                    controller.setdefault(k, idc[k])
-        names = ident.get("identification", {}).get("joint_names")
-        if names is not None and tuple(names) != joint_names:
-            raise ct.err("identified", f"{ip} was identified for joints {names}, the plant has {list(joint_names)}")
+        identified_path = _identified(ct, controller, base, arm)
     if controller.get("es_update") == "cycle" and traj_kind == "cycles":
         # the cycle-synchronous seeker's cycles are the reference's: one sample more or less
         # and each cycle's cost would mix two phases of the task
         from smcspo.controller.trajectory import cycle_period
+        tr = _Reader(where, raw, "trajectory")
         for key, seconds in (("cycle_samples", cycle_period(t_move, t_hold)), ("cycle_offset", t_hold)):
             steps = round(seconds / dt)
             if abs(steps * dt - seconds) > 1e-9 * max(1.0, seconds):
@@ -515,13 +325,14 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
             controller.setdefault(key, int(steps))
     if "J" not in controller:
         raise ct.err("J", "is required (decoupled inertia per joint, kg m^2): give J and B or identified = FILE")
-    limit = fmu.get("effort_limit") if user_fmu else None
+    effort = arm.effort
+    limit = arm.fmu.get("effort_limit") if arm.user_fmu else None
     if isinstance(limit, (int, float)) and not isinstance(limit, bool):
         limit = [limit] * n
     if isinstance(limit, list) and len(limit) == n and all(_is_number(x) for x in limit):
         effort = np.asarray(limit, dtype=float)  # your FMU's torque limits: the controller's default
     elif "tau_max" not in controller and len(effort) != n:
-        raise ct.err("tau_max", f"the robot {robot!r}'s effort limits ({len(effort)} joints) do not fit your "
+        raise ct.err("tau_max", f"the robot {arm.robot!r}'s effort limits ({len(effort)} joints) do not fit your "
                                 f"FMU's {n} joints: set controller.tau_max (N m) or plant.fmu.effort_limit")
     controller.setdefault("tau_max", [float(x) for x in effort])
     if plant_kind == "fake":
@@ -533,7 +344,11 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         raise ScenarioError(f"{where}: [controller]: {exc}") from exc
     except ImportError:  # pragma: no cover - the controller package is part of the project
         pass
+    return controller, implementation, controller_fmu_path, identified_path
 
+
+def _parse_runtime(where: str, raw: dict) -> dict:
+    """``[runtime]``: deadlines, delay, realtime, the grant window and report batches, transport, CPUs."""
     rt = _Reader(where, raw, "runtime")
     deadline = rt.number("step_deadline_s", 5.0, positive=True)
     startup = rt.number("startup_timeout_s", 60.0, positive=True)
@@ -559,7 +374,12 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     elif pin not in ("auto", "off"):
         raise rt.err("pin_cpus", f'must be "auto", "off" or [plant_cpu, controller_cpu] (CPU numbers >= 0), '
                                  f"got {pin!r}")
+    return dict(deadline=deadline, startup=startup, delay=delay, realtime=realtime, window=window,
+                report_every=report_every, transport=transport, pin=pin)
 
+
+def _parse_launcher(where: str, raw: dict) -> tuple[str, dict]:
+    """``[launcher]``: the command template and the hosts of the plant and the controller."""
     la = _Reader(where, raw, "launcher")
     template = la.get("template", "{command}")
     if not isinstance(template, str) or "{command}" not in template:
@@ -571,13 +391,21 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
                                 f"got {host!r}")
     if "{host}" in template and not hosts:
         raise la.err("hosts", "the template uses {host}: give [launcher.hosts] plant = ..., controller = ...")
+    return template, hosts
 
+
+def _parse_recording(where: str, raw: dict) -> tuple[bool, str | None]:
+    """``[recording]``: on or off, and the file's path."""
     rec = _Reader(where, raw, "recording")
     rec_enabled = rec.boolean("enabled", True)
     rec_path = rec.get("path")
     if rec_path is not None and (not isinstance(rec_path, str) or not rec_path.strip()):
         raise rec.err("path", f"must be a file path string, got {rec_path!r}")
+    return rec_enabled, rec_path
 
+
+def _parse_security(where: str, raw: dict, base: Path) -> str | None:
+    """``[security]``: the directory of secure mode, resolved (the scenario's folder, else the working one)."""
     se = _Reader(where, raw, "security")
     security_dir = se.get("dir")
     if security_dir is not None:
@@ -588,52 +416,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
         if not Path(security_dir).is_dir():
             raise se.err("dir", f"{security_dir} is missing (not a directory): make it with `smcspo secure init DIR` "
                                 f"(or drop [security] dir)")
-
-    _check_plant_options(where, pyb, fmu, n, shared=set(raw.get("plant", {})))
-    if plant_kind == "fmu" and "path" in fmu:
-        _check_fmu_file(where, fmu)
-
-    imperfections = _parse_imperfections(where, raw, n)
-    from smcspo.orchestrator.runtime.faults import parse_faults
-    faults = parse_faults(raw.get("faults"), n, where)
-
-    desc = sc.get("description", "")
-    return Scenario(
-        name=name, description=str(desc), robot=robot, plant_kind=plant_kind, gravity=gravity,
-        pybullet_options=pyb, fmu_options=fmu, dt=dt, duration=duration, q0=q0, qd0=qd0,
-        trajectory_kind=traj_kind, t_hold=t_hold, t_move=t_move, q_goal=q_goal, cycles=int(cycles),
-        controller=controller, identified_path=identified_path, step_deadline_s=deadline,
-        startup_timeout_s=startup, actuation_delay_steps=int(delay), realtime=realtime, grant_window=window,
-        report_every=report_every, pin_cpus=pin, controller_implementation=implementation,
-        launcher_template=template, launcher_hosts=hosts, recording_enabled=rec_enabled,
-        recording_path=rec_path, joint_names=joint_names, source=where, text=text,
-        overrides=tuple(overrides), controller_fmu_path=controller_fmu_path,
-        imperfections=imperfections, faults=faults, security_dir=security_dir, robot_sha256=robot_sha,
-        mujoco_options=mjc, zenoh_transport=transport)
-
-
-#: The [plant] keys that are properties of the arm, applied by every plant (their checks:
-#: _check_plant_options, on the copies in pybullet's and fmu's options).
-_ARM_KEYS = ("armature", "viscous", "coulomb", "coulomb_velocity_scale", "payload_mass", "payload_offset",
-             "payload_t_attach", "enforce_limits")
-
-
-def _mujoco_options(where: str, raw: dict, pyb: dict) -> dict:
-    """The MuJoCo plant's options (plant.mujoco_plant.MuJoCoOptions): the [plant] keys of the arm,
-    as resolved for the other plants ("robot" replaced by the robot's values), and [plant.mujoco]."""
-    plant = raw.get("plant", {})
-    out = {k: pyb[k] for k in _ARM_KEYS if k in plant}
-    mj = _Reader(where, plant, "mujoco")
-    mj.table = "plant.mujoco"
-    if "integrator" in mj.d:
-        from smcspo.plant.mujoco_plant import INTEGRATORS  # pure constants; mujoco itself is imported on build
-        out["integrator"] = mj.choice("integrator", None, INTEGRATORS)
-    if "n_substeps" in mj.d:
-        reason = _integer_rule(1)(mj.d["n_substeps"], 0)
-        if reason is not None:
-            raise ScenarioError(f"{where}: plant.mujoco.n_substeps: {reason}, got {mj.d['n_substeps']!r}")
-        out["n_substeps"] = mj.d["n_substeps"]
-    return out
+    return security_dir
 
 
 def _parse_imperfections(where: str, raw: dict, n: int):
@@ -661,225 +444,11 @@ def _parse_imperfections(where: str, raw: dict, n: int):
     imp = Imperfections(seed=seed, **vectors)
     return imp if imp.active else None
 
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _finite(x) -> bool:
-    return _is_number(x) and math.isfinite(x)
-
-
-def _per_joint_rule(positive: bool = False, unit: str = ""):
-    """A rule: one finite number >= 0 (> 0 with ``positive``) or ``n`` of them."""
-    rule = "> 0" if positive else ">= 0"
-
-    def check(v, n):
-        values = v if isinstance(v, list) else [v]
-        if (isinstance(v, list) and len(v) != n) or not values or not all(
-                _finite(x) and (x > 0 if positive else x >= 0) for x in values):
-            return f"must be a finite number {rule} or {n} of them (one per joint{', ' + unit if unit else ''})"
-        return None
-    return check
-
-
-def _number_rule(rule: str, unit: str):
-    """A rule: one finite number ``> 0`` or ``>= 0``."""
-    def check(v, n):
-        if not _finite(v) or not (v > 0 if rule == "> 0" else v >= 0):
-            return f"must be a finite number {rule}" + (f" ({unit})" if unit else "")
-        return None
-    return check
-
-
-def _integer_rule(minimum: int):
-    def check(v, n):
-        if not isinstance(v, int) or isinstance(v, bool) or v < minimum:
-            return f"must be an integer >= {minimum}"
-        return None
-    return check
-
-
-def _vector3(v, n):
-    if not (isinstance(v, list) and len(v) == 3 and all(_finite(x) for x in v)):
-        return "must be 3 finite numbers (m, in the last link's frame)"
-    return None
-
-
-def _boolean(v, n):
-    return None if isinstance(v, bool) else "must be true or false"
-
-
-def _joint_damping(v, n):
-    if v in ("none", "urdf"):
-        return None
-    if isinstance(v, str):
-        return f'must be "none", "urdf", a finite number >= 0 or {n} of them (N m s/rad)'
-    return _per_joint_rule()(v, n)
-
-
-#: Every physics option of [plant], [plant.pybullet] and [plant.fmu]: key -> rule (value, n joints)
-#: -> the reason it is refused, or None. Checked here, before anything starts, not inside the plant.
-_PLANT_RULES = {
-    "armature": _per_joint_rule(unit="kg m^2"),
-    "viscous": _per_joint_rule(unit="N m s/rad"),
-    "coulomb": _per_joint_rule(unit="N m"),
-    "coulomb_velocity_scale": _number_rule("> 0", "rad/s"),
-    "payload_mass": _number_rule(">= 0", "kg"),
-    "payload_offset": _vector3,
-    "payload_t_attach": _number_rule(">= 0", "s"),
-    "enforce_limits": _boolean,
-    "link_damping": _number_rule(">= 0", ""),
-    "joint_damping": _joint_damping,
-    "num_solver_iterations": _integer_rule(1),
-    "num_substeps": _integer_rule(0),
-    "n_substeps": _integer_rule(1),
-    "friction_scale_after": _number_rule(">= 0", "x"),
-    "friction_t_change": _number_rule(">= 0", "s"),
-}
-
-
-def _check_plant_options(where: str, pyb: dict, fmu: dict, n: int, shared: set) -> None:
-    """Every physics option of [plant.pybullet] and [plant.fmu] against :data:`_PLANT_RULES` (NaN,
-    inf, a negative damping or a string fail here, before anything starts). A key given in
-    [plant] (``shared``: copied into both tables) is named ``plant.KEY``, else ``plant.TABLE.KEY``."""
-    for table, opts in (("plant.pybullet", pyb), ("plant.fmu", fmu)):
-        for key, value in opts.items():
-            rule = _PLANT_RULES.get(key)
-            reason = rule(value, n) if rule is not None else None
-            if reason is not None:
-                name = f"plant.{key}" if key in shared else f"{table}.{key}"
-                raise ScenarioError(f"{where}: {name}: {reason}, got {value!r}")
-    arm = pyb.get("armature", 0.0)
-    if pyb.get("link_damping", 0.0) != 0.0 and not _is_off(arm):
-        arm_key = 'plant' if 'armature' in shared else 'plant.pybullet'
-        raise ScenarioError(f"{where}: plant.pybullet.link_damping: must be 0 when {arm_key}"
-                            f".armature is set (PyBullet's link damping is not a joint torque, so the armature "
-                            f"cannot be added exactly with it), got {pyb['link_damping']!r}")
-
-
-
-def _is_off(v) -> bool:
-    """A value of an arm property that changes nothing: 0, false, a list of zeros, [0, 0, 0]."""
-    values = v if isinstance(v, list) else [v]
-    return all(x is False or (_is_number(x) and x == 0) for x in values)
-
-
-def _check_user_fmu_options(where: str, plant: dict, fmu: dict, overrides) -> None:
-    """Your own FMU: [plant.fmu] keys of our arm FMU, and [plant] arm properties set by a flag to
-    anything but "off", are refused, naming where your FMU takes such a value."""
-    for key in (*_ARM_KEYS, "n_substeps"):
-        if key in fmu:
-            raise ScenarioError(f"{where}: plant.fmu.{key}: applies to our arm FMU only, not to your FMU "
-                                f"(plant.fmu.path with its variable mapping); set your FMU's own parameter in "
-                                f"plant.fmu.parameters = {{ name = value }}")
-    flagged = {o.partition("=")[0].strip(): o for o in overrides}
-    for key in _ARM_KEYS:
-        o = flagged.get(f"plant.{key}")
-        if o is not None and key in plant and not _is_off(plant[key]):
-            raise ScenarioError(f"{_flag_of(o)}: plant.{key}: PyBullet and our arm FMU apply it, your FMU "
-                                f"(plant.fmu.path) models its own arm; set your FMU's own parameter in "
-                                f"plant.fmu.parameters = {{ name = value }}")
-
-
-def _check_fmu_file(where: str, fmu: dict) -> None:
-    """plant.fmu.path must be a co-simulation FMU with a binary for this platform, and the
-    variable mapping (if any) must name its variables: read from its modelDescription.xml."""
-    from smcspo.plant.fmi import read_fmu
-    from smcspo.plant.fmu_plant import resolve_mapping
-
-    try:
-        info = read_fmu(fmu["path"], validate=False)
-    except SmcspoError as exc:
-        raise ScenarioError(f"{where}: plant.fmu.path: {exc}") from exc
-    mapping = {k: v for k, v in fmu.items() if k in _FMU_MAPPING_KEYS}
-    if mapping:
-        mapping = _check_fmu_mapping(where, fmu)
-        try:
-            resolve_mapping(info, mapping)
-        except SmcspoError as exc:
-            raise _mapping_error(where, exc) from exc
-
-
-def _mapping_error(where: str, exc: Exception) -> ScenarioError:
-    """A variable-mapping error named by the ``plant.fmu`` key it is about (else ``plant.fmu.path``)."""
-    import re
-
-    named = [k for k in re.findall(r"'(\w+)'", str(exc)) if k in _FMU_MAPPING_KEYS]
-    return ScenarioError(f"{where}: plant.fmu.{named[0] if named else 'path'}: {exc}")
-
-
-def _check_fmu_mapping(where: str, fmu: dict):
-    """The variable mapping of [plant.fmu] (plant.fmu_plant.FmuMapping): its keys, types and lengths."""
-    from smcspo.plant.fmu_plant import FmuMapping
-
-    try:
-        return FmuMapping.from_dict({k: v for k, v in fmu.items() if k in _FMU_MAPPING_KEYS}, "[plant.fmu]")
-    except SmcspoError as exc:
-        raise _mapping_error(where, exc) from exc
-
-
 def close_controller(controller) -> None:
     """Release a controller built by :meth:`Scenario.build_controller` (the FMU's instance)."""
     close = getattr(controller, "close", None)
     if close is not None:
         close()
-
-
-def scenario_overrides_from_args(args) -> list[str]:
-    """``table.key=value`` strings from the common flags (``--plant``, ``--robot``, ``--duration``,
-    ``--dt``, ``--realtime``, ``--delay``, ``--deadline``, ``--set``), each a :class:`FlagOverride`
-    naming its flag (what an error about that key names)."""
-    out: list[str] = []
-    if getattr(args, "plant", None):
-        out.append(FlagOverride(f'plant.kind="{args.plant}"', f"--plant {args.plant}"))
-    if getattr(args, "robot", None):
-        from smcspo.plant.robots import PYBULLET_DATA_PREFIX, is_urdf_spec  # pure, light
-        if is_urdf_spec(args.robot):
-            spec = args.robot if args.robot.startswith(PYBULLET_DATA_PREFIX) else str(Path(args.robot).resolve())
-            out.append(FlagOverride(f"robot.urdf={_toml_string(spec)}", f"--robot {args.robot}"))
-        else:
-            out.append(FlagOverride(f'robot.name="{args.robot}"', f"--robot {args.robot}"))
-    if getattr(args, "duration", None) is not None:
-        out.append(FlagOverride(f"time.duration={args.duration!r}", f"--duration {args.duration!r}"))
-    if getattr(args, "dt", None) is not None:
-        out.append(FlagOverride(f"time.dt={args.dt!r}", f"--dt {args.dt!r}"))
-    if getattr(args, "realtime", False):
-        out.append(FlagOverride("runtime.realtime=true", "--realtime"))
-    if getattr(args, "delay", None) is not None:
-        out.append(FlagOverride(f"runtime.actuation_delay_steps={args.delay}", f"--delay {args.delay}"))
-    if getattr(args, "deadline", None) is not None:
-        out.append(FlagOverride(f"runtime.step_deadline_s={args.deadline!r}", f"--deadline {args.deadline!r}"))
-    if getattr(args, "controller", None) in ("python", "fmu"):
-        out.append(FlagOverride(f'controller.implementation="{args.controller}"', f"--controller {args.controller}"))
-    out.extend(getattr(args, "set", None) or [])
-    return out
-
-
-def _toml_string(text: str) -> str:
-    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
-def add_scenario_arguments(parser, positional: bool = True) -> None:
-    """The scenario argument and override flags shared by run/controller/plant/orchestrate."""
-    if positional:
-        parser.add_argument("scenario", nargs="?", default="default",
-                            help="scenario name (shipped) or TOML file (default: default)")
-    else:
-        parser.add_argument("--scenario", default="default", help="scenario name or TOML file")
-    parser.add_argument("--plant", choices=("pybullet", "fmu", "mujoco", "fake"), help="override plant.kind")
-    parser.add_argument("--robot", metavar="NAME|PATH.urdf",
-                        help="override the robot: a registry name (robot.name: kuka_iiwa, indy7) or any serial "
-                             "revolute arm's URDF (robot.urdf: a path ending in .urdf, or pybullet_data:REL)")
-    parser.add_argument("--duration", type=float, help="override time.duration, s")
-    parser.add_argument("--dt", type=float, help="override time.dt, s")
-    parser.add_argument("--delay", type=int, choices=(0, 1), help="override runtime.actuation_delay_steps")
-    parser.add_argument("--deadline", type=float, help="override runtime.step_deadline_s, s")
-    parser.add_argument("--controller", choices=("python", "fmu"),
-                        help="override controller.implementation (python: AdaptiveController, fmu: the C FMU)")
-    parser.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
-                        help="override any scenario key (TOML value), repeatable")
-
 
 def check_scenario_runs(scn: Scenario) -> None:
     """Build the controller config once so a bad controller table fails before any process starts."""
@@ -927,4 +496,4 @@ def check_plant_builds(scn: Scenario) -> None:
 #: The model's names, for callers of this module (a Scenario and where scenario files live).
 __all__ = ["Scenario", "SCHEMA", "SCENARIO_DIR", "REPO_ROOT", "scenario_path", "load_scenario", "parse_scenario",
            "apply_override", "close_controller", "scenario_overrides_from_args", "add_scenario_arguments",
-           "check_scenario_runs", "check_plant_builds"]
+           "check_scenario_runs", "check_plant_builds", "FlagOverride"]

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from smcspo.common.errors import ScenarioError
+from smcspo.orchestrator.runtime.scenario_keys import SCHEMA as _KEY_SCHEMA
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
@@ -25,50 +26,13 @@ SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
-def _controller_keys() -> tuple[str, ...]:
-    """The fields of ControllerConfig a scenario may set (all but dt and n_joints, which it derives)."""
-    import dataclasses
-
-    from smcspo.controller.adaptive import ControllerConfig
-    return tuple(f.name for f in dataclasses.fields(ControllerConfig) if f.name not in ("dt", "n_joints"))
-
-
-_CONTROLLER_KEYS = _controller_keys()
-
-
 _FMU_MAPPING_KEYS = ("torque_inputs", "position_outputs", "velocity_outputs", "applied_torque_outputs",
                      "initial_position_parameters", "initial_velocity_parameters", "parameters",
                      "joint_names", "lower", "upper", "velocity_limit", "effort_limit")
 
 
-#: table -> allowed keys (a nested table is a key whose value is a dict of its own schema)
-SCHEMA: dict[str, Any] = {
-    "scenario": ("name", "description"),
-    "robot": ("name", "urdf"),
-    "plant": {"kind": None, "gravity": None, "armature": None, "viscous": None, "coulomb": None,
-              "coulomb_velocity_scale": None, "payload_mass": None, "payload_offset": None,
-              "payload_t_attach": None, "enforce_limits": None, "friction_scale_after": None,
-              "friction_t_change": None,
-              "pybullet": ("link_damping", "joint_damping", "num_solver_iterations", "num_substeps",
-                           "armature", "viscous", "coulomb", "coulomb_velocity_scale", "payload_mass",
-                           "payload_offset", "payload_t_attach", "enforce_limits", "friction_scale_after",
-                           "friction_t_change"),
-              "fmu": ("path", "viscous", "coulomb", "coulomb_velocity_scale", "armature", "n_substeps",
-                      "payload_mass", "payload_offset", "payload_t_attach", "enforce_limits")
-                     + _FMU_MAPPING_KEYS,
-              "mujoco": ("integrator", "n_substeps")},
-    "time": ("dt", "duration"),
-    "initial": ("q0", "q0_deg", "qd0"),
-    "trajectory": ("kind", "t_hold", "t_move", "q_goal", "q_goal_deg", "goal_offset_deg", "cycles"),
-    "controller": ("implementation", "fmu_path", "identified", "identified_table") + _CONTROLLER_KEYS,
-    "runtime": ("step_deadline_s", "startup_timeout_s", "actuation_delay_steps", "realtime", "grant_window",
-                "report_every", "pin_cpus", "transport"),
-    "launcher": {"template": None, "hosts": ("plant", "controller")},
-    "recording": ("enabled", "path"),
-    "imperfections": ("q_noise_std", "encoder_counts_per_rev", "torque_rate_limit", "seed"),
-    "faults": None,   # a list of tables, checked by orchestrator.runtime.faults.parse_faults
-    "security": ("dir",),
-}
+#: table -> allowed keys, made from the typed key description (orchestrator/runtime/scenario_keys.py)
+SCHEMA: dict[str, Any] = _KEY_SCHEMA
 
 
 @dataclass(frozen=True)

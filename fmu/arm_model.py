@@ -9,7 +9,9 @@ merged into the body they hang from), and writes
 * ``arm_params.h``: joint count, constant joint placements, axes, inertial
   parameters, limits and the value-reference layout, included by the C code;
 * ``modelDescription.xml``: the FMI 2.0 co-simulation description whose
-  variables follow that layout.
+  variables follow that layout (and its FMI 3.0 variants).
+
+The chain itself (:class:`ArmChain`, :func:`load_chain`) is read in :mod:`fmu.arm_chain`.
 
 Conventions (the C code relies on them): body ``i`` (1-based in names,
 0-based in arrays) is the frame of joint ``i`` after rotating by ``q_i``
@@ -32,95 +34,7 @@ import numpy as np
 
 from smcspo.common.errors import FmuError
 
-_MOVABLE = {"revolute", "continuous"}
-
-
-@dataclass(frozen=True)
-class ChainJoint:
-    """One revolute joint of the chain with the body it moves.
-
-    Attributes
-    ----------
-    name : str
-        URDF joint name.
-    R : ndarray (3, 3)
-        Rotation of the joint frame at ``q = 0`` relative to the parent body frame.
-    p : ndarray (3,)
-        Origin of the joint frame in the parent body frame, m.
-    axis : ndarray (3,)
-        Unit rotation axis in the joint frame.
-    lower, upper, velocity, effort : float
-        URDF limits (rad, rad, rad/s, N m); continuous joints get +-inf positions.
-    damping, friction : float
-        URDF ``<dynamics>`` values (N m s/rad, N m); informative only.
-    mass : float
-        Body mass, kg (0 allowed).
-    com : ndarray (3,)
-        Centre of mass in the body frame, m.
-    I_com : ndarray (3, 3)
-        Rotational inertia about the centre of mass, body axes, kg m^2.
-    """
-
-    name: str
-    R: np.ndarray
-    p: np.ndarray
-    axis: np.ndarray
-    lower: float
-    upper: float
-    velocity: float
-    effort: float
-    damping: float
-    friction: float
-    mass: float
-    com: np.ndarray
-    I_com: np.ndarray
-
-
-@dataclass(frozen=True)
-class ArmChain:
-    """A fixed-base serial chain read from a URDF (see :func:`load_chain`)."""
-
-    robot_name: str
-    urdf_path: Path
-    joints: tuple[ChainJoint, ...]
-
-    @property
-    def n(self) -> int:
-        return len(self.joints)
-
-
-def load_chain(urdf_path: str | Path) -> ArmChain:
-    """Read a fixed-base serial chain of revolute joints from a URDF.
-
-    Uses the project's URDF parser (:func:`plant.robots.urdf.serial_chain`,
-    which merges links attached by ``fixed`` joints into their body); raises
-    :class:`FmuError` for joints other than revolute/continuous.
-    """
-    from smcspo.plant.robots.urdf import serial_chain
-
-    urdf_path = Path(urdf_path)
-    try:
-        sc = serial_chain(urdf_path)
-    except FmuError:
-        raise
-    except Exception as exc:
-        raise FmuError(f"cannot build the arm FMU from URDF {urdf_path}: {exc}") from exc
-    joints = []
-    for i in range(sc.n):
-        if sc.joint_types[i] not in _MOVABLE:
-            raise FmuError(
-                f"URDF {urdf_path}: joint {sc.joint_names[i]!r} has type {sc.joint_types[i]!r}; "
-                f"the arm FMU supports revolute and continuous joints only"
-            )
-        axis = np.asarray(sc.axis[i], dtype=float)
-        joints.append(ChainJoint(
-            name=sc.joint_names[i], R=np.asarray(sc.origin_R[i], float), p=np.asarray(sc.origin_xyz[i], float),
-            axis=axis / np.linalg.norm(axis),
-            lower=float(sc.lower[i]), upper=float(sc.upper[i]), velocity=float(sc.velocity_limit[i]),
-            effort=float(sc.effort_limit[i]), damping=float(sc.damping[i]), friction=float(sc.friction[i]),
-            mass=float(sc.mass[i]), com=np.asarray(sc.com[i], float), I_com=np.asarray(sc.inertia[i], float),
-        ))
-    return ArmChain(robot_name=sc.name, urdf_path=urdf_path, joints=tuple(joints))
+from smcspo.fmu.arm_chain import ArmChain, ChainJoint, load_chain  # noqa: F401 (re-exported)
 
 
 # --------------------------------------------------------------------------- value references
@@ -372,51 +286,57 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
                   f"{chain.urdf_path.name}; RNEA bias + CRBA mass matrix + Cholesky, viscous/Coulomb friction and "
                   f"armature, classical RK4 with n_substeps per doStep")
     units = units_xml()
-    tau_vrs = [x.vr for x in variables if x.causality == "input"]
-
-    def deps_of(x: _Var) -> list[int]:
-        block = x.name.split("[")[0]
-        if block in ("q", "qd"):
-            return []  # no direct feedthrough: the state only
-        if block == "qdd":
-            return tau_vrs
-        return [tau_vrs[int(x.name.split("[")[1][:-1]) - 1]]
-
-    outputs = [x for x in variables if x.causality == "output"]
-    by_name = {x.name: x for x in variables}
-
-    def init_deps_of(x: _Var) -> list[str] | None:
-        """The knowns an output depends on in Initialization Mode (None: all of them). q and qd
-        follow q0 and qd0 there, not the torque: so a master sees no algebraic loop through the
-        controller when it initializes the closed loop (OMSimulator solves one otherwise)."""
-        block, index = x.name.split("[")
-        if block in ("q", "qd"):
-            return [f"{block}0[{index}"]
-        if block == "tau_applied":
-            return [f"tau[{index}", f"effort_limit[{index}"]
-        return None
-
-    lines = []
     if fmi_version == "2.0":
-        index = {x.name: k + 1 for k, x in enumerate(variables)}
-        vr_index = {x.vr: index[x.name] for x in variables if not x.integer}
-        for x in variables:
-            attrs = (f'name="{x.name}" valueReference="{x.vr}" causality="{x.causality}" '
-                     f'variability="{x.variability}"' + (f' initial="{x.initial}"' if x.initial else "") +
-                     f' description="{_esc(x.description)}"')
-            if x.integer:
-                inner = f'<Integer start="{int(x.start)}" min="1"/>'
-            else:
-                inner = "<Real" + (f' unit="{x.unit}"' if x.unit else "") + \
-                        (f' start="{float(x.start)!r}"' if x.start is not None else "") + "/>"
-            lines.append(f"    <ScalarVariable {attrs}>\n      {inner}\n    </ScalarVariable>")
-        out = "\n".join(f'      <Unknown index="{index[x.name]}" dependencies="'
-                         f'{" ".join(str(vr_index[d]) for d in deps_of(x))}"/>' for x in outputs)
-        init = "\n".join(
-            f'      <Unknown index="{index[x.name]}"' +
-            ("" if init_deps_of(x) is None else f' dependencies="{" ".join(str(index[d]) for d in init_deps_of(x))}"')
-            + "/>" for x in outputs)
-        return f"""<?xml version="1.0" encoding="UTF-8"?>
+        return _fmi2_xml(variables, model_identifier, guid, model_desc, units)
+    return _fmi3_xml(chain, variables, model_identifier, guid, model_desc, units, scalars)
+
+
+def _deps_of(x: _Var, tau_vrs: list[int]) -> list[int]:
+    """The torque inputs (value references) an output depends on directly."""
+    block = x.name.split("[")[0]
+    if block in ("q", "qd"):
+        return []  # no direct feedthrough: the state only
+    if block == "qdd":
+        return tau_vrs
+    return [tau_vrs[int(x.name.split("[")[1][:-1]) - 1]]
+
+
+def _init_deps_of(x: _Var) -> list[str] | None:
+    """The knowns an output depends on in Initialization Mode (None: all of them). q and qd
+    follow q0 and qd0 there, not the torque: so a master sees no algebraic loop through the
+    controller when it initializes the closed loop (OMSimulator solves one otherwise)."""
+    block, index = x.name.split("[")
+    if block in ("q", "qd"):
+        return [f"{block}0[{index}"]
+    if block == "tau_applied":
+        return [f"tau[{index}", f"effort_limit[{index}"]
+    return None
+
+
+def _fmi2_xml(variables: list[_Var], model_identifier: str, guid: str, model_desc: str, units: str) -> str:
+    """The FMI 2.0 ``modelDescription.xml``: every per-joint value a scalar variable ``q[j]``."""
+    tau_vrs = [x.vr for x in variables if x.causality == "input"]
+    outputs = [x for x in variables if x.causality == "output"]
+    lines = []
+    index = {x.name: k + 1 for k, x in enumerate(variables)}
+    vr_index = {x.vr: index[x.name] for x in variables if not x.integer}
+    for x in variables:
+        attrs = (f'name="{x.name}" valueReference="{x.vr}" causality="{x.causality}" '
+                 f'variability="{x.variability}"' + (f' initial="{x.initial}"' if x.initial else "") +
+                 f' description="{_esc(x.description)}"')
+        if x.integer:
+            inner = f'<Integer start="{int(x.start)}" min="1"/>'
+        else:
+            inner = "<Real" + (f' unit="{x.unit}"' if x.unit else "") + \
+                    (f' start="{float(x.start)!r}"' if x.start is not None else "") + "/>"
+        lines.append(f"    <ScalarVariable {attrs}>\n      {inner}\n    </ScalarVariable>")
+    out = "\n".join(f'      <Unknown index="{index[x.name]}" dependencies="'
+                     f'{" ".join(str(vr_index[d]) for d in _deps_of(x, tau_vrs))}"/>' for x in outputs)
+    init = "\n".join(
+        f'      <Unknown index="{index[x.name]}"' +
+        ("" if _init_deps_of(x) is None else f' dependencies="{" ".join(str(index[d]) for d in _init_deps_of(x))}"')
+        + "/>" for x in outputs)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="2.0"
   modelName="{model_identifier}"
@@ -452,65 +372,22 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
   </ModelStructure>
 </fmiModelDescription>
 """
+
+
+def _fmi3_xml(chain: ArmChain, variables: list[_Var], model_identifier: str, guid: str, model_desc: str,
+              units: str, scalars: bool) -> str:
+    """The FMI 3.0 ``modelDescription.xml``: arrays, or with ``scalars`` every element a scalar."""
+    n = chain.n
+    lines = []
     # FMI 3.0: each block of per-joint variables (and gravity) is one Float64 array whose value
     # reference is that of its first element; ``q[j]`` of FMI 2.0 is element j of the array ``q``.
     vr_time = ArmLayout(n).vr_n_substeps + 1
     lines.append(f'    <Float64 name="time" valueReference="{vr_time}" causality="independent" '
                  f'variability="continuous" unit="s" description="simulation time"/>')
     if scalars:
-        tau_of = {x.name.split("[")[1]: x.vr for x in variables if x.causality == "input"}
-        out_lines, init_lines = [], []
-        for x in variables:
-            attrs = (f'name="{scalar_name(x.name)}" valueReference="{x.vr}" causality="{x.causality}" '
-                     f'variability="{x.variability}"' + (f' initial="{x.initial}"' if x.initial else "") +
-                     f' description="{_esc(x.description)}"')
-            if x.integer:
-                lines.append(f'    <Int32 {attrs} start="{int(x.start)}" min="1"/>')
-                continue
-            lines.append(f"    <Float64 {attrs}" + (f' unit="{x.unit}"' if x.unit else "") +
-                         (f' start="{float(x.start)!r}"' if x.start is not None else "") + "/>")
-            if x.causality == "output":
-                block, index = x.name.split("[")
-                deps = ("" if block in ("q", "qd") else " ".join(str(v) for v in tau_of.values()) if block == "qdd"
-                        else str(tau_of[index]))
-                out_lines.append(f'    <Output valueReference="{x.vr}" dependencies="{deps}"/>')
-                ideps = init_deps_of(x)
-                init_lines.append(f'    <InitialUnknown valueReference="{x.vr}"' + (
-                    "" if ideps is None else f' dependencies="{" ".join(str(by_name[d].vr) for d in ideps)}"') + "/>")
-        out, init = "\n".join(out_lines), "\n".join(init_lines)
+        out, init = _fmi3_scalar_variables(variables, lines)
     else:
-        blocks: dict[str, list[_Var]] = {}
-        for x in variables:
-            blocks.setdefault(x.name.split("[")[0], []).append(x)
-        first = chain.joints[0].name
-        for block, xs in blocks.items():
-            x = xs[0]
-            array = "[" in x.name
-            desc = ("gravity acceleration in the base frame (x, y, z)" if block == "gravity" else
-                    "payload position in the last link's frame (x, y, z)" if block == "payload_offset" else
-                    x.description.replace(f"joint {first}", "each joint") if array else x.description)
-            attrs = (f'name="{block}" valueReference="{x.vr}" causality="{x.causality}" '
-                     f'variability="{x.variability}"' +
-                     (f' initial="{x.initial}"' if x.initial else "") + f' description="{_esc(desc)}"')
-            if x.integer:
-                lines.append(f'    <Int32 {attrs} start="{int(x.start)}" min="1"/>')
-                continue
-            start = " ".join(repr(float(y.start)) for y in xs) if x.start is not None else None
-            head = (f"    <Float64 {attrs}" + (f' unit="{x.unit}"' if x.unit else "") +
-                    (f' start="{start}"' if start is not None else ""))
-            lines.append(head + (f'>\n      <Dimension start="{len(xs)}"/>\n    </Float64>' if array else "/>"))
-        tau0 = blocks["tau"][0].vr
-        out_blocks = [b for b, xs in blocks.items() if xs[0].causality == "output"]
-        out = "\n".join(f'    <Output valueReference="{blocks[b][0].vr}" dependencies="'
-                         f'{"" if b in ("q", "qd") else tau0}"/>' for b in out_blocks)
-        def init_deps3(b: str) -> str:
-            ideps = init_deps_of(blocks[b][0])
-            if ideps is None:
-                return ""
-            return f' dependencies="{" ".join(str(blocks[d.split("[")[0]][0].vr) for d in ideps)}"'
-
-        init = "\n".join(f'    <InitialUnknown valueReference="{blocks[b][0].vr}"{init_deps3(b)}/>'
-                         for b in out_blocks)
+        out, init = _fmi3_array_variables(chain, variables, lines)
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="3.0"
@@ -539,6 +416,71 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
   </ModelStructure>
 </fmiModelDescription>
 """
+
+
+def _fmi3_scalar_variables(variables: list[_Var], lines: list[str]) -> tuple[str, str]:
+    """FMI 3.0, every element its own scalar (``q_1`` ...): append the variables to ``lines``; the
+    outputs' and the initial unknowns' XML."""
+    by_name = {x.name: x for x in variables}
+    tau_of = {x.name.split("[")[1]: x.vr for x in variables if x.causality == "input"}
+    out_lines, init_lines = [], []
+    for x in variables:
+        attrs = (f'name="{scalar_name(x.name)}" valueReference="{x.vr}" causality="{x.causality}" '
+                 f'variability="{x.variability}"' + (f' initial="{x.initial}"' if x.initial else "") +
+                 f' description="{_esc(x.description)}"')
+        if x.integer:
+            lines.append(f'    <Int32 {attrs} start="{int(x.start)}" min="1"/>')
+            continue
+        lines.append(f"    <Float64 {attrs}" + (f' unit="{x.unit}"' if x.unit else "") +
+                     (f' start="{float(x.start)!r}"' if x.start is not None else "") + "/>")
+        if x.causality == "output":
+            block, index = x.name.split("[")
+            deps = ("" if block in ("q", "qd") else " ".join(str(v) for v in tau_of.values()) if block == "qdd"
+                    else str(tau_of[index]))
+            out_lines.append(f'    <Output valueReference="{x.vr}" dependencies="{deps}"/>')
+            ideps = _init_deps_of(x)
+            init_lines.append(f'    <InitialUnknown valueReference="{x.vr}"' + (
+                "" if ideps is None else f' dependencies="{" ".join(str(by_name[d].vr) for d in ideps)}"') + "/>")
+    return "\n".join(out_lines), "\n".join(init_lines)
+
+
+def _fmi3_array_variables(chain: ArmChain, variables: list[_Var], lines: list[str]) -> tuple[str, str]:
+    """FMI 3.0, each block of per-joint values one array: append the variables to ``lines``; the
+    outputs' and the initial unknowns' XML."""
+    blocks: dict[str, list[_Var]] = {}
+    for x in variables:
+        blocks.setdefault(x.name.split("[")[0], []).append(x)
+    first = chain.joints[0].name
+    for block, xs in blocks.items():
+        x = xs[0]
+        array = "[" in x.name
+        desc = ("gravity acceleration in the base frame (x, y, z)" if block == "gravity" else
+                "payload position in the last link's frame (x, y, z)" if block == "payload_offset" else
+                x.description.replace(f"joint {first}", "each joint") if array else x.description)
+        attrs = (f'name="{block}" valueReference="{x.vr}" causality="{x.causality}" '
+                 f'variability="{x.variability}"' +
+                 (f' initial="{x.initial}"' if x.initial else "") + f' description="{_esc(desc)}"')
+        if x.integer:
+            lines.append(f'    <Int32 {attrs} start="{int(x.start)}" min="1"/>')
+            continue
+        start = " ".join(repr(float(y.start)) for y in xs) if x.start is not None else None
+        head = (f"    <Float64 {attrs}" + (f' unit="{x.unit}"' if x.unit else "") +
+                (f' start="{start}"' if start is not None else ""))
+        lines.append(head + (f'>\n      <Dimension start="{len(xs)}"/>\n    </Float64>' if array else "/>"))
+    tau0 = blocks["tau"][0].vr
+    out_blocks = [b for b, xs in blocks.items() if xs[0].causality == "output"]
+    out = "\n".join(f'    <Output valueReference="{blocks[b][0].vr}" dependencies="'
+                     f'{"" if b in ("q", "qd") else tau0}"/>' for b in out_blocks)
+
+    def init_deps3(b: str) -> str:
+        ideps = _init_deps_of(blocks[b][0])
+        if ideps is None:
+            return ""
+        return f' dependencies="{" ".join(str(blocks[d.split("[")[0]][0].vr) for d in ideps)}"'
+
+    init = "\n".join(f'    <InitialUnknown valueReference="{blocks[b][0].vr}"{init_deps3(b)}/>'
+                     for b in out_blocks)
+    return out, init
 
 
 def _write_if_changed(path: Path, text: str) -> None:

@@ -90,74 +90,17 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     n_it = 2 if quick else int(max_iterations)
     protocol = TuningProtocol(joint=setup_for(sim).tracked_joint, max_iterations=n_it)
     identify = (not quick) if identify is None else identify
-    cmd = f"smcspo paper --out {out_dir}" + (" --quick" if quick else "") + (f" --plant {plant}" if plant else "")
-    if not quick and int(max_iterations) != 30:
-        cmd += f" --max-iterations {int(max_iterations)}"
-    if tuple(costs) != COSTS:
-        cmd += " --costs " + " ".join(costs)
-    rob = None
-    if robustness is not None:
-        rob_path = Path(robustness)
-        try:
-            rob = json.loads(rob_path.read_text())
-        except (OSError, ValueError) as exc:
-            from smcspo.common.errors import ScenarioError
-            raise ScenarioError(f"--robustness {rob_path}: cannot read a robustness.json of `smcspo robustness` "
-                                f"({exc})") from exc
-        cmd += f" --robustness {robustness}"
-    data: dict = {"quick": quick, "plant": sim.plant_kind, "command": cmd, "scenarios": {},
+    cmd = _command_line(out_dir, quick, plant, max_iterations, costs, robustness)
+    rob = _read_robustness(Path(robustness)) if robustness is not None else None
+    data: dict = {"quick": quick, "plant": sim.plant_kind, "command": cmd,
+                  "scenarios": {scn.name: _scenario_summary(scn) for scn in (sim, exp)},
                   "paper_table_ii": PAPER_TABLE_II}
-    for scn in (sim, exp):
-        data["scenarios"][scn.name] = {
-            "source": scn.source, "robot": scn.robot, "plant": scn.plant_kind, "n_steps": scn.n_steps,
-            "dt": scn.dt, "t_hold": scn.t_hold, "t_move": scn.t_move, "q0_deg": np.degrees(scn.q0).tolist(),
-            "q_goal_deg": np.degrees(scn.q_goal).tolist(), "armature": armature_of(scn).tolist(),
-            "J": list(scn.controller["J"]), "B": list(scn.controller["B"]),
-            "eps_o": scn.controller.get("eps_o"), "eps_c": scn.controller.get("eps_c"),
-            "setup": dataclasses.asdict(setup_for(scn))}
-
-    # Everything that does not need another part's result runs as one batch of
-    # independent calls on the engine (longest first); then the baselines, which
-    # need the tuned lambda*. Every call is deterministic, so where it runs
-    # changes no number.
     st_e = setup_for(exp)
-    protocol_e = TuningProtocol(joint=st_e.tracked_joint, max_iterations=n_it)
-    calls: dict[str, tuple[Callable, tuple]] = {}
-    for cost in costs:
-        calls[f"paper-sim: tuning with cost {cost} (up to {n_it} iterations)"] = (_job_tune, (sim, cost, protocol))
-    calls["paper-exp: tuning with cost tise"] = (_job_tune, (exp, "tise", protocol_e))
-    calls["paper-sim: secant option (TISE)"] = (_job_secant, (sim, protocol))
-    calls["paper-sim: boundary-layer sensitivity"] = (eps_sensitivity, (sim,))
-    calls["paper-sim: one run with phase-compensated demodulation (TISE)"] = (_job_phase, (sim,))
-    calls["paper-exp: manual gains"] = (_job_manual, (exp,))
-    for s in (sim, exp):
-        calls[f"{s.name}: design checks (frozen-pose growth rates)"] = (stability_checks, (s,))
-    names = ("paper-sim", "paper-exp")
-    if not quick:
-        for nm in names:
-            calls[f"{nm}: rigid arm (no armature), SMCSPO at lambda_d = 24"] = (rigid_divergence, (nm, plant))
-            calls[f"{nm}: the recommended rigid-arm setting"] = (recommended_rigid_runs, (nm, plant))
-    if identify:
-        for s in (sim, exp):
-            calls[f"{s.name}: re-identifying J, B"] = (reidentify, (s,))
-    for s in (sim, exp):
-        calls[f"{s.name}: start-up with and without the start-up gain schedule"] = (startup_comparison, (s,))
-    calls["paper-sim-cycles: ES over cycles in one run (ideal arm, noise sweep, noisy arm)"] = (
-        es_cycles.run_all, (quick, None, plant))
-    calls["self-tune: ES over cycles from a low gain against fixed gains, before and after a change"] = (
-        self_tune.run_all, (quick, plant))
+    calls = _independent_calls(sim, exp, costs, protocol, n_it, quick, plant, identify)
     labels = list(calls)
     log(f"{len(labels)} independent parts on {engine.description}")
     t_part = time.perf_counter()
-    n_done, n_total = [0], len(labels) + 2
-
-    def advance(what: str) -> None:
-        n_done[0] += 1
-        if progress is not None:
-            progress(n_done[0], n_total, what)
-
-    if progress is not None:
-        progress(0, n_total, "")
+    advance = _Progress(progress, len(labels) + 2)
 
     def part_done(i: int) -> None:
         log(f"  done ({time.perf_counter() - t_part:.0f} s): {labels[i]}")
@@ -171,38 +114,79 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     data["self_tune"] = part["self-tune: ES over cycles from a low gain against fixed gains, before and after a change"]
 
     # Table II: the paper's protocol for each cost
-    results: dict[str, TuningResult] = {}
-    runs: dict[str, list[RunData]] = {}
-    for cost in costs:
-        results[cost], runs[cost] = part[f"paper-sim: tuning with cost {cost} (up to {n_it} iterations)"]
+    tuned = {cost: part[f"paper-sim: tuning with cost {cost} (up to {n_it} iterations)"] for cost in costs}
+    results: dict[str, TuningResult] = {c: t[0] for c, t in tuned.items()}
+    runs: dict[str, list[RunData]] = {c: t[1] for c, t in tuned.items()}
     data["table_ii"] = {c: r.to_json() for c, r in results.items()}
 
     # going past the paper: the secant rule between iterations (TISE), and one phase-compensated run
     secant = part["paper-sim: secant option (TISE)"]
     data["secant_tise"] = secant.to_json()
-    phase_it = part["paper-sim: one run with phase-compensated demodulation (TISE)"]
-    from smcspo.orchestrator.experiments.paper_es import hpf_phase
-    c0 = controller_config(sim)
-    data["phase_compensated_tise_one_run"] = {
-        "hpf_phase_deg": math.degrees(hpf_phase(c0.omega_rad_per_sample, c0.h)),
-        "lambda_d_min": phase_it.lambda_d_min, "lambda_d_max": phase_it.lambda_d_max,
-        "lambda_d_final": phase_it.lambda_d_final,
-        "mean_abs_ehat_deg": float(protocol.criterion_deg(phase_it)), "diverged": phase_it.diverged}
+    data["phase_compensated_tise_one_run"] = _phase_summary(
+        sim, protocol, part["paper-sim: one run with phase-compensated demodulation (TISE)"])
 
-    # the experiment: manual fixed gain vs auto-tuned (ES online), and the protocol on it
+    ref_cost = "tise" if "tise" in results else next(iter(results))
+    man, auto_best, exp_res, base_sim = _experiment_and_baselines(data, engine, log, part, sim, exp, st_e,
+                                                                  results, runs, ref_cost)
+    advance("baselines")
+
+    data.update(_design_parts(part, sim, exp, quick, identify))
+
+    # per-joint stability of every tuning run
+    data["all_runs_ok"] = {c: [not it.diverged for it in r.iterations] for c, r in results.items()}
+
+    # figures
+    figs = _figures(out, data, results, runs, secant, ref_cost, protocol.joint, man, auto_best, exp_res, st_e,
+                    base_sim)
+    if rob is not None:
+        data["robustness"] = _robustness_summary(rob, robustness, out, setup_for(sim).tracked_joint)
+    data["figures"] = {k: p.name for k, p in figs.items()}
+    data["wall_time_s"] = time.perf_counter() - t_start
+    (out / "results.json").write_text(json.dumps(data, indent=1, default=_json_default))
+    (out / "report.md").write_text(render_report(data, results, secant))
+    advance("figures and report")
+    return data
+
+
+class _Progress:
+    """``progress(done, total, what)`` of :func:`generate`, told at the start and after each part."""
+
+    def __init__(self, progress: Callable[[int, int, str], None] | None, total: int):
+        self.progress, self.total, self.done = progress, total, 0
+        if progress is not None:
+            progress(0, total, "")
+
+    def __call__(self, what: str) -> None:
+        self.done += 1
+        if self.progress is not None:
+            self.progress(self.done, self.total, what)
+
+
+def _design_parts(part: dict, sim, exp, quick: bool, identify: bool) -> dict:
+    """The report's design checks from the independent parts: boundary-layer sensitivity (fixed gain,
+    ES off), the stability justification, the rigid arms (not in quick mode), the re-identification."""
+    names = ("paper-sim", "paper-exp")
+    out = {"eps_sensitivity": {"paper-sim": part["paper-sim: boundary-layer sensitivity"]},
+           "stability": {s.name: part[f"{s.name}: design checks (frozen-pose growth rates)"] for s in (sim, exp)}}
+    if not quick:
+        out["rigid_runs"] = {nm: part[f"{nm}: rigid arm (no armature), SMCSPO at lambda_d = 24"] for nm in names}
+        out["recommended_rigid"] = {nm: part[f"{nm}: the recommended rigid-arm setting"] for nm in names}
+    if identify:
+        out["reidentified"] = {s.name: part[f"{s.name}: re-identifying J, B"] for s in (sim, exp)}
+    return out
+
+
+def _experiment_and_baselines(data: dict, engine: Engine, log, part: dict, sim, exp, st_e, results, runs,
+                              ref_cost: str):
+    """``data["experiment"]`` (manual fixed gain vs auto-tuned, ES online, and the protocol on it) and
+    ``data["baselines"]`` (paper-sim at the ``ref_cost`` lambda*, paper-exp at its own); what the
+    figures need of them: the manual run, the best auto-tuned run, paper-exp's tuning, paper-sim's
+    baselines (name -> (metrics, run))."""
     man = part["paper-exp: manual gains"]
     exp_res, keep_e = part["paper-exp: tuning with cost tise"]
     auto_one = keep_e[0]
     auto_best = keep_e[_best_index(exp_res)]
-
-    # baselines on paper-sim at the TISE lambda* (or the best one found), on paper-exp at its own
-    ref_cost = "tise" if "tise" in results else next(iter(results))
-    lam_star = results[ref_cost].lambda_star
-    log(f"baselines (paper-sim at lambda* = {lam_star:.3f}, paper-exp at {exp_res.lambda_star:.3f})")
-    jobs = [(s, lam, nm) for s, lam in ((sim, lam_star), (exp, exp_res.lambda_star)) for nm in baseline_names(lam)]
-    base_runs = engine.map(baseline_run, jobs)
-    base_sim = {nm: r for (s, _, nm), r in zip(jobs, base_runs) if s is sim}
-    base_exp = {nm: r for (s, _, nm), r in zip(jobs, base_runs) if s is exp}
+    base_sim, base_exp = _baselines(engine, log, sim, exp, results[ref_cost].lambda_star, exp_res.lambda_star)
     es_run_sim = runs[ref_cost][_best_index(results[ref_cost])]
     base_sim["smcspo_es"] = (run_metrics(sim, es_run_sim), es_run_sim)
     data["experiment"] = {
@@ -212,23 +196,100 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     base_exp["smcspo_es"] = (run_metrics(exp, auto_best), auto_best)
     data["baselines"] = {"paper-sim": {k: v[0] for k, v in base_sim.items()},
                          "paper-exp": {k: v[0] for k, v in base_exp.items()}}
-    advance("baselines")
+    return man, auto_best, exp_res, base_sim
 
-    # boundary-layer sensitivity (fixed gain, ES off)
-    data["eps_sensitivity"] = {"paper-sim": part["paper-sim: boundary-layer sensitivity"]}
 
-    # stability justification, identification check
-    data["stability"] = {s.name: part[f"{s.name}: design checks (frozen-pose growth rates)"] for s in (sim, exp)}
+def _baselines(engine: Engine, log, sim, exp, lam_sim: float, lam_exp: float) -> tuple[dict, dict]:
+    """The baseline controllers on paper-sim at ``lam_sim`` and on paper-exp at ``lam_exp`` (the tuned
+    gains): name -> (metrics, run) for each scenario."""
+    log(f"baselines (paper-sim at lambda* = {lam_sim:.3f}, paper-exp at {lam_exp:.3f})")
+    jobs = [(s, lam, nm) for s, lam in ((sim, lam_sim), (exp, lam_exp)) for nm in baseline_names(lam)]
+    base_runs = engine.map(baseline_run, jobs)
+    base_sim = {nm: r for (s, _, nm), r in zip(jobs, base_runs) if s is sim}
+    base_exp = {nm: r for (s, _, nm), r in zip(jobs, base_runs) if s is exp}
+    return base_sim, base_exp
+
+
+def _phase_summary(sim, protocol: TuningProtocol, phase_it) -> dict:
+    """The one run with phase-compensated demodulation: the HPF's phase and what the run gave."""
+    from smcspo.orchestrator.experiments.paper_es import hpf_phase
+    c0 = controller_config(sim)
+    return {"hpf_phase_deg": math.degrees(hpf_phase(c0.omega_rad_per_sample, c0.h)),
+            "lambda_d_min": phase_it.lambda_d_min, "lambda_d_max": phase_it.lambda_d_max,
+            "lambda_d_final": phase_it.lambda_d_final,
+            "mean_abs_ehat_deg": float(protocol.criterion_deg(phase_it)), "diverged": phase_it.diverged}
+
+
+def _command_line(out_dir, quick: bool, plant: str | None, max_iterations: int, costs: Sequence[str],
+                  robustness) -> str:
+    """The ``smcspo paper`` command that makes this report (shown in it)."""
+    cmd = f"smcspo paper --out {out_dir}" + (" --quick" if quick else "") + (f" --plant {plant}" if plant else "")
+    if not quick and int(max_iterations) != 30:
+        cmd += f" --max-iterations {int(max_iterations)}"
+    if tuple(costs) != COSTS:
+        cmd += " --costs " + " ".join(costs)
+    if robustness is not None:
+        cmd += f" --robustness {robustness}"
+    return cmd
+
+
+def _read_robustness(rob_path: Path) -> dict:
+    """The ``robustness.json`` of ``smcspo robustness`` given by ``--robustness``."""
+    try:
+        return json.loads(rob_path.read_text())
+    except (OSError, ValueError) as exc:
+        from smcspo.common.errors import ScenarioError
+        raise ScenarioError(f"--robustness {rob_path}: cannot read a robustness.json of `smcspo robustness` "
+                            f"({exc})") from exc
+
+
+def _scenario_summary(scn) -> dict:
+    """What the report says of one of the two scenarios."""
+    return {
+        "source": scn.source, "robot": scn.robot, "plant": scn.plant_kind, "n_steps": scn.n_steps,
+        "dt": scn.dt, "t_hold": scn.t_hold, "t_move": scn.t_move, "q0_deg": np.degrees(scn.q0).tolist(),
+        "q_goal_deg": np.degrees(scn.q_goal).tolist(), "armature": armature_of(scn).tolist(),
+        "J": list(scn.controller["J"]), "B": list(scn.controller["B"]),
+        "eps_o": scn.controller.get("eps_o"), "eps_c": scn.controller.get("eps_c"),
+        "setup": dataclasses.asdict(setup_for(scn))}
+
+
+def _independent_calls(sim, exp, costs, protocol, n_it: int, quick: bool, plant, identify: bool
+                       ) -> dict[str, tuple[Callable, tuple]]:
+    """The parts that need no other part's result: label -> (function, arguments), longest first.
+
+    They run as one batch of independent calls on the engine; then the baselines, which need the
+    tuned lambda*. Every call is deterministic, so where it runs changes no number."""
+    protocol_e = TuningProtocol(joint=setup_for(exp).tracked_joint, max_iterations=n_it)
+    calls: dict[str, tuple[Callable, tuple]] = {}
+    for cost in costs:
+        calls[f"paper-sim: tuning with cost {cost} (up to {n_it} iterations)"] = (_job_tune, (sim, cost, protocol))
+    calls["paper-exp: tuning with cost tise"] = (_job_tune, (exp, "tise", protocol_e))
+    calls["paper-sim: secant option (TISE)"] = (_job_secant, (sim, protocol))
+    calls["paper-sim: boundary-layer sensitivity"] = (eps_sensitivity, (sim,))
+    calls["paper-sim: one run with phase-compensated demodulation (TISE)"] = (_job_phase, (sim,))
+    calls["paper-exp: manual gains"] = (_job_manual, (exp,))
+    for s in (sim, exp):
+        calls[f"{s.name}: design checks (frozen-pose growth rates)"] = (stability_checks, (s,))
     if not quick:
-        data["rigid_runs"] = {nm: part[f"{nm}: rigid arm (no armature), SMCSPO at lambda_d = 24"] for nm in names}
-        data["recommended_rigid"] = {nm: part[f"{nm}: the recommended rigid-arm setting"] for nm in names}
+        for nm in ("paper-sim", "paper-exp"):
+            calls[f"{nm}: rigid arm (no armature), SMCSPO at lambda_d = 24"] = (rigid_divergence, (nm, plant))
+            calls[f"{nm}: the recommended rigid-arm setting"] = (recommended_rigid_runs, (nm, plant))
     if identify:
-        data["reidentified"] = {s.name: part[f"{s.name}: re-identifying J, B"] for s in (sim, exp)}
+        for s in (sim, exp):
+            calls[f"{s.name}: re-identifying J, B"] = (reidentify, (s,))
+    for s in (sim, exp):
+        calls[f"{s.name}: start-up with and without the start-up gain schedule"] = (startup_comparison, (s,))
+    calls["paper-sim-cycles: ES over cycles in one run (ideal arm, noise sweep, noisy arm)"] = (
+        es_cycles.run_all, (quick, None, plant))
+    calls["self-tune: ES over cycles from a low gain against fixed gains, before and after a change"] = (
+        self_tune.run_all, (quick, plant))
+    return calls
 
-    # per-joint stability of every tuning run
-    data["all_runs_ok"] = {c: [not it.diverged for it in r.iterations] for c, r in results.items()}
 
-    # figures
+def _figures(out: Path, data: dict, results, runs, secant, ref_cost: str, jt: int, man, auto_best, exp_res, st_e,
+             base_sim: dict) -> dict[str, Path]:
+    """Draw the report's figures into ``out``: name -> file."""
     figs = {}
     figs["fig3"] = out / "fig3_lambda_d.png"
     fig_lambda_iterations(results, runs, figs["fig3"])
@@ -236,7 +297,6 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     fig_delta_lambda(results, figs["fig4"])
     figs["fig5"] = out / "fig5_mean_error.png"
     fig_mean_error(results, figs["fig5"], extra={"secant option (TISE)": secant})
-    jt = protocol.joint
     first, best = runs[ref_cost][0], runs[ref_cost][_best_index(results[ref_cost])]
     figs["fig6"] = out / "fig6_joint2_tracking.png"
     ref_res, best_i = results[ref_cost], _best_index(results[ref_cost])
@@ -252,24 +312,23 @@ def generate(out_dir: str | Path, *, quick: bool = False, plant: str | None = No
     figs["es_cycles"] = out / "fig_es_cycles.png"
     ec = data["es_cycles"]
     es_cycles.figure(ec["sweep"], ec["noise_es"], ec["ideal"], figs["es_cycles"])
-    if rob is not None:
-        import os
-        rob_fig = rob_path.parent / "robustness.png"
-        from smcspo.orchestrator.experiments import robustness as rb
-        data["robustness"] = {"source": str(robustness), "setup": rob.get("setup", {}),
-                              "runs": len(rob.get("runs", [])), "wall_time_s": rob.get("wall_time_s"),
-                              "payloads_kg": sorted({r["condition"]["payload_kg"] for r in rob.get("runs", [])}),
-                              "friction_scales": sorted({r["condition"]["friction_scale"]
-                                                         for r in rob.get("runs", [])}),
-                              "summary_lines": rb.summary_lines(rob, setup_for(sim).tracked_joint),
-                              "figure": os.path.relpath(rob_fig, out) if rob_fig.is_file() else None,
-                              "report": os.path.relpath(rob_path.parent / "robustness.md", out)}
-    data["figures"] = {k: p.name for k, p in figs.items()}
-    data["wall_time_s"] = time.perf_counter() - t_start
-    (out / "results.json").write_text(json.dumps(data, indent=1, default=_json_default))
-    (out / "report.md").write_text(render_report(data, results, secant))
-    advance("figures and report")
-    return data
+    return figs
+
+
+def _robustness_summary(rob: dict, robustness: str | Path, out: Path, joint: int) -> dict:
+    """The report's summary of a ``robustness.json`` (its table and figure, relative to ``out``)."""
+    import os
+
+    from smcspo.orchestrator.experiments import robustness as rb
+    rob_path = Path(robustness)
+    rob_fig = rob_path.parent / "robustness.png"
+    return {"source": str(robustness), "setup": rob.get("setup", {}),
+            "runs": len(rob.get("runs", [])), "wall_time_s": rob.get("wall_time_s"),
+            "payloads_kg": sorted({r["condition"]["payload_kg"] for r in rob.get("runs", [])}),
+            "friction_scales": sorted({r["condition"]["friction_scale"] for r in rob.get("runs", [])}),
+            "summary_lines": rb.summary_lines(rob, joint),
+            "figure": os.path.relpath(rob_fig, out) if rob_fig.is_file() else None,
+            "report": os.path.relpath(rob_path.parent / "robustness.md", out)}
 
 
 # --------------------------------------------------------------------------- the independent parts

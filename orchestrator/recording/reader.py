@@ -105,8 +105,48 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
         recording, its schema version is not :data:`SCHEMA_VERSION`, or its
         steps are duplicated / not contiguous.
     """
-    rr = _rerun()
     p = Path(path)
+    chunks, has_footer = _read_chunks(p)
+    props, series = _collect(p, chunks)
+    run = props.get(PROP_RUN)
+    if run is None or run.get("application") != APPLICATION_ID:
+        raise RecordingError(f"{p} is not an smcspo recording (no '{PROP_RUN}' recording property)")
+    version = run.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise RecordingError(
+            f"{p} uses recording schema version {version}, this smcspo reads version {SCHEMA_VERSION} "
+            f"(written with Rerun {run.get('rerun_version')}); read it with the smcspo version that wrote it, "
+            "or re-record the run")
+    names = run.get("joint_names")
+    joint_names = (names,) if isinstance(names, str) else tuple(names)
+    n = len(joint_names)
+
+    wanted = {(EXACT_PATH, "Scalars:scalars"): len(EXACT_FIELDS) * n + 1,
+              (FLOAT32_PATH, FLOAT32_COMPONENT): len(FLOAT32_FIELDS) * n + len(FLOAT32_STEP_FIELDS),
+              (FLOAT32_PATH, SATURATED_COMPONENT): n}
+    gathered = {key: _gather(p, series, key, width, n) for key, width in wanted.items()}
+    common, dropped = _common_steps(p, gathered)
+    signals = _signals(gathered, common, n)
+    end = props.get(PROP_END)
+    scenario = props.get(PROP_SCENARIO, {})
+    meta = props.get(PROP_METADATA, {})
+    env = props.get(PROP_ENVIRONMENT, {})
+    return RecordedRun(
+        path=p, schema_version=int(version), scenario_name=str(run.get("scenario_name", "")),
+        scenario_text=str(scenario.get("text", "")), joint_names=joint_names, dt=float(run["dt"]),
+        metadata=json.loads(meta["json"]) if "json" in meta else {},
+        environment=json.loads(env["json"]) if "json" in env else {},
+        run=run, status=None if end is None else str(end.get("status")), has_footer=has_footer,
+        k=common.astype(np.int64), signals=signals, dropped_partial_steps=dropped,
+        faults={ep.removeprefix(FAULTS_PATH + "/").removesuffix("/active"): (st, v[:, 0])
+                for ep, (st, v) in ((ep, _gather(p, series, (ep, c), 1, n)) for ep, c in series
+                                    if ep.startswith(FAULTS_PATH + "/") and ep.endswith("/active"))})
+
+
+def _read_chunks(p: Path) -> tuple[list, bool]:
+    """The chunks of the smcspo recording store in ``p`` (Rerun's reader, its one chokepoint here) and
+    whether the file has its footer (False: the writer was killed)."""
+    rr = _rerun()
     if not p.is_file():
         raise RecordingError(f"recording {p} does not exist")
     has_footer = True
@@ -132,7 +172,12 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
             f"Rerun {rr.__version__} cannot read {p}: {exc}. It is not an .rrd file, or it was written by an "
             f"incompatible Rerun version (this smcspo reads files of Rerun 0.41; `rerun rrd migrate {p}` "
             "upgrades files of older versions)") from exc
+    return chunks, has_footer
 
+
+def _collect(p: Path, chunks) -> tuple[dict, dict]:
+    """The recording properties (name -> their last row) and the per-step series of the entities
+    read back: (entity, component) -> [(steps, values (m, width))] in file order."""
     props: dict[str, dict[str, Any]] = {}
     series: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     for chunk in chunks:
@@ -159,36 +204,26 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
             width = int(lengths[0]) if lengths.size else 0
             vals = col.values.to_numpy(zero_copy_only=False)[offsets[0]:offsets[-1]].reshape(-1, max(width, 1))
             series.setdefault((ep, component), []).append((rb.column("step").to_numpy(), vals))
+    return props, series
 
-    run = props.get(PROP_RUN)
-    if run is None or run.get("application") != APPLICATION_ID:
-        raise RecordingError(f"{p} is not an smcspo recording (no '{PROP_RUN}' recording property)")
-    version = run.get("schema_version")
-    if version != SCHEMA_VERSION:
-        raise RecordingError(
-            f"{p} uses recording schema version {version}, this smcspo reads version {SCHEMA_VERSION} "
-            f"(written with Rerun {run.get('rerun_version')}); read it with the smcspo version that wrote it, "
-            "or re-record the run")
-    names = run.get("joint_names")
-    joint_names = (names,) if isinstance(names, str) else tuple(names)
-    n = len(joint_names)
 
-    def gather(key: tuple[str, str], width: int) -> tuple[np.ndarray, np.ndarray]:
-        parts = series.get(key)
-        if not parts:
-            return np.empty(0, dtype=np.int64), np.empty((0, width))
-        steps = np.concatenate([s for s, _ in parts])
-        vals = np.concatenate([v for _, v in parts])
-        order = np.argsort(steps, kind="stable")
-        if vals.shape[1] != width:
-            raise RecordingError(f"{p}: {key[0]} ({key[1]}) has {vals.shape[1]} values per step, expected "
-                                 f"{width} for {n} joints")
-        return steps[order], vals[order]
+def _gather(p: Path, series: dict, key: tuple[str, str], width: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """One series' steps and values, in step order; its width checked for ``n`` joints."""
+    parts = series.get(key)
+    if not parts:
+        return np.empty(0, dtype=np.int64), np.empty((0, width))
+    steps = np.concatenate([s for s, _ in parts])
+    vals = np.concatenate([v for _, v in parts])
+    order = np.argsort(steps, kind="stable")
+    if vals.shape[1] != width:
+        raise RecordingError(f"{p}: {key[0]} ({key[1]}) has {vals.shape[1]} values per step, expected "
+                             f"{width} for {n} joints")
+    return steps[order], vals[order]
 
-    wanted = {(EXACT_PATH, "Scalars:scalars"): len(EXACT_FIELDS) * n + 1,
-              (FLOAT32_PATH, FLOAT32_COMPONENT): len(FLOAT32_FIELDS) * n + len(FLOAT32_STEP_FIELDS),
-              (FLOAT32_PATH, SATURATED_COMPONENT): n}
-    gathered = {key: gather(key, width) for key, width in wanted.items()}
+
+def _common_steps(p: Path, gathered: dict) -> tuple[np.ndarray, int]:
+    """The steps every series holds (contiguous, none twice) and how many steps only some hold
+    (a batch cut by a kill: dropped)."""
     for (path, _), (steps, _) in gathered.items():
         if steps.size and np.any(np.diff(steps) == 0):
             dup = int(steps[np.flatnonzero(np.diff(steps) == 0)[0]])
@@ -202,7 +237,12 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
     if common.size and np.any(np.diff(common) != 1):
         gap = int(common[np.flatnonzero(np.diff(common) != 1)[0]])
         raise RecordingError(f"{p}: the steps after {gap} are missing; the file is corrupt")
+    return common, dropped
 
+
+def _signals(gathered: dict, common: np.ndarray, n: int) -> dict[str, np.ndarray]:
+    """Every recorded signal over the ``common`` steps: exact float64 fields, float32 fields (as float64,
+    exactly), ``saturated``, and the tracking error ``e = q - q_ref``."""
     def kept(key):
         steps, vals = gathered[key]
         return vals[np.isin(steps, common, assume_unique=True)]
@@ -219,21 +259,8 @@ def read_recording(path: str | os.PathLike[str]) -> RecordedRun:
         signals[name] = np.ascontiguousarray(f32[:, len(FLOAT32_FIELDS) * n + i])
     signals["saturated"] = kept((FLOAT32_PATH, SATURATED_COMPONENT)).astype(bool)
     signals["error"] = signals["q"] - signals["q_ref"]  # e = q - q_ref (docs/conventions.md)
+    return signals
 
-    end = props.get(PROP_END)
-    scenario = props.get(PROP_SCENARIO, {})
-    meta = props.get(PROP_METADATA, {})
-    env = props.get(PROP_ENVIRONMENT, {})
-    return RecordedRun(
-        path=p, schema_version=int(version), scenario_name=str(run.get("scenario_name", "")),
-        scenario_text=str(scenario.get("text", "")), joint_names=joint_names, dt=float(run["dt"]),
-        metadata=json.loads(meta["json"]) if "json" in meta else {},
-        environment=json.loads(env["json"]) if "json" in env else {},
-        run=run, status=None if end is None else str(end.get("status")), has_footer=has_footer,
-        k=common.astype(np.int64), signals=signals, dropped_partial_steps=dropped,
-        faults={ep.removeprefix(FAULTS_PATH + "/").removesuffix("/active"): (st, v[:, 0])
-                for ep, (st, v) in ((ep, gather((ep, c), 1)) for ep, c in series
-                                    if ep.startswith(FAULTS_PATH + "/") and ep.endswith("/active"))})
 
 def _is_rrd_of_this_rerun(p: Path) -> bool:
     """The file starts as Rerun 0.41 writes a recording: the ``RRF2`` magic and a header whose

@@ -14,134 +14,71 @@ terminated, so an aborted run still leaves a valid file up to the abort.
 
 from __future__ import annotations
 
-import atexit
 import json
 import math
 import operator
 import os
 import platform
 import queue
-import signal
 import threading
 import uuid
-import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
 
 from smcspo.common.errors import RecordingError
-from smcspo.orchestrator.recording.robot_view import _quat_from_rpy, _RobotJoint, build_blueprint, robot_view_eye
+from smcspo.orchestrator.recording.abort import (_OPEN, _PENDING_SIGNAL, _busy, _install_signal_handlers,
+                                                 _raise_for_signal, _register_atexit, _restore_signal_handlers)
+from smcspo.orchestrator.recording.batches import batch_columns, batch_schema, send_view
+from smcspo.orchestrator.recording.faults_view import send_fault
+from smcspo.orchestrator.recording.robot_view import (_RobotJoint, build_blueprint, load_robot, robot_view_eye,
+                                                      send_robot_transforms, series_lines)
 from smcspo.orchestrator.recording.schema import (_BOOL_FIELDS, _F8_SET, _FLOAT_INDEX, _JOINT_FIELDS, _STEP_INDEX,
                                                   APPLICATION_ID, CYCLES_PATH, DEFAULT_FLUSH_EVERY, DEFAULT_ROBOT_EVERY,
-                                                  ES_STYLE,
-                                                  EXACT_FIELDS, EXACT_PATH, FAULTS_PATH, FLOAT32_COMPONENT,
-                                                  FLOAT32_FIELDS, FLOAT32_PATH, FLOAT32_STEP_FIELDS, JOINT_COLORS,
+                                                  EXACT_FIELDS, EXACT_PATH, FLOAT32_FIELDS, FLOAT32_STEP_FIELDS,
                                                   PROP_END, PROP_ENVIRONMENT, PROP_METADATA, PROP_RUN, PROP_SCENARIO,
-                                                  Q_COLOR, Q_REF_COLOR, ROBOT_JOINTS_PATH, ROBOT_PATH,
-                                                  ROBOT_TF_STATIC_PATH, SATURATED_COMPONENT, SCHEMA_VERSION,
-                                                  STEP_FIELDS, VIEW_FIELDS, VIEW_PATH, _json_default,
+                                                  ROBOT_PATH, SCHEMA_VERSION, STEP_FIELDS, VIEW_PATH, _json_default,
                                                   _property_values, _rerun, _tobytes, _utc_now, cost_unit_label,
-                                                  cycles_of,
-                                                  git_commit, package_versions)
+                                                  cycles_of, git_commit, package_versions)
 from smcspo.orchestrator.runtime.records import StepBlock, StepRecord
 
-# --------------------------------------------------------------------------- #
-# Abort paths: atexit and SIGTERM/SIGINT
-# --------------------------------------------------------------------------- #
-_OPEN: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
+
+def _checked_arguments(joint_names, dt, flush_every, robot_every, metadata) -> tuple[str, ...]:
+    """The joint names as a tuple, after checking every argument of :class:`Recorder` that is data."""
+    names = tuple(joint_names)
+    if not names or not all(isinstance(n, str) and n for n in names):
+        raise RecordingError(f"joint_names must be a non-empty sequence of non-empty strings, got {joint_names!r}")
+    if len(set(names)) != len(names):
+        raise RecordingError(f"joint_names must be unique, got {names!r}")
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise RecordingError(f"dt must be a positive finite number of seconds, got {dt!r}")
+    if not isinstance(flush_every, int) or flush_every < 1:
+        raise RecordingError(f"flush_every must be an integer >= 1, got {flush_every!r}")
+    if not isinstance(robot_every, int) or robot_every < 1:
+        raise RecordingError(f"robot_every must be an integer >= 1, got {robot_every!r}")
+    if not isinstance(metadata, Mapping):
+        raise RecordingError(f"metadata must be a dict, got {type(metadata).__name__}")
+    return names
 
 
-_SIG_LOCK = threading.Lock()
-
-
-_SAVED_HANDLERS: dict[int, Any] = {}
-
-
-_PENDING_SIGNAL: list[int] = []
-
-
-def _busy() -> bool:
-    return any(r._busy for r in list(_OPEN))
-
-
-def _raise_for_signal(signum: int) -> None:
-    if signum == signal.SIGINT:
-        raise KeyboardInterrupt
-    raise SystemExit(128 + signum)
-
-
-def _on_signal(signum: int, frame: FrameType | None) -> None:
-    """SIGTERM/SIGINT while a recording is open: unwind at a safe point.
-
-    The signal becomes an exception (``SystemExit(143)`` for SIGTERM,
-    ``KeyboardInterrupt`` for SIGINT) so ``with``/``finally`` blocks, and with
-    them :meth:`Recorder.close`, run. If it arrives while a recorder is
-    closing, it is raised once the file is complete.
-    """
-    if not any(not r._closed for r in list(_OPEN)):
-        # No recording open any more: behave as the interpreter's default would.
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        signal.signal(signum, signal.SIG_DFL)
-        os.kill(os.getpid(), signum)
-        return
-    if _busy():
-        _PENDING_SIGNAL.append(signum)
-        return
-    _raise_for_signal(signum)
-
-
-def _install_signal_handlers() -> None:
-    if threading.current_thread() is not threading.main_thread():
-        return
-    with _SIG_LOCK:
-        if _SAVED_HANDLERS:
-            return
-        for signum, default in ((signal.SIGTERM, signal.SIG_DFL), (signal.SIGINT, signal.default_int_handler)):
-            current = signal.getsignal(signum)
-            # Only replace the interpreter's defaults: a handler the orchestrator
-            # installed itself stays in charge.
-            if current is default:
-                _SAVED_HANDLERS[signum] = current
-                signal.signal(signum, _on_signal)
-
-
-def _restore_signal_handlers() -> None:
-    if threading.current_thread() is not threading.main_thread():
-        return
-    with _SIG_LOCK:
-        if any(not r._closed for r in list(_OPEN)):
-            return
-        for signum, previous in list(_SAVED_HANDLERS.items()):
-            if signal.getsignal(signum) is _on_signal:
-                signal.signal(signum, previous)
-            del _SAVED_HANDLERS[signum]
-
-
-_ATEXIT_REGISTERED = False
-
-
-def _register_atexit() -> None:
-    """Register :func:`_close_open_recorders` once, after Rerun is imported.
-
-    ``atexit`` runs hooks last-registered-first: registering after Rerun's own
-    shutdown hook makes ours run before it, while the file sink still works.
-    """
-    global _ATEXIT_REGISTERED
-    if not _ATEXIT_REGISTERED:
-        atexit.register(_close_open_recorders)
-        _ATEXIT_REGISTERED = True
-
-
-def _close_open_recorders() -> None:  # pragma: no cover - exercised in subprocess tests
-    for rec in list(_OPEN):
-        try:
-            rec.close(status="aborted: interpreter exited before close()")
-        except Exception:  # noqa: BLE001 - best effort at exit
+def _create_file(path: Path, exclusive: bool) -> None:
+    """Create the (empty) recording file, its folders too; never overwrite one with ``exclusive``."""
+    blocking = next((a for a in (path.parent, *path.parent.parents) if a.exists() and not a.is_dir()), None)
+    if blocking is not None:
+        raise RecordingError(f"cannot create recording file {path}: {blocking} is a file, not a folder; "
+                             "pass a --record PATH in a folder (or --no-record)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "xb" if exclusive else "wb"):
             pass
+    except FileExistsError as exc:
+        raise RecordingError(f"recording file {path} already exists and is never overwritten; "
+                             "pass another --record PATH (or --no-record), or move that file away") from exc
+    except OSError as exc:
+        raise RecordingError(f"cannot create recording file {path}: {exc.strerror or exc}; "
+                             "pass another --record PATH or fix the folder's permissions") from exc
 
 
 # --------------------------------------------------------------------------- #
@@ -226,19 +163,7 @@ class Recorder:
         self._closed = True  # until fully opened (close() and the atexit hook check it)
         self._busy = False
         self._writer_error: BaseException | None = None
-        names = tuple(joint_names)
-        if not names or not all(isinstance(n, str) and n for n in names):
-            raise RecordingError(f"joint_names must be a non-empty sequence of non-empty strings, got {joint_names!r}")
-        if len(set(names)) != len(names):
-            raise RecordingError(f"joint_names must be unique, got {names!r}")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise RecordingError(f"dt must be a positive finite number of seconds, got {dt!r}")
-        if not isinstance(flush_every, int) or flush_every < 1:
-            raise RecordingError(f"flush_every must be an integer >= 1, got {flush_every!r}")
-        if not isinstance(robot_every, int) or robot_every < 1:
-            raise RecordingError(f"robot_every must be an integer >= 1, got {robot_every!r}")
-        if not isinstance(metadata, Mapping):
-            raise RecordingError(f"metadata must be a dict, got {type(metadata).__name__}")
+        names = _checked_arguments(joint_names, dt, flush_every, robot_every, metadata)
 
         self.path = Path(path)
         self.joint_names = names
@@ -251,26 +176,12 @@ class Recorder:
         self._steps_written = 0
         self._checked_first = False
 
-        blocking = next((a for a in (self.path.parent, *self.path.parent.parents)
-                         if a.exists() and not a.is_dir()), None)
-        if blocking is not None:
-            raise RecordingError(f"cannot create recording file {self.path}: {blocking} is a file, not a folder; "
-                                 "pass a --record PATH in a folder (or --no-record)")
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            with open(self.path, "xb" if exclusive else "wb"):
-                pass
-        except FileExistsError as exc:
-            raise RecordingError(f"recording file {self.path} already exists and is never overwritten; "
-                                 "pass another --record PATH (or --no-record), or move that file away") from exc
-        except OSError as exc:
-            raise RecordingError(f"cannot create recording file {self.path}: {exc.strerror or exc}; "
-                                 "pass another --record PATH or fix the folder's permissions") from exc
+        _create_file(self.path, exclusive)
 
         self._robot_joints: tuple[_RobotJoint, ...] = ()
         self._tree = None
         if urdf_path is not None:
-            self._tree, self._robot_joints = self._load_urdf(Path(urdf_path))
+            self._tree, self._robot_joints = load_robot(Path(urdf_path), self.joint_names)
 
         rr = _rerun()
         import pyarrow as pa
@@ -295,6 +206,22 @@ class Recorder:
         self._f32_step_idx = [_STEP_INDEX[f] for f in FLOAT32_STEP_FIELDS]
 
         self.started_utc = _utc_now()
+        self._open_stream(scenario_name, scenario_text, metadata, live)
+
+        self._writer = threading.Thread(target=self._writer_loop, name=f"smcspo-recorder {self.path.name}",
+                                        daemon=True)
+        self._writer.start()
+        self._closed = False
+        _OPEN.add(self)
+        if handle_signals:
+            _install_signal_handlers()
+
+    # ------------------------------------------------------------------ setup
+    def _open_stream(self, scenario_name: str, scenario_text: str, metadata: Mapping[str, Any],
+                     live: str | None) -> None:
+        """Open the Rerun stream to the file (and, ``live``, to a viewer) with the blueprint, and write
+        the recording properties and the static entities."""
+        rr, names = self._rr, self.joint_names
         try:
             self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4())
             blueprint = build_blueprint(
@@ -315,42 +242,6 @@ class Recorder:
         except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint: any SDK failure
             raise RecordingError(f"cannot start recording {self.path} with Rerun {rr.__version__}: {exc}") from exc
 
-        self._writer = threading.Thread(target=self._writer_loop, name=f"smcspo-recorder {self.path.name}",
-                                        daemon=True)
-        self._writer.start()
-        self._closed = False
-        _OPEN.add(self)
-        if handle_signals:
-            _install_signal_handlers()
-
-    # ------------------------------------------------------------------ setup
-    def _load_urdf(self, urdf_path: Path):
-        rr = _rerun()
-        if not urdf_path.is_file():
-            raise RecordingError(f"URDF {urdf_path} does not exist; pass the robot's urdf_path or None")
-        try:
-            tree = rr.urdf.UrdfTree.from_file_path(urdf_path, ROBOT_PATH.lstrip("/"),
-                                                   static_transform_entity_path=ROBOT_TF_STATIC_PATH)
-        except Exception as exc:  # noqa: BLE001
-            raise RecordingError(f"Rerun cannot load URDF {urdf_path}: {exc}") from exc
-        by_name = {j.name: j for j in tree.joints()}
-        joints = []
-        for idx, name in enumerate(self.joint_names):
-            j = by_name.get(name)
-            if j is None:
-                raise RecordingError(
-                    f"joint {name!r} is not in URDF {urdf_path} (its joints: {sorted(by_name)}); "
-                    "joint_names must be the plant's URDF joint names")
-            if j.joint_type not in ("revolute", "continuous", "prismatic"):
-                raise RecordingError(f"joint {name!r} of URDF {urdf_path} is {j.joint_type}, not a movable joint")
-            axis = np.asarray(j.axis, dtype=float)
-            norm = float(np.linalg.norm(axis))
-            joints.append(_RobotJoint(
-                index=idx, joint_type=j.joint_type, parent_frame=j.parent_link, child_frame=j.child_link,
-                origin_xyz=np.asarray(j.origin_xyz, dtype=float), origin_quat=_quat_from_rpy(j.origin_rpy),
-                axis=axis / norm if norm > 0 else np.array([0.0, 0.0, 1.0])))
-        return tree, tuple(joints)
-
     def _new_buffers(self) -> None:
         # One batch: the per-joint arrays of each step as raw bytes (a copy, so
         # the caller may reuse its arrays), and the per-step scalars. The full
@@ -367,27 +258,8 @@ class Recorder:
         return int(b[-1][1][-1, 0] - b[0][1][0, 0]) + 1 if b else 0
 
     def _build_schema(self):
-        """The Arrow schema of one batch of steps: the two timelines, :data:`EXACT_PATH` (float64
-        Scalars) and :data:`FLOAT32_PATH` (float32 and bool components), as docs/recording.md."""
-        pa = self._pa
-
-        def data_field(path: str, component: str, value_type, archetype: bytes | None = None,
-                       component_type: bytes | None = None):
-            meta = {b"rerun:kind": b"data", b"rerun:entity_path": path.encode(), b"rerun:component": component.encode()}
-            if archetype is not None:
-                meta[b"rerun:archetype"] = archetype
-            if component_type is not None:
-                meta[b"rerun:component_type"] = component_type
-            return pa.field(f"{path}:{component}", pa.list_(value_type), metadata=meta)
-
-        return pa.schema([
-            pa.field("step", pa.int64(), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"step"}),
-            pa.field("sim_time", pa.duration("ns"),
-                     metadata={b"rerun:kind": b"index", b"rerun:index_name": b"sim_time"}),
-            data_field(EXACT_PATH, "Scalars:scalars", pa.float64(), b"rerun.archetypes.Scalars",
-                       b"rerun.components.Scalar"),
-            data_field(FLOAT32_PATH, FLOAT32_COMPONENT, pa.float32()),
-            data_field(FLOAT32_PATH, SATURATED_COMPONENT, pa.bool_())])
+        """The Arrow schema of one batch of steps (:func:`.batches.batch_schema`)."""
+        return batch_schema(self._pa)
 
     def _send_properties(self, scenario_name: str, scenario_text: str, metadata: Mapping[str, Any]) -> None:
         rr, rec = self._rr, self._rec
@@ -411,23 +283,9 @@ class Recorder:
 
     def _send_static(self) -> None:
         rr, rec = self._rr, self._rec
-        names, colors, widths = [], [], []
-        for field in EXACT_FIELDS:
-            for j, joint in enumerate(self.joint_names):
-                names.append(f"{joint} {field}")
-                colors.append(Q_COLOR if field == "q" else Q_REF_COLOR if field == "q_ref" else
-                              ES_STYLE["lambda_d"][0] if field == "lambda_d" else JOINT_COLORS[j % len(JOINT_COLORS)])
-                widths.append(ES_STYLE["lambda_d"][1] if field == "lambda_d" else 1.5)
-        rec.log(EXACT_PATH, rr.SeriesLines(names=names + ["t"], colors=colors + [(0, 0, 0)], widths=widths + [1.0]),
-                static=True)
-        names, colors, widths = [], [], []
-        for field, unit in VIEW_FIELDS:
-            for j, joint in enumerate(self.joint_names):
-                names.append(f"{joint} {field} ({unit if unit != 'cost unit' else 'cost'})")
-                colors.append(Q_COLOR if field == "q" else Q_REF_COLOR if field == "q_ref" else
-                              ES_STYLE[field][0] if field in ES_STYLE else JOINT_COLORS[j % len(JOINT_COLORS)])
-                widths.append(ES_STYLE[field][1] if field in ES_STYLE else 2.0 if field == "q" else 1.5)
-        rec.log(VIEW_PATH, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
+        exact_lines, view_lines = series_lines(rr, self.joint_names)
+        rec.log(EXACT_PATH, exact_lines, static=True)
+        rec.log(VIEW_PATH, view_lines, static=True)
         if self._tree is not None:
             # the visual model and the static transforms; the collision shapes coincide with the visual
             # ones and the blueprint hides them, so they are not written (about 0.4 MB for the iiwa)
@@ -442,33 +300,9 @@ class Recorder:
         ``first_step``, ``last_step``, ``signal``, ``kind``, ``value``, ``joint``). Call before
         the first step.
         """
-        rr, rec = self._rr, self._rec
         try:
             for i, f in enumerate(faults):
-                base = f"{FAULTS_PATH}/{i}_{f['name']}"
-                rec.log(f"{base}/active", rr.SeriesLines(names=f"{f['name']} active"), static=True)
-                k0, k1 = f.get("first_step"), f.get("last_step")
-                if k0 is None:
-                    steps, values = np.array([0]), np.array([0.0])
-                else:
-                    ends = {k1 + 1} if f.get("t_end") is not None else set()  # None: to the end of the run
-                    steps = np.array(sorted({0, max(0, k0 - 1), k0, k1} | ends))
-                    values = ((steps >= k0) & (steps <= k1)).astype(float)
-                t_ns = np.round(steps * self.dt * 1e9).astype(np.int64).astype("timedelta64[ns]")
-                rec.send_columns(f"{base}/active",
-                                 indexes=[rr.TimeColumn("step", sequence=steps),
-                                          rr.TimeColumn("sim_time", duration=t_ns)],
-                                 columns=rr.Scalars.columns(scalars=values))
-                if k0 is None:
-                    continue
-                what = (f"{f['signal']} joint {f['joint']}: {f['kind']}"
-                        + ("" if f['kind'] == "stuck" else f" {f['value']:g}"))
-                edges = [(k0, f"fault on: {what}")] + [(k1 + 1, f"fault off: {what}") for _ in ends]
-                for k, text in edges:
-                    rec.set_time("step", sequence=int(k))
-                    rec.set_time("sim_time", duration=float(k * self.dt))
-                    rec.log(f"{base}/event", rr.TextLog(text, level="WARN"))
-                rec.reset_time()
+                send_fault(self._rr, self._rec, i, f, self.dt)
         except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint
             raise RecordingError(f"cannot record the faults in {self.path}: {exc}") from exc
 
@@ -639,61 +473,20 @@ class Recorder:
     def _send_batch(self, batch: list[tuple]) -> None:
         """Build one Arrow record batch of the buffered steps and send it (writer thread); the
         viewer's copies (:data:`VIEW_PATH`) and the 3D poses every ``robot_every`` steps."""
-        pa = self._pa
-        rows, scalars = zip(*batch)
-        jb = np.concatenate([f for f, _ in rows])           # (m, fields, n)
-        sat = np.concatenate([b for _, b in rows])          # (m, n) bool
-        m = len(jb)
-        sc = np.concatenate(scalars)                        # (m, 1 + len(STEP_FIELDS)): k (exact), t, ...
-        k = sc[:, 0].astype(np.int64)
-        t = sc[:, _STEP_INDEX["t"]]
-        t_ns = np.round(t * 1e9).astype(np.int64)
-        exact = np.concatenate([jb[:, self._exact_idx].reshape(m, -1), t[:, None]], axis=1)
-        f32 = np.concatenate([jb[:, self._f32_idx].reshape(m, -1), sc[:, self._f32_step_idx]],
-                             axis=1).astype(np.float32)
-
-        def lists(vals: np.ndarray):
-            return pa.ListArray.from_arrays(self._offsets[vals.shape[1]].slice(0, m + 1), pa.array(vals.reshape(-1)))
-
-        cols = [pa.array(k), pa.array(t_ns.astype("timedelta64[ns]")), lists(exact), lists(f32), lists(sat)]
+        k, t_ns, jb, record_batch = batch_columns(self._pa, self._schema, self._offsets, batch, self._exact_idx,
+                                                  self._f32_idx, self._f32_step_idx)
         try:
-            self._rec.send_record_batch(pa.RecordBatch.from_arrays(cols, schema=self._schema))
+            self._rec.send_record_batch(record_batch)
             sel = np.flatnonzero(k % self.robot_every == 0)
             if sel.size:
-                self._send_view(k[sel], t_ns[sel], jb[sel])
+                send_view(self._rr, self._rec, k[sel], t_ns[sel], jb[sel])
                 if self._robot_joints:
-                    self._send_robot(k[sel], t_ns[sel], jb[sel, _FLOAT_INDEX["q"]])
+                    send_robot_transforms(self._rr, self._rec, self._robot_joints, k[sel], t_ns[sel],
+                                          jb[sel, _FLOAT_INDEX["q"]])
             # Start writing this batch to the file now (non-blocking): bounds what a SIGKILL loses.
             self._rec.flush(timeout_sec=0.0)
         except Exception as exc:  # noqa: BLE001 - the Rerun chokepoint
             raise RecordingError(f"cannot write steps {int(k[0])}..{int(k[-1])} to {self.path}: {exc}") from exc
-
-    def _send_view(self, k: np.ndarray, t_ns: np.ndarray, jb: np.ndarray) -> None:
-        """The viewer's copies (:data:`VIEW_FIELDS`) of the steps ``k`` (every ``robot_every``-th)."""
-        rr = self._rr
-        q, q_ref = jb[:, _FLOAT_INDEX["q"]], jb[:, _FLOAT_INDEX["q_ref"]]
-        values = {"q": np.rad2deg(q), "q_ref": np.rad2deg(q_ref), "error": np.rad2deg(q - q_ref)}
-        view = np.concatenate([values[f] if f in values else jb[:, _FLOAT_INDEX[f]] for f, _ in VIEW_FIELDS], axis=1)
-        self._rec.send_columns(
-            VIEW_PATH, indexes=[rr.TimeColumn("step", sequence=k),
-                                rr.TimeColumn("sim_time", duration=t_ns.astype("timedelta64[ns]"))],
-            columns=rr.Scalars.columns(scalars=view.reshape(-1)).partition([view.shape[1]] * len(k)))
-
-    def _send_robot(self, k: np.ndarray, t_ns: np.ndarray, qs: np.ndarray) -> None:
-        rr = self._rr
-        nj = len(self._robot_joints)
-        trans = np.empty((len(k), nj, 3))
-        quats = np.empty((len(k), nj, 4))
-        for c, joint in enumerate(self._robot_joints):
-            trans[:, c], quats[:, c] = joint.transforms(qs[:, joint.index])
-        self._rec.send_columns(
-            ROBOT_JOINTS_PATH,
-            indexes=[rr.TimeColumn("step", sequence=np.repeat(k, nj)),
-                     rr.TimeColumn("sim_time", duration=np.repeat(t_ns, nj).astype("timedelta64[ns]"))],
-            columns=rr.Transform3D.columns(
-                translation=trans.reshape(-1, 3), quaternion=quats.reshape(-1, 4),
-                parent_frame=[j.parent_frame for j in self._robot_joints] * len(k),
-                child_frame=[j.child_frame for j in self._robot_joints] * len(k)))
 
     def close(self, status: str = "completed") -> None:
         """Write every buffered step, record the end-of-run status, finalise the file.

@@ -1,4 +1,5 @@
-"""The 3D robot in a recording: URDF joint transforms, the camera that frames the arm, and the blueprint.
+"""The 3D robot in a recording: the URDF loaded and its joint transforms per step, the camera that
+frames the arm, and the blueprint.
 """
 
 from __future__ import annotations
@@ -6,11 +7,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from smcspo.orchestrator.recording.schema import (CYCLES_PATH, EXACT_FIELDS, EXACT_PATH, ROBOT_PATH, VIEW_FIELDS,
-                                                  VIEW_PATH, _rerun)
+from smcspo.common.errors import RecordingError
+from smcspo.orchestrator.recording.schema import (CYCLES_PATH, ES_STYLE, EXACT_FIELDS, EXACT_PATH, JOINT_COLORS,
+                                                  Q_COLOR, Q_REF_COLOR, ROBOT_JOINTS_PATH, ROBOT_PATH,
+                                                  ROBOT_TF_STATIC_PATH, VIEW_FIELDS, VIEW_PATH, _rerun)
 
 
 # --------------------------------------------------------------------------- #
@@ -189,3 +193,71 @@ def build_blueprint(joint_names: Sequence[str], *, robot_name: str | None = None
         collapse_panels=True,
     )
 
+
+def load_robot(urdf_path: Path, joint_names: Sequence[str]):
+    """The URDF's tree (Rerun's ``UrdfTree``) and a :class:`_RobotJoint` per joint of ``joint_names``
+    (the plant's URDF joint names, in the run's joint order)."""
+    rr = _rerun()
+    if not urdf_path.is_file():
+        raise RecordingError(f"URDF {urdf_path} does not exist; pass the robot's urdf_path or None")
+    try:
+        tree = rr.urdf.UrdfTree.from_file_path(urdf_path, ROBOT_PATH.lstrip("/"),
+                                               static_transform_entity_path=ROBOT_TF_STATIC_PATH)
+    except Exception as exc:  # noqa: BLE001
+        raise RecordingError(f"Rerun cannot load URDF {urdf_path}: {exc}") from exc
+    by_name = {j.name: j for j in tree.joints()}
+    joints = []
+    for idx, name in enumerate(joint_names):
+        j = by_name.get(name)
+        if j is None:
+            raise RecordingError(
+                f"joint {name!r} is not in URDF {urdf_path} (its joints: {sorted(by_name)}); "
+                "joint_names must be the plant's URDF joint names")
+        if j.joint_type not in ("revolute", "continuous", "prismatic"):
+            raise RecordingError(f"joint {name!r} of URDF {urdf_path} is {j.joint_type}, not a movable joint")
+        axis = np.asarray(j.axis, dtype=float)
+        norm = float(np.linalg.norm(axis))
+        joints.append(_RobotJoint(
+            index=idx, joint_type=j.joint_type, parent_frame=j.parent_link, child_frame=j.child_link,
+            origin_xyz=np.asarray(j.origin_xyz, dtype=float), origin_quat=_quat_from_rpy(j.origin_rpy),
+            axis=axis / norm if norm > 0 else np.array([0.0, 0.0, 1.0])))
+    return tree, tuple(joints)
+
+
+def send_robot_transforms(rr, rec, robot_joints: Sequence[_RobotJoint], k: np.ndarray, t_ns: np.ndarray,
+                          qs: np.ndarray) -> None:
+    """Send the joint transforms of the 3D robot for steps ``k`` (``qs``: their q, ``(m, n)`` rad)."""
+    nj = len(robot_joints)
+    trans = np.empty((len(k), nj, 3))
+    quats = np.empty((len(k), nj, 4))
+    for c, joint in enumerate(robot_joints):
+        trans[:, c], quats[:, c] = joint.transforms(qs[:, joint.index])
+    rec.send_columns(
+        ROBOT_JOINTS_PATH,
+        indexes=[rr.TimeColumn("step", sequence=np.repeat(k, nj)),
+                 rr.TimeColumn("sim_time", duration=np.repeat(t_ns, nj).astype("timedelta64[ns]"))],
+        columns=rr.Transform3D.columns(
+            translation=trans.reshape(-1, 3), quaternion=quats.reshape(-1, 4),
+            parent_frame=[j.parent_frame for j in robot_joints] * len(k),
+            child_frame=[j.child_frame for j in robot_joints] * len(k)))
+
+
+def series_lines(rr, joint_names: Sequence[str]):
+    """The names, colours and widths of the plotted series: of :data:`EXACT_PATH` (and ``t``) and of
+    the viewer's copies :data:`VIEW_PATH`; two ``SeriesLines``."""
+    names, colors, widths = [], [], []
+    for field in EXACT_FIELDS:
+        for j, joint in enumerate(joint_names):
+            names.append(f"{joint} {field}")
+            colors.append(Q_COLOR if field == "q" else Q_REF_COLOR if field == "q_ref" else
+                          ES_STYLE["lambda_d"][0] if field == "lambda_d" else JOINT_COLORS[j % len(JOINT_COLORS)])
+            widths.append(ES_STYLE["lambda_d"][1] if field == "lambda_d" else 1.5)
+    exact = rr.SeriesLines(names=names + ["t"], colors=colors + [(0, 0, 0)], widths=widths + [1.0])
+    names, colors, widths = [], [], []
+    for field, unit in VIEW_FIELDS:
+        for j, joint in enumerate(joint_names):
+            names.append(f"{joint} {field} ({unit if unit != 'cost unit' else 'cost'})")
+            colors.append(Q_COLOR if field == "q" else Q_REF_COLOR if field == "q_ref" else
+                          ES_STYLE[field][0] if field in ES_STYLE else JOINT_COLORS[j % len(JOINT_COLORS)])
+            widths.append(ES_STYLE[field][1] if field in ES_STYLE else 2.0 if field == "q" else 1.5)
+    return exact, rr.SeriesLines(names=names, colors=colors, widths=widths)

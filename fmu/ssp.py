@@ -297,20 +297,7 @@ def read_ssp(path: str | Path, extract_dir: str | Path) -> SspLoop:
                 target.write_bytes(zf.read(source))
             except KeyError:
                 raise FmuError(f"{where}: component {cname!r}: {source} is not in the package") from None
-            params: dict[str, Value] = {}
-            bindings = comp.find(_q("ssd:ParameterBindings"))
-            for binding in (bindings if bindings is not None else []):
-                if binding.get("source"):
-                    try:
-                        pset = ElementTree.fromstring(zf.read(binding.get("source")))
-                    except (KeyError, ElementTree.ParseError) as exc:
-                        raise FmuError(f"{where}: component {cname!r}: parameter file "
-                                       f"{binding.get('source')}: {exc}") from exc
-                else:
-                    values = binding.find(_q("ssd:ParameterValues"))
-                    pset = values.find(_q("ssv:ParameterSet")) if values is not None else None
-                if pset is not None:
-                    params.update(_parameter_set(pset, f"{where}: component {cname!r}"))
+            params = _component_parameters(zf, comp, where, cname)
             ident = model_identifier(target)
             if ident.startswith(f"{CONTROLLER_IDENTIFIER}_"):
                 raise FmuError(f"{where}: component {cname!r} is the controller FMU variant {ident}; "
@@ -327,15 +314,7 @@ def read_ssp(path: str | Path, extract_dir: str | Path) -> SspLoop:
             raise FmuError(f"{where}: no {', '.join(missing)} component (the loop needs a plant FMU, "
                            f"{CONTROLLER_IDENTIFIER}.fmu and {REFERENCE_IDENTIFIER}.fmu; "
                            "write one with: smcspo ssp export SCENARIO OUT.ssp)")
-        conns = set()
-        cx = system.find(_q("ssd:Connections"))
-        for c in (cx if cx is not None else []):
-            try:
-                conns.add((names[c.get("startElement")], c.get("startConnector"),
-                           names[c.get("endElement")], c.get("endConnector")))
-            except KeyError:
-                raise FmuError(f"{where}: a connection names an unknown component "
-                               f"({c.get('startElement')!r} -> {c.get('endElement')!r})") from None
+        conns = _connections(system, names, where)
         n = sum(1 for c in conns if c[0] == CONTROLLER)
         expected = set(loop_connections(n))
         if n < 1 or conns != expected:
@@ -363,6 +342,39 @@ def read_ssp(path: str | Path, extract_dir: str | Path) -> SspLoop:
         raise FmuError(f"{where}: the step size {dt} s differs from the controller's dt = {ctl_dt} s")
     name = root.get("name") or path.stem
     return SspLoop(name=name, n_joints=n, dt=float(dt), start_time=start, stop_time=stop, components=found)
+
+
+def _component_parameters(zf: zipfile.ZipFile, comp, where: str, cname: str) -> dict[str, Value]:
+    """A component's parameter values: its ssd:ParameterBindings, inline or in a file of the package."""
+    params: dict[str, Value] = {}
+    bindings = comp.find(_q("ssd:ParameterBindings"))
+    for binding in (bindings if bindings is not None else []):
+        if binding.get("source"):
+            try:
+                pset = ElementTree.fromstring(zf.read(binding.get("source")))
+            except (KeyError, ElementTree.ParseError) as exc:
+                raise FmuError(f"{where}: component {cname!r}: parameter file "
+                               f"{binding.get('source')}: {exc}") from exc
+        else:
+            values = binding.find(_q("ssd:ParameterValues"))
+            pset = values.find(_q("ssv:ParameterSet")) if values is not None else None
+        if pset is not None:
+            params.update(_parameter_set(pset, f"{where}: component {cname!r}"))
+    return params
+
+
+def _connections(system, names: dict[str, str], where: str) -> set[tuple]:
+    """The system's connections as (start role, connector, end role, connector)."""
+    conns = set()
+    cx = system.find(_q("ssd:Connections"))
+    for c in (cx if cx is not None else []):
+        try:
+            conns.add((names[c.get("startElement")], c.get("startConnector"),
+                       names[c.get("endElement")], c.get("endConnector")))
+        except KeyError:
+            raise FmuError(f"{where}: a connection names an unknown component "
+                           f"({c.get('startElement')!r} -> {c.get('endElement')!r})") from None
+    return conns
 
 
 def _names_of(names: dict[str, str], role: str) -> str:

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from smcspo.orchestrator.commands.cli import main
-from smcspo.orchestrator.experiments import sweep
+from smcspo.orchestrator.experiments import sweep, sweep_report
 from smcspo.orchestrator.experiments.engine import Engine
 from smcspo.orchestrator.recording import read_recording
 from smcspo.orchestrator.recording.export import read_table, write_table
@@ -436,7 +436,7 @@ set = ["time.duration=0.02"]
         return real(fig, fname, *a, **kw)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
-    sweep.report(tmp_path / "o")
+    sweep_report.report(tmp_path / "o")
     xlabel, ylabel, markers, legend = drawn["rmse_deg--runtime.step_deadline_s.png"]
     assert xlabel == "runtime.step_deadline_s (s)" and ylabel == "RMS tracking error (deg)"
     assert len(markers) == 2  # one per robot

@@ -83,8 +83,8 @@ def handle(args) -> int:
 
 
 def _report(d: str) -> int:
-    from smcspo.orchestrator.experiments import sweep
+    from smcspo.orchestrator.experiments.sweep_report import report
 
-    path = sweep.report(d)
+    path = report(d)
     print(f"wrote {path} and its plots in {path.parent / 'plots'}")
     return 0

@@ -9,13 +9,13 @@ namespace. Zenoh runs over TCP between them; the run must give the same
 """
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 import uuid
 
 import pytest
+
+from netns_helpers import bridged_namespaces
 
 pytestmark = pytest.mark.netns
 
@@ -24,54 +24,10 @@ SUBNET = "10.200.7"
 ROLES = ("orch", "plant", "ctrl")
 
 
-def _ip(*args, check=True):
-    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20, check=check)
-
-
-def _netns_unavailable() -> str | None:
-    if not hasattr(os, "geteuid") or os.geteuid() != 0:
-        return "needs root to create network namespaces"
-    if shutil.which("ip") is None:
-        return "`ip` (iproute2) is not installed"
-    probe = f"smcspo-probe-{uuid.uuid4().hex[:6]}"
-    try:
-        r = _ip("netns", "add", probe, check=False)
-        if r.returncode != 0:
-            return f"`ip netns add` failed: {r.stderr.strip()}"
-    finally:
-        _ip("netns", "del", probe, check=False)
-    return None
-
-
 @pytest.fixture
 def namespaces():
-    reason = _netns_unavailable()
-    if reason:
-        pytest.skip(reason)
-    tag = uuid.uuid4().hex[:6]
-    names = {r: f"smcspo-{tag}-{r}" for r in ROLES}
-    switch = f"smcspo-{tag}-sw"
-    made = []
-    try:
-        for ns in (*names.values(), switch):
-            _ip("netns", "add", ns)
-            made.append(ns)
-            _ip("-n", ns, "link", "set", "lo", "up")
-        _ip("-n", switch, "link", "add", "br0", "type", "bridge")
-        _ip("-n", switch, "link", "set", "br0", "up")
-        for i, role in enumerate(ROLES, start=1):
-            ns = names[role]
-            _ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", f"p-{role}", "netns", switch)
-            _ip("-n", switch, "link", "set", f"p-{role}", "master", "br0")
-            _ip("-n", switch, "link", "set", f"p-{role}", "up")
-            _ip("-n", ns, "addr", "add", f"{SUBNET}.{i}/24", "dev", "eth0")
-            _ip("-n", ns, "link", "set", "eth0", "up")
+    with bridged_namespaces(ROLES, SUBNET) as names:
         yield names
-    finally:
-        for ns in made:
-            _ip("netns", "del", ns, check=False)
-        left = _ip("netns", "list", check=False).stdout
-        assert tag not in left, f"namespaces left behind: {left}"
 
 
 def test_three_namespaces_give_the_loopback_trajectory(namespaces, tmp_path):

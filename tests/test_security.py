@@ -32,6 +32,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from netns_helpers import bridged_namespaces
 
 from smcspo.orchestrator.commands.cli import main as cli_main
 from smcspo.orchestrator.runtime.security import PUBLISHES, ROLE_FILES, ROLES, SUBSCRIBES
@@ -539,35 +540,8 @@ HOSTS = ("orch", "plant", "ctrl", "intr")
 @pytest.fixture
 def hosts():
     """Four namespaces on one bridge (a fifth): orchestrator, plant, controller, intruder."""
-    from test_netns import _ip, _netns_unavailable
-
-    reason = _netns_unavailable()
-    if reason:
-        pytest.skip(reason)
-    tag = uuid.uuid4().hex[:6]
-    names = {h: f"smcspo-{tag}-{h}" for h in HOSTS}
-    switch = f"smcspo-{tag}-sw"
-    made = []
-    try:
-        for ns in (*names.values(), switch):
-            _ip("netns", "add", ns)
-            made.append(ns)
-            _ip("-n", ns, "link", "set", "lo", "up")
-        _ip("-n", switch, "link", "add", "br0", "type", "bridge")
-        _ip("-n", switch, "link", "set", "br0", "up")
-        for i, h in enumerate(HOSTS, start=1):
-            ns = names[h]
-            _ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", f"p-{h}", "netns", switch)
-            _ip("-n", switch, "link", "set", f"p-{h}", "master", "br0")
-            _ip("-n", switch, "link", "set", f"p-{h}", "up")
-            _ip("-n", ns, "addr", "add", f"{SUBNET}.{i}/24", "dev", "eth0")
-            _ip("-n", ns, "link", "set", "eth0", "up")
+    with bridged_namespaces(HOSTS, SUBNET) as names:
         yield names
-    finally:
-        for ns in made:
-            _ip("netns", "del", ns, check=False)
-        left = _ip("netns", "list", check=False).stdout
-        assert tag not in left, f"namespaces left behind: {left}"
 
 
 def only_folder(ns: str, secure: Path, copy: Path, role: str, cmd: list[str]) -> list[str]:

@@ -36,6 +36,7 @@ import numpy as np
 
 from smcspo.common.errors import RecordingError, ScenarioError
 from smcspo.orchestrator.recording import RecordedRun
+from smcspo.orchestrator.recording.panels import joint_panels, save
 
 _DEG = 180.0 / math.pi
 
@@ -387,11 +388,6 @@ def legend_labels(runs: list[RecordedRun], max_keys: int = 3) -> list[str]:
     return out
 
 
-def _grid(n: int) -> tuple[int, int]:
-    cols = 2 if n > 1 else 1
-    return math.ceil(n / cols), cols
-
-
 def write_plots(runs: list[RecordedRun], out_dir: str | os.PathLike[str]) -> dict[str, Path]:
     """PNG overlays (:data:`PLOT_FILES`) of ``runs`` into ``out_dir``; return their paths.
 
@@ -411,38 +407,24 @@ def write_plots(runs: list[RecordedRun], out_dir: str | os.PathLike[str]) -> dic
         raise RecordingError(f"cannot create the comparison folder {out}: {exc.strerror or exc}") from exc
     ref = runs[0]
     labels = legend_labels(runs)
-    n = ref.n_joints
     paths: dict[str, Path] = {}
 
     def figure(name: str, ylabel: str, lines) -> None:
-        rows, cols = _grid(n)
-        fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 2.3 * rows + 1.4), sharex=True, squeeze=False)
+        fig, panels = joint_panels(plt, ref.joint_names, ylabel, "step k", 1.4)
         handles = None
-        for j in range(rows * cols):
-            ax = axes[j // cols][j % cols]
-            if j >= n:
-                ax.set_visible(False)
-                continue
+        for j, ax in enumerate(panels):
             for i, (k, values, label) in enumerate(lines(j)):
                 ax.plot(k, values, label=label, linewidth=1.6 if i == 0 else 1.0,
                         linestyle="-" if i == 0 else "--")
-            ax.set_title(ref.joint_names[j], fontsize=10)
-            ax.set_ylabel(ylabel)
-            ax.grid(True, alpha=0.3)
             if handles is None:
                 handles = ax.get_legend_handles_labels()
-        for ax in axes[-1]:
-            ax.set_xlabel("step k")
         # one legend for the figure, under its title: in a panel it would cover (or overflow) the curves
         h = fig.get_figheight()
         fig.suptitle(ylabel, fontsize=11, y=1.0 - 0.15 / h)
         fig.legend(*handles, loc="upper center", bbox_to_anchor=(0.5, 1.0 - 0.45 / h),
                    ncol=min(len(handles[0]), 2), fontsize=8, frameon=False)
         fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - (0.5 + 0.25 * math.ceil(len(handles[0]) / 2)) / h))
-        path = out / PLOT_FILES[name]
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths[name] = path
+        paths[name] = save(plt, fig, out / PLOT_FILES[name])
 
     values = {name: [signal_values(r, name) for r in runs] for name in SIGNALS}
     for name, (unit, _) in SIGNALS.items():

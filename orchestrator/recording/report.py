@@ -35,6 +35,7 @@ import numpy as np
 
 from smcspo.common.errors import RecordingError
 from smcspo.orchestrator.recording import RecordedRun
+from smcspo.orchestrator.recording.panels import joint_panels, save
 
 _DEG = 180.0 / math.pi
 
@@ -147,11 +148,6 @@ def _positive(c: np.ndarray) -> np.ndarray:
     return np.where(c > 0, c, np.nan)
 
 
-def _grid(n: int) -> tuple[int, int]:
-    cols = 2 if n > 1 else 1
-    return math.ceil(n / cols), cols
-
-
 def write_plots(run: RecordedRun, out_dir: str | os.PathLike[str]) -> dict[str, Path]:
     """Write the PNG plots (:data:`PLOT_FILES`) of ``run`` into ``out_dir``; return their paths.
 
@@ -178,19 +174,13 @@ def write_plots(run: RecordedRun, out_dir: str | os.PathLike[str]) -> dict[str, 
     if run.n_steps == 0:
         raise RecordingError(f"{run.path} has no steps: nothing to plot")
     t = run.t
-    n = run.n_joints
     title = f"{run.scenario_name}  ({run.path.name})"
     paths: dict[str, Path] = {}
     zoom = None  # lambda_d: the y-range after the start-up gain schedule (set below)
 
     def per_joint(name: str, ylabel: str, series) -> None:
-        rows, cols = _grid(n)
-        fig, axes = plt.subplots(rows, cols, figsize=(6.0 * cols, 2.3 * rows + 0.8), sharex=True, squeeze=False)
-        for j in range(rows * cols):
-            ax = axes[j // cols][j % cols]
-            if j >= n:
-                ax.set_visible(False)
-                continue
+        fig, panels = joint_panels(plt, run.joint_names, ylabel, "simulated time t (s)", 0.8)
+        for j, ax in enumerate(panels):
             if name == "error":
                 ax.axhline(0.0, color="0.4", linewidth=0.6)
             for values, label, style in series(j):
@@ -207,20 +197,12 @@ def write_plots(run: RecordedRun, out_dir: str | os.PathLike[str]) -> dict[str, 
                 ax.set_ylim(*zoom[j])
                 ax.text(0.01, 0.97, "start-up gain schedule above the axis", transform=ax.transAxes,
                         fontsize=7, va="top", color="0.35")
-            ax.set_title(run.joint_names[j], fontsize=10)
-            ax.set_ylabel(ylabel)
-            ax.grid(True, alpha=0.3)
             ax.tick_params(labelbottom=True)
             if j == 0:
                 ax.legend(fontsize=8, loc="best")
-        for ax in axes[-1]:
-            ax.set_xlabel("simulated time t (s)")
         fig.suptitle(f"{name}: {title}", fontsize=11)
         fig.tight_layout()
-        path = out / PLOT_FILES[name]
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths[name] = path
+        paths[name] = save(plt, fig, out / PLOT_FILES[name])
 
     per_joint("tracking", "q (deg)", lambda j: [(run.q[:, j] * _DEG, "q measured", "-"),
                                                 (run.q_ref[:, j] * _DEG, "q_ref", "--")])

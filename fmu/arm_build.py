@@ -116,6 +116,10 @@ def _shared_lib_suffix() -> str:
     return {"darwin": ".dylib", "win32": ".dll"}.get(sys.platform, ".so")
 
 
+#: The CMake include the CMakeLists.txt of our FMUs share, in the folder above their own.
+COMMON_CMAKE = "fmu_common.cmake"
+
+
 def _hash_inputs(source_dir: Path, model_description: bytes, defs: Mapping[str, str],
                  extra_files: Mapping[str, Path], model_identifier: str) -> str:
     h = hashlib.sha256()
@@ -127,6 +131,9 @@ def _hash_inputs(source_dir: Path, model_description: bytes, defs: Mapping[str, 
                 continue
             p = Path(root) / name
             h.update(str(p.relative_to(source_dir)).encode() + b"\0" + p.read_bytes() + b"\0")
+    common = source_dir.parent / COMMON_CMAKE  # the CMake include our FMUs share
+    if common.is_file():
+        h.update(b"common\0" + common.read_bytes() + b"\0")
     h.update(b"md\0" + model_description)
     for k in sorted(defs):
         h.update(f"def {k}={defs[k]}\n".encode())

@@ -9,15 +9,8 @@ set(FMI_HEADERS_DIR "" CACHE PATH "directory of fmi2Functions.h (fmpy's c-code)"
 set(ARM_GENERATED_DIR "" CACHE PATH "directory of the generated arm_params.h")
 set(ARM_FMI_VERSION "2" CACHE STRING "FMI major version of the interface: 2 or 3")
 option(ARM_FMI3_SCALARS "FMI 3.0: every element a scalar variable (q_1, ...) instead of arrays" OFF)
-foreach(v FMI_MODEL_IDENTIFIER FMI_HEADERS_DIR ARM_GENERATED_DIR)
-  if(NOT ${v})
-    message(FATAL_ERROR "${v} is not set (build with: smcspo fmu build)")
-  endif()
-endforeach()
-
-set(CMAKE_C_STANDARD 99)
-set(CMAKE_C_VISIBILITY_PRESET hidden)
-set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+include(${CMAKE_CURRENT_SOURCE_DIR}/../fmu_common.cmake)
+smcspo_fmu_require("smcspo fmu build" FMI_MODEL_IDENTIFIER FMI_HEADERS_DIR ARM_GENERATED_DIR)
 
 # The FMU: FMI functions exported, nothing else needed at run time but libc/libm.
 if(ARM_FMI_VERSION STREQUAL "3")
@@ -34,9 +27,7 @@ target_compile_options(${FMI_MODEL_IDENTIFIER} PRIVATE -Wall -Wextra -O3)
 if(ARM_FMI3_SCALARS)
   target_compile_definitions(${FMI_MODEL_IDENTIFIER} PRIVATE ARM_FMI3_SCALARS=1)
 endif()
-target_link_libraries(${FMI_MODEL_IDENTIFIER} PRIVATE m)
-target_link_options(${FMI_MODEL_IDENTIFIER} PRIVATE -static-libgcc -Wl,--no-undefined)
-set_target_properties(${FMI_MODEL_IDENTIFIER} PROPERTIES PREFIX "")
+smcspo_fmu_library(${FMI_MODEL_IDENTIFIER})
 
 # The same dynamics as a plain library for tests (ctypes): arm_rnea, arm_mass_matrix, ...
 add_library(${FMI_MODEL_IDENTIFIER}_dynamics SHARED arm_dynamics.c)

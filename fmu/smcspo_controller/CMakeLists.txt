@@ -10,16 +10,8 @@ set(FMI_MODEL_IDENTIFIER "" CACHE STRING "model identifier = library name")
 set(FMI_HEADERS_DIR "" CACHE PATH "directory of fmi2Functions.h (fmpy's c-code)")
 set(SMCSPO_FMI_VERSION "2" CACHE STRING "FMI major version of the interface: 2 or 3")
 option(SMCSPO_FMI3_SCALARS "FMI 3.0: every per-joint element a scalar variable (q_1, ...) instead of arrays" OFF)
-foreach(v FMI_MODEL_IDENTIFIER FMI_HEADERS_DIR)
-  if(NOT ${v})
-    message(FATAL_ERROR "${v} is not set (build with: smcspo fmu build --controller)")
-  endif()
-endforeach()
-
-set(CMAKE_C_STANDARD 99)
-set(CMAKE_C_STANDARD_REQUIRED ON)
-set(CMAKE_C_VISIBILITY_PRESET hidden)
-set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+include(${CMAKE_CURRENT_SOURCE_DIR}/../fmu_common.cmake)
+smcspo_fmu_require("smcspo fmu build --controller" FMI_MODEL_IDENTIFIER FMI_HEADERS_DIR)
 
 # FMI 3.0 is a thin layer over the FMI 2.0 wrapper, linked into the same library.
 if(SMCSPO_FMI_VERSION STREQUAL "3")
@@ -34,10 +26,7 @@ target_include_directories(${FMI_MODEL_IDENTIFIER} PRIVATE ${CMAKE_CURRENT_SOURC
 # Same rounding as the Python controller: IEEE double, no contraction into FMA,
 # no fast-math (tests/test_controller_fmu*.py compare the two to 1e-9).
 target_compile_options(${FMI_MODEL_IDENTIFIER} PRIVATE -O2 -Wall -Wextra -ffp-contract=off -fno-fast-math)
-# Nothing but libc and libm at run time (libgcc linked statically).
 if(SMCSPO_FMI3_SCALARS)
   target_compile_definitions(${FMI_MODEL_IDENTIFIER} PRIVATE SMCSPO_FMI3_SCALARS=1)
 endif()
-target_link_libraries(${FMI_MODEL_IDENTIFIER} PRIVATE m)
-target_link_options(${FMI_MODEL_IDENTIFIER} PRIVATE -static-libgcc -Wl,--no-undefined)
-set_target_properties(${FMI_MODEL_IDENTIFIER} PROPERTIES PREFIX "")
+smcspo_fmu_library(${FMI_MODEL_IDENTIFIER})

@@ -118,6 +118,8 @@ def _shared_lib_suffix() -> str:
 
 #: The CMake include the CMakeLists.txt of our FMUs share, in the folder above their own.
 COMMON_CMAKE = "fmu_common.cmake"
+#: The FMI 3.0 functions none of our FMUs supports, one file copied into each FMU's sources/.
+SHARED_FMI3_INC = REPO_ROOT / "fmu" / "fmi3_unsupported.inc"
 
 
 def _hash_inputs(source_dir: Path, model_description: bytes, defs: Mapping[str, str],
@@ -383,7 +385,8 @@ def build_arm_fmu(robot: str, out_dir: str | Path | None = None, *, fmi_version:
     md = gen_dir / f"modelDescription{tag}.xml"
     defs = {"ARM_GENERATED_DIR": str(gen_dir), "ARM_FMI_VERSION": fmi_version[0],
             "ARM_FMI3_SCALARS": "ON" if scalars else "OFF"}
-    extra = {f"sources/{name}": (gen_dir if name == "arm_params.h" else ARM_SOURCE_DIR) / name
+    extra = {f"sources/{name}": (SHARED_FMI3_INC if name == SHARED_FMI3_INC.name else
+                                 (gen_dir if name == "arm_params.h" else ARM_SOURCE_DIR) / name)
              for name in ARM_SOURCES[fmi_version] + ARM_HEADERS[fmi_version]}
     if fmi_version == "3.0":
         extra["sources/buildDescription.xml"] = gen_dir / f"buildDescription{tag}.xml"

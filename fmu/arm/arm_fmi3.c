@@ -297,4 +297,5 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance inst, const fmi3Byte bytes[], si
     return fmi3OK;
 }
 
-#include "arm_fmi3_unsupported.inc"
+#define FMI3_UNSUPPORTED arm3_unsupported
+#include "fmi3_unsupported.inc"

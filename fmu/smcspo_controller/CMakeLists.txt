@@ -22,7 +22,9 @@ else()
   message(FATAL_ERROR "SMCSPO_FMI_VERSION must be 2 or 3, got ${SMCSPO_FMI_VERSION}")
 endif()
 add_library(${FMI_MODEL_IDENTIFIER} SHARED ${SMCSPO_FMI_SOURCES} sources/smcspo_core.c)
-target_include_directories(${FMI_MODEL_IDENTIFIER} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/sources ${FMI_HEADERS_DIR})
+# ../fmi3_unsupported.inc: shared with the arm FMU
+target_include_directories(${FMI_MODEL_IDENTIFIER} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/sources ${CMAKE_CURRENT_SOURCE_DIR}/..
+                           ${FMI_HEADERS_DIR})
 # Same rounding as the Python controller: IEEE double, no contraction into FMA,
 # no fast-math (tests/test_controller_fmu*.py compare the two to 1e-9).
 target_compile_options(${FMI_MODEL_IDENTIFIER} PRIVATE -O2 -Wall -Wextra -ffp-contract=off -fno-fast-math)

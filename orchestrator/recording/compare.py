@@ -36,7 +36,7 @@ import numpy as np
 
 from smcspo.common.errors import RecordingError, ScenarioError
 from smcspo.orchestrator.recording import RecordedRun
-from smcspo.orchestrator.recording.panels import joint_panels, save
+from smcspo.orchestrator.recording.panels import joint_panels, output_dir, pyplot, save
 
 _DEG = 180.0 / math.pi
 
@@ -395,16 +395,8 @@ def write_plots(runs: list[RecordedRun], out_dir: str | os.PathLike[str]) -> dic
     run, against the step ``k``; ``q_diff``: ``q_run - q_reference`` (deg) per
     joint for every run after the first.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RecordingError(f"cannot create the comparison folder {out}: {exc.strerror or exc}") from exc
+    plt = pyplot()
+    out = output_dir(out_dir, "comparison")
     ref = runs[0]
     labels = legend_labels(runs)
     paths: dict[str, Path] = {}

@@ -5,7 +5,29 @@ two columns when there are several, each titled with its joint and labelled with
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
+
+from smcspo.common.errors import RecordingError
+
+
+def pyplot():
+    """matplotlib's ``pyplot`` on the Agg backend (PNG files, no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def output_dir(out_dir: str | os.PathLike[str], what: str) -> Path:
+    """``out_dir``, made if missing; a RecordingError naming ``what`` folder it is when it cannot be."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordingError(f"cannot create the {what} folder {out}: {exc.strerror or exc}") from exc
+    return out
 
 
 def grid(n: int) -> tuple[int, int]:

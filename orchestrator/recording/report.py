@@ -35,7 +35,7 @@ import numpy as np
 
 from smcspo.common.errors import RecordingError
 from smcspo.orchestrator.recording import RecordedRun
-from smcspo.orchestrator.recording.panels import joint_panels, save
+from smcspo.orchestrator.recording.panels import joint_panels, output_dir, pyplot, save
 
 _DEG = 180.0 / math.pi
 
@@ -161,16 +161,8 @@ def write_plots(run: RecordedRun, out_dir: str | os.PathLike[str]) -> dict[str, 
     Every panel has its own time axis labels.
     - ``torque``: sent torque ``tau`` (and unclipped ``tau_cmd``) per joint, N m.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise RecordingError(f"cannot create the report folder {out}: {exc.strerror or exc}") from exc
+    plt = pyplot()
+    out = output_dir(out_dir, "report")
     if run.n_steps == 0:
         raise RecordingError(f"{run.path} has no steps: nothing to plot")
     t = run.t

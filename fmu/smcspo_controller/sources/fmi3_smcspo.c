@@ -378,4 +378,6 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance inst, const fmi3Byte bytes[], si
     return a ? st3(fmi2DeSerializeFMUstate(a->c2, (const fmi2Byte *)bytes, size, (fmi2FMUstate *)s)) : fmi3Error;
 }
 
+#define FMI3_UNSUPPORTED smc3_unsupported
+#define FMI3_SUPPORTS_BOOLEAN
 #include "fmi3_unsupported.inc"

@@ -1,269 +1,279 @@
-/* FMI 3.0 functions the arm FMU does not support (model exchange, scheduled execution,
+/* FMI 3.0 functions an FMU of this project does not support (model exchange, scheduled execution,
  * other variable types, clocks, event mode, derivatives): each logs and returns fmi3Error.
- * Written once from fmpy's fmi3FunctionTypes.h so every signature matches the standard;
- * included by arm_fmi3.c. */
+ * Written once from fmpy's fmi3FunctionTypes.h so every signature matches the standard; one file
+ * for every FMU (fmu/arm/arm_fmi3.c, fmu/smcspo_controller/sources/fmi3_smcspo.c), copied into each
+ * FMU's sources/. The includer defines FMI3_UNSUPPORTED(instance, name) (its logging function), and
+ * FMI3_SUPPORTS_BOOLEAN when it implements fmi3GetBoolean/fmi3SetBoolean itself. */
+
+#ifndef FMI3_UNSUPPORTED
+#error "define FMI3_UNSUPPORTED(instance, name) before including fmi3_unsupported.inc"
+#endif
 
 fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
     (void)instance;
-    return arm3_unsupported(instance, "fmi3EnterEventMode");
+    return FMI3_UNSUPPORTED(instance, "fmi3EnterEventMode");
 }
 
 fmi3Status fmi3GetFloat32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float32 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetFloat32");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetFloat32");
 }
 
 fmi3Status fmi3GetInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Int8 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetInt8");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetInt8");
 }
 
 fmi3Status fmi3GetUInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt8 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetUInt8");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetUInt8");
 }
 
 fmi3Status fmi3GetInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Int16 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetInt16");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetInt16");
 }
 
 fmi3Status fmi3GetUInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt16 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetUInt16");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetUInt16");
 }
 
 fmi3Status fmi3GetUInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt32 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetUInt32");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetUInt32");
 }
 
 fmi3Status fmi3GetInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Int64 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetInt64");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetInt64");
 }
 
 fmi3Status fmi3GetUInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt64 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetUInt64");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetUInt64");
 }
 
+#ifndef FMI3_SUPPORTS_BOOLEAN
 fmi3Status fmi3GetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Boolean values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetBoolean");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetBoolean");
 }
+#endif
 
 fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3String values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetString");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetString");
 }
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, size_t valueSizes[], fmi3Binary values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)valueSizes; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetBinary");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetBinary");
 }
 
 fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Clock values[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values;
-    return arm3_unsupported(instance, "fmi3GetClock");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetClock");
 }
 
 fmi3Status fmi3SetFloat32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Float32 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetFloat32");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetFloat32");
 }
 
 fmi3Status fmi3SetInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Int8 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetInt8");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetInt8");
 }
 
 fmi3Status fmi3SetUInt8(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt8 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetUInt8");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetUInt8");
 }
 
 fmi3Status fmi3SetInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Int16 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetInt16");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetInt16");
 }
 
 fmi3Status fmi3SetUInt16(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt16 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetUInt16");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetUInt16");
 }
 
 fmi3Status fmi3SetUInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt32 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetUInt32");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetUInt32");
 }
 
 fmi3Status fmi3SetInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Int64 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetInt64");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetInt64");
 }
 
 fmi3Status fmi3SetUInt64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt64 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetUInt64");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetUInt64");
 }
 
+#ifndef FMI3_SUPPORTS_BOOLEAN
 fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Boolean values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetBoolean");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetBoolean");
 }
+#endif
 
 fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3String values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetString");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetString");
 }
 
 fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const size_t valueSizes[], const fmi3Binary values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)valueSizes; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3SetBinary");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetBinary");
 }
 
 fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Clock values[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)values;
-    return arm3_unsupported(instance, "fmi3SetClock");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetClock");
 }
 
 fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance instance, fmi3ValueReference valueReference, size_t* nDependencies) {
     (void)instance; (void)valueReference; (void)nDependencies;
-    return arm3_unsupported(instance, "fmi3GetNumberOfVariableDependencies");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetNumberOfVariableDependencies");
 }
 
 fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference dependent, size_t elementIndicesOfDependent[], fmi3ValueReference independents[], size_t elementIndicesOfIndependents[], fmi3DependencyKind dependencyKinds[], size_t nDependencies) {
     (void)instance; (void)dependent; (void)elementIndicesOfDependent; (void)independents; (void)elementIndicesOfIndependents; (void)dependencyKinds; (void)nDependencies;
-    return arm3_unsupported(instance, "fmi3GetVariableDependencies");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetVariableDependencies");
 }
 
 fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {
     (void)instance; (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed; (void)sensitivity; (void)nSensitivity;
-    return arm3_unsupported(instance, "fmi3GetDirectionalDerivative");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetDirectionalDerivative");
 }
 
 fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {
     (void)instance; (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed; (void)sensitivity; (void)nSensitivity;
-    return arm3_unsupported(instance, "fmi3GetAdjointDerivative");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetAdjointDerivative");
 }
 
 fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance) {
     (void)instance;
-    return arm3_unsupported(instance, "fmi3EnterConfigurationMode");
+    return FMI3_UNSUPPORTED(instance, "fmi3EnterConfigurationMode");
 }
 
 fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance) {
     (void)instance;
-    return arm3_unsupported(instance, "fmi3ExitConfigurationMode");
+    return FMI3_UNSUPPORTED(instance, "fmi3ExitConfigurationMode");
 }
 
 fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float64 intervals[], fmi3IntervalQualifier qualifiers[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)intervals; (void)qualifiers;
-    return arm3_unsupported(instance, "fmi3GetIntervalDecimal");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetIntervalDecimal");
 }
 
 fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)counters; (void)resolutions; (void)qualifiers;
-    return arm3_unsupported(instance, "fmi3GetIntervalFraction");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetIntervalFraction");
 }
 
 fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float64 shifts[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)shifts;
-    return arm3_unsupported(instance, "fmi3GetShiftDecimal");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetShiftDecimal");
 }
 
 fmi3Status fmi3GetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)counters; (void)resolutions;
-    return arm3_unsupported(instance, "fmi3GetShiftFraction");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetShiftFraction");
 }
 
 fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Float64 intervals[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)intervals;
-    return arm3_unsupported(instance, "fmi3SetIntervalDecimal");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetIntervalDecimal");
 }
 
 fmi3Status fmi3SetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)counters; (void)resolutions;
-    return arm3_unsupported(instance, "fmi3SetIntervalFraction");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetIntervalFraction");
 }
 
 fmi3Status fmi3SetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Float64 shifts[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)shifts;
-    return arm3_unsupported(instance, "fmi3SetShiftDecimal");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetShiftDecimal");
 }
 
 fmi3Status fmi3SetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)counters; (void)resolutions;
-    return arm3_unsupported(instance, "fmi3SetShiftFraction");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetShiftFraction");
 }
 
 fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance) {
     (void)instance;
-    return arm3_unsupported(instance, "fmi3EvaluateDiscreteStates");
+    return FMI3_UNSUPPORTED(instance, "fmi3EvaluateDiscreteStates");
 }
 
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean* discreteStatesNeedUpdate, fmi3Boolean* terminateSimulation, fmi3Boolean* nominalsOfContinuousStatesChanged, fmi3Boolean* valuesOfContinuousStatesChanged, fmi3Boolean* nextEventTimeDefined, fmi3Float64* nextEventTime) {
     (void)instance; (void)discreteStatesNeedUpdate; (void)terminateSimulation; (void)nominalsOfContinuousStatesChanged; (void)valuesOfContinuousStatesChanged; (void)nextEventTimeDefined; (void)nextEventTime;
-    return arm3_unsupported(instance, "fmi3UpdateDiscreteStates");
+    return FMI3_UNSUPPORTED(instance, "fmi3UpdateDiscreteStates");
 }
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
     (void)instance;
-    return arm3_unsupported(instance, "fmi3EnterContinuousTimeMode");
+    return FMI3_UNSUPPORTED(instance, "fmi3EnterContinuousTimeMode");
 }
 
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint, fmi3Boolean* enterEventMode, fmi3Boolean* terminateSimulation) {
     (void)instance; (void)noSetFMUStatePriorToCurrentPoint; (void)enterEventMode; (void)terminateSimulation;
-    return arm3_unsupported(instance, "fmi3CompletedIntegratorStep");
+    return FMI3_UNSUPPORTED(instance, "fmi3CompletedIntegratorStep");
 }
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
     (void)instance; (void)time;
-    return arm3_unsupported(instance, "fmi3SetTime");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetTime");
 }
 
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[], size_t nContinuousStates) {
     (void)instance; (void)continuousStates; (void)nContinuousStates;
-    return arm3_unsupported(instance, "fmi3SetContinuousStates");
+    return FMI3_UNSUPPORTED(instance, "fmi3SetContinuousStates");
 }
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[], size_t nContinuousStates) {
     (void)instance; (void)derivatives; (void)nContinuousStates;
-    return arm3_unsupported(instance, "fmi3GetContinuousStateDerivatives");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetContinuousStateDerivatives");
 }
 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators) {
     (void)instance; (void)eventIndicators; (void)nEventIndicators;
-    return arm3_unsupported(instance, "fmi3GetEventIndicators");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetEventIndicators");
 }
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates) {
     (void)instance; (void)continuousStates; (void)nContinuousStates;
-    return arm3_unsupported(instance, "fmi3GetContinuousStates");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetContinuousStates");
 }
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[], size_t nContinuousStates) {
     (void)instance; (void)nominals; (void)nContinuousStates;
-    return arm3_unsupported(instance, "fmi3GetNominalsOfContinuousStates");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetNominalsOfContinuousStates");
 }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t* nEventIndicators) {
     (void)instance; (void)nEventIndicators;
-    return arm3_unsupported(instance, "fmi3GetNumberOfEventIndicators");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetNumberOfEventIndicators");
 }
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t* nContinuousStates) {
     (void)instance; (void)nContinuousStates;
-    return arm3_unsupported(instance, "fmi3GetNumberOfContinuousStates");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetNumberOfContinuousStates");
 }
 
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues) {
     (void)instance; (void)valueReferences; (void)nValueReferences; (void)orders; (void)values; (void)nValues;
-    return arm3_unsupported(instance, "fmi3GetOutputDerivatives");
+    return FMI3_UNSUPPORTED(instance, "fmi3GetOutputDerivatives");
 }
 
 fmi3Status fmi3ActivateModelPartition(fmi3Instance instance, fmi3ValueReference clockReference, fmi3Float64 activationTime) {
     (void)instance; (void)clockReference; (void)activationTime;
-    return arm3_unsupported(instance, "fmi3ActivateModelPartition");
+    return FMI3_UNSUPPORTED(instance, "fmi3ActivateModelPartition");
 }

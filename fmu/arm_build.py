@@ -116,6 +116,12 @@ def _shared_lib_suffix() -> str:
     return {"darwin": ".dylib", "win32": ".dll"}.get(sys.platform, ".so")
 
 
+#: The CMake include the CMakeLists.txt of our FMUs share, in the folder above their own.
+COMMON_CMAKE = "fmu_common.cmake"
+#: The FMI 3.0 functions none of our FMUs supports, one file copied into each FMU's sources/.
+SHARED_FMI3_INC = REPO_ROOT / "fmu" / "fmi3_unsupported.inc"
+
+
 def _hash_inputs(source_dir: Path, model_description: bytes, defs: Mapping[str, str],
                  extra_files: Mapping[str, Path], model_identifier: str) -> str:
     h = hashlib.sha256()
@@ -127,6 +133,9 @@ def _hash_inputs(source_dir: Path, model_description: bytes, defs: Mapping[str, 
                 continue
             p = Path(root) / name
             h.update(str(p.relative_to(source_dir)).encode() + b"\0" + p.read_bytes() + b"\0")
+    common = source_dir.parent / COMMON_CMAKE  # the CMake include our FMUs share
+    if common.is_file():
+        h.update(b"common\0" + common.read_bytes() + b"\0")
     h.update(b"md\0" + model_description)
     for k in sorted(defs):
         h.update(f"def {k}={defs[k]}\n".encode())
@@ -376,7 +385,8 @@ def build_arm_fmu(robot: str, out_dir: str | Path | None = None, *, fmi_version:
     md = gen_dir / f"modelDescription{tag}.xml"
     defs = {"ARM_GENERATED_DIR": str(gen_dir), "ARM_FMI_VERSION": fmi_version[0],
             "ARM_FMI3_SCALARS": "ON" if scalars else "OFF"}
-    extra = {f"sources/{name}": (gen_dir if name == "arm_params.h" else ARM_SOURCE_DIR) / name
+    extra = {f"sources/{name}": (SHARED_FMI3_INC if name == SHARED_FMI3_INC.name else
+                                 (gen_dir if name == "arm_params.h" else ARM_SOURCE_DIR) / name)
              for name in ARM_SOURCES[fmi_version] + ARM_HEADERS[fmi_version]}
     if fmi_version == "3.0":
         extra["sources/buildDescription.xml"] = gen_dir / f"buildDescription{tag}.xml"

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from smcspo.orchestrator.commands.cli import main
-from smcspo.orchestrator.experiments import sweep
+from smcspo.orchestrator.experiments import sweep, sweep_report
 from smcspo.orchestrator.experiments.engine import Engine
 from smcspo.orchestrator.recording import read_recording
 from smcspo.orchestrator.recording.export import read_table, write_table
@@ -381,7 +381,9 @@ def test_paper_on_a_cluster_gives_the_serial_results(cluster, tmp_path, capsys):
     b = json.loads((tmp_path / "dask" / "results.json").read_text())
     assert list(a) == list(b)
     assert _without_wall_times(a) == _without_wall_times(b)
-    assert (tmp_path / "serial" / "report.md").read_text().count("\n") == (tmp_path / "dask" / "report.md").read_text().count("\n")
+    def n_lines(name):
+        return (tmp_path / name / "report.md").read_text().count("\n")
+    assert n_lines("serial") == n_lines("dask")
 
 
 def test_tune_several_costs_on_a_cluster(cluster, capsys):
@@ -434,7 +436,7 @@ set = ["time.duration=0.02"]
         return real(fig, fname, *a, **kw)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
-    sweep.report(tmp_path / "o")
+    sweep_report.report(tmp_path / "o")
     xlabel, ylabel, markers, legend = drawn["rmse_deg--runtime.step_deadline_s.png"]
     assert xlabel == "runtime.step_deadline_s (s)" and ylabel == "RMS tracking error (deg)"
     assert len(markers) == 2  # one per robot

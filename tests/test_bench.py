@@ -40,6 +40,12 @@ def test_bench_json_has_every_figure_and_consistent_ratios():
     assert math.isclose(r["ratio_distributed_to_ideal"], med["distributed_steps_per_s"] / ideal, rel_tol=1e-12)
     assert math.isclose(r["ratio_distributed_to_floor"], med["distributed_steps_per_s"] / med["floor_steps_per_s"],
                         rel_tol=1e-12)
+    assert math.isclose(r["ratio_pingpong_codec_to_raw"],
+                        med["pingpong_codec_round_trip_us"] / med["pingpong_round_trip_us"], rel_tol=1e-12)
+    # the codec's cost per message: the larger of SAMPLE's and COMMAND's (encode, decode, validate)
+    assert r["codec_n_joints"] == 7
+    assert 0 < r["codec_sample_us"] and 0 < r["codec_command_us"]
+    assert r["codec_us"] == max(r["codec_sample_us"], r["codec_command_us"])
     compute = 1e6 / (med["plant_step_us"] + med["controller_step_us"])
     assert math.isclose(r["ratio_inprocess_to_compute_bound"], med["inprocess_steps_per_s"] / compute, rel_tol=1e-12)
     assert math.isclose(r["ratio_inprocess_fmu_to_fmpy_loop"],
@@ -70,3 +76,35 @@ def test_bench_json_has_every_figure_and_consistent_ratios():
     from smcspo.orchestrator.runtime.scenario import load_scenario
 
     assert r["pingpong_cpus"] == bench_cpus(load_scenario("default"))
+
+
+CYCLICTEST_OUTPUT = """\
+# /dev/cpu_dma_latency set to 0us
+000150 000012
+000201 000003
+000999 000001
+# Total: 000001000
+# Min Latencies: 00006
+# Avg Latencies: 00015
+# Max Latencies: 01232
+# Histogram Overflows: 00002
+# Histogram Overflow at cycle number:
+# Thread 0: 00017 00412
+"""
+
+
+def test_cyclictest_figures_are_read_from_its_summary_and_histogram():
+    from smcspo.orchestrator.bench.cyclictest import parse
+
+    r = parse(CYCLICTEST_OUTPUT)
+    assert r == {"samples": 1000, "min_latency_us": 6, "avg_latency_us": 15, "max_latency_us": 1232,
+                 "over_1ms": 2, "over_200us": 3 + 1 + 2}
+    assert parse("cyclictest: unknown option") == {}
+
+
+def test_cyclictest_absent_is_a_note_not_an_error(monkeypatch):
+    from smcspo.orchestrator.bench import cyclictest
+
+    monkeypatch.setattr(cyclictest.shutil, "which", lambda name: None)
+    r = cyclictest.run(1.0, 0.002)
+    assert set(r) == {"skipped"} and "rt-tests" in r["skipped"]

@@ -233,10 +233,10 @@ def test_kill9_of_the_orchestrator_leaves_a_complete_recording(spawn, tmp_path, 
         assert time.monotonic() < deadline, "the recorder process did not close the file"
         time.sleep(0.2)
     assert after.status.startswith("error: the orchestrator's process ended")
-    # every step the orchestrator checked before it died: the grant window is 1 (realtime), and GRANT g
-    # went out once step g-1 was checked (and was handed to the recorder before); a few more may have
-    # completed between the grant and the kill (2 ms a step)
-    assert g <= after.n_steps <= g + 50, (g, after.n_steps)
+    # every step the orchestrator checked before it died: the grant window is 2 (realtime,
+    # REALTIME_GRANT_WINDOW), and GRANT g went out once step g-2 was checked (and was handed to the
+    # recorder before); a few more may have completed between the grant and the kill (2 ms a step)
+    assert g - 1 <= after.n_steps <= g + 50, (g, after.n_steps)
     proc = subprocess.run(SMCSPO + ["recover", str(run.rec)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "nothing to recover" in proc.stdout + proc.stderr, proc.stdout + proc.stderr
     assert_prefix_of_reference(run.rec, after.n_steps, reference)

@@ -154,6 +154,32 @@ def test_native_fmu_loop_equals_the_python_loop_and_the_message_path():
     assert_same_records(res["native"][1], res["messages"][1])
 
 
+def test_a_realtime_plant_keeps_the_slots_itself_with_its_grants_issued_ahead():
+    # realtime: the orchestrator grants REALTIME_GRANT_WINDOW steps ahead of its checks (no GRANT
+    # waits for its slot), the plant releases sample k at its own slot t_0 + k dt, and the run is
+    # the one without real time, step for step
+    from smcspo.orchestrator.runtime.protocol import REALTIME_GRANT_WINDOW
+
+    n, dt = 150, 0.002
+    runs = {}
+    for rt in (False, True):
+        cfg = dataclasses.replace(config(n), realtime=rt, grant_window=1, report_every=1)
+        runs[rt] = run_in_process(cfg, FakePlant(NJ), Q0, np.zeros(NJ), FakeController(NJ), FakeTrajectory(NJ))
+    res = runs[True]
+    assert res.ok and res.steps == n
+    assert res.trajectory_sha256() == runs[False].trajectory_sha256()
+    assert REALTIME_GRANT_WINDOW == 2
+    sched = res.grant_wall[0] + np.arange(n) * dt
+    # grants ahead of their slots (step 0 and 1 are granted at the start)
+    assert np.median(res.grant_wall[2:] - sched[2:]) < -dt / 2
+    # ... and yet no step completed before its slot: the plant held each sample until then
+    assert np.all(res.done_wall >= sched)
+    # the whole run took its n slots (paced), not less
+    assert res.done_wall[-1] - res.grant_wall[0] >= (n - 1) * dt
+    tm = res.timing()
+    assert tm["step_time_s"]["p50"] > 0
+
+
 def test_pacer_releases_no_step_before_its_slot_and_realtime_setup_never_raises():
     from smcspo.orchestrator.runtime.pacer import Pacer, RealtimeSettings, enter_realtime, jitter_summary
 

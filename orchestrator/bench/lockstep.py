@@ -79,14 +79,21 @@ def _pong_main(endpoint: str, n_joints: int, payload: str = "raw", cpu: int | No
     arrays = [np.zeros(n_joints)] * len(COMMAND_FIELDS)
     pong = bytes(HEADER_SIZE + payload_size(MessageKind.COMMAND, n_joints))
     done = threading.Event()
+    state = [0]  # the next SAMPLE step expected
 
     if payload == "raw":
         def answer(key: str, msg: bytes) -> None:
             put(pong)
     else:
+        frame = codec.command_frame()  # as the controller participant: decode_sample, a reused frame
+        fields = frame.fields
+
         def answer(key: str, msg: bytes) -> None:
-            m = codec.decode(msg, MessageKind.SAMPLE)
-            put(codec.command(m.step, m.t, arrays))
+            step, t, values = codec.decode_sample(msg, state[0])
+            for i, a in enumerate(arrays):
+                fields[i] = a
+            state[0] = step + 1
+            put(frame.finish(step, t))
 
     tr.subscribe(keys.sample, answer)
     tr.subscribe(keys.control, lambda key, msg: done.set())
@@ -130,6 +137,7 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, pa
     state = {"t0": 0.0, "t1": 0.0, "sizes": (0, 0), "error": None, "k": 0}
     finished = threading.Event()
     total = warmup + n_round_trips
+    decode_command = codec.decode_command
 
     def on_pong(key: str, msg: bytes) -> None:  # the next ping from the callback
         try:
@@ -137,7 +145,8 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, pa
                 k = state["k"] + 1
                 state["k"] = k
             else:
-                k = codec.decode(msg, MessageKind.COMMAND).step + 1
+                k = decode_command(msg, state["k"])[0] + 1  # as the plant participant
+                state["k"] = k
             if k == warmup:
                 state["t0"] = time.perf_counter()
             if k == total:
@@ -407,6 +416,8 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     shas |= {r["trajectory_sha256"] for r in (*insecure, *secure)}
     for k, v in raw.items():
         out[k] = spread(v)
+    from smcspo.orchestrator.bench.codec import measure as codec_measure
+    out.update(codec_measure(scn.n_joints))
     m = {k: _med(v) for k, v in out.items() if isinstance(v, dict) and "median" in v}
     ideal = 1e6 / (m["pingpong_round_trip_us"] + m["plant_step_us"] + m["controller_step_us"])
     ideal_codec = 1e6 / (m["pingpong_codec_round_trip_us"] + m["plant_step_us"] + m["controller_step_us"])
@@ -420,6 +431,7 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
         "ratio_recording_on_to_off": m["distributed_recording_steps_per_s"] / m["distributed_steps_per_s"],
         "ratio_floor_to_ideal": floor / ideal,
         "ratio_distributed_to_floor": m["distributed_steps_per_s"] / floor,
+        "ratio_pingpong_codec_to_raw": m["pingpong_codec_round_trip_us"] / m["pingpong_round_trip_us"],
         "compute_bound_steps_per_s": compute,
         "ratio_inprocess_to_compute_bound": m["inprocess_steps_per_s"] / compute,
         "ratio_inprocess_fast_to_messages": m["inprocess_steps_per_s"] / m["inprocess_messages_steps_per_s"],

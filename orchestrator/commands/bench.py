@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 
 
@@ -45,7 +46,10 @@ def format_report(r: dict) -> str:
         f"load average at the start {r.get('load_average_1min') or 0:.1f}",
         f"  ping-pong (Zenoh, 2 processes, {r['sample_bytes']} B / {r['command_bytes']} B raw, answered in the "
         f"receive callback, CPUs {r['pingpong_cpus'] or 'not pinned'}): {_f(r['pingpong_steps_per_s'])} round trips/s",
-        f"  ping-pong with SAMPLE/COMMAND encoded and decoded: {_f(r['pingpong_codec_steps_per_s'])} round trips/s",
+        f"  ping-pong with SAMPLE/COMMAND encoded and decoded: {_f(r['pingpong_codec_steps_per_s'])} round trips/s "
+        f"({r['ratio_pingpong_codec_to_raw']:.2f} x the raw round trip)",
+        f"  codec: {r['codec_us']:.1f} us per message (SAMPLE {r['codec_sample_us']:.1f}, COMMAND "
+        f"{r['codec_command_us']:.1f}: encode, decode and validate)",
         f"  plant step        {_f(r['plant_step_us'], '7.1f')} us",
         f"  controller step   {_f(r['controller_step_us'], '7.1f')} us",
         f"  compute bound     {r['compute_bound_steps_per_s']:8.0f} steps/s  = 1/(plant + controller)",
@@ -90,10 +94,16 @@ def format_report(r: dict) -> str:
         if "error" in rt:
             lines.append(f"  real time 60 s: {rt['error']}")
         else:
-            j = rt["grant_jitter_s"]
+            st = rt["step_time_s"]
             lines.append(f"  real time 60 s ({rt['mode']}): {rt['deadline_misses']} deadline misses in {rt['steps']} "
-                         f"steps; grant jitter p50/p99/max = {j['p50'] * 1e6:.0f}/{j['p99'] * 1e6:.0f}/"
-                         f"{j['max'] * 1e6:.0f} us")
+                         f"steps; step time p50/p99/max = {st['p50'] * 1e3:.2f}/{st['p99'] * 1e3:.2f}/"
+                         f"{st['max'] * 1e3:.2f} ms")
+        ct = rt.get("cyclictest") or {}
+        if "skipped" in ct:
+            lines.append(f"  cyclictest: {ct['skipped']}")
+        elif ct:
+            lines.append(f"  cyclictest (same period and priority, right after): max {ct['max_latency_us']} us, "
+                         f"{ct['over_1ms']} over 1 ms, {ct['over_200us']} over 200 us in {ct.get('samples')} wake-ups")
     return "\n".join(lines)
 
 
@@ -105,10 +115,21 @@ def realtime_60(duration_s: float = 60.0, in_process: bool = False) -> dict:
     try:
         s = _run_summary(args, timeout=duration_s * 3 + 120)
     except Exception as exc:  # noqa: BLE001 - reported in the bench output
-        return {"error": f"{type(exc).__name__}: {exc}"}
+        return {"error": f"{type(exc).__name__}: {exc}", "cyclictest": cyclictest_beside(duration_s)}
     out = dict(s.get("timing") or {})
     out.update({"mode": s.get("mode"), "steps": s.get("steps"), "realtime_notes": s.get("realtime_notes")})
+    out["load_average_1min"] = os.getloadavg()[0]
+    out["cyclictest"] = cyclictest_beside(duration_s)
     return out
+
+
+def cyclictest_beside(duration_s: float) -> dict:
+    """cyclictest right after the run, with its period (the default scenario's dt) and priority."""
+    from smcspo.orchestrator.bench.cyclictest import run
+    from smcspo.orchestrator.runtime.pacer import RealtimeSettings
+    from smcspo.orchestrator.runtime.scenario import load_scenario
+
+    return run(duration_s, load_scenario("default").dt, RealtimeSettings().priority)
 
 
 def handle(args) -> int:

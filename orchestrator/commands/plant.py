@@ -36,7 +36,7 @@ def participant_config(scn, run_id: str, orchestrator_id: str | None = None):
                              report_every=scn.report_every, report_idle_s=report_idle_s(scn),
                              n_steps=scn.n_steps, orchestrator_id=orchestrator_id or None,
                              grant_window=1 if scn.realtime else scn.grant_window,
-                             scenario_json=scn.physics_json())
+                             scenario_json=scn.physics_json(), realtime=scn.realtime)
 
 
 def print_rejections(who: str, rejections) -> None:

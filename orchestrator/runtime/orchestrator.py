@@ -41,7 +41,7 @@ import numpy as np
 
 from smcspo.common.errors import ParticipantError, ProtocolError, SmcspoError
 from smcspo.orchestrator.runtime.protocol import (
-    COMMAND_FIELDS, HEADER_STRUCT, MAGIC, PROTOCOL_VERSION, SCENARIO_JSON_MAX, Codec, EndCode, Hello, Keys,
+    COMMAND_FIELDS, HEADER_STRUCT, MAGIC, PROTOCOL_VERSION, REALTIME_GRANT_WINDOW, SCENARIO_JSON_MAX, Codec, EndCode, Hello, Keys,
     MessageKind, Rejections, Role, scenario_difference,
 )
 from smcspo.orchestrator.runtime.records import StepBlock, StepRecord, log_block
@@ -149,7 +149,9 @@ class OrchestratorConfig:
     startup_timeout_s : float
         Longest wait for both participants' HELLO, s.
     realtime : bool
-        Pace grants to the wall clock: ``GRANT k`` not before ``t_start + k dt``.
+        Real time: the plant releases step ``k`` at its own clock's slot ``t_0 + k dt`` and the
+        orchestrator grants :data:`~orchestrator.runtime.protocol.REALTIME_GRANT_WINDOW` steps ahead
+        of its checks; :meth:`RunResult.timing` measures each step from its slot.
     grant_window : int
         ``GRANT g`` allows every step up to ``g``. With 1 (default, strict) the
         orchestrator grants ``k+1`` when it sees sample ``k``; with ``W > 1``
@@ -254,9 +256,11 @@ class RunResult:
         """Wall-clock statistics: per-step time (grant to completion) and grant lateness."""
         if self.steps == 0:
             return {}
-        step_s = self.done_wall - self.grant_wall
         t0 = self.grant_wall[0]
         sched = t0 + np.arange(self.steps) * self.config.dt
+        # realtime: a step starts at its slot (the plant holds an early grant until then)
+        start = np.maximum(self.grant_wall, sched) if self.config.realtime else self.grant_wall
+        step_s = self.done_wall - start
         late = self.done_wall - (sched + self.config.dt)   # > 0: step finished after its slot
         grant_late = self.grant_wall - sched
 
@@ -327,7 +331,7 @@ class Orchestrator:
                  log: Callable[[str], None] | None = None,
                  startup_check: Callable[[], str | None] | None = None, pacer=None):
         self.startup_check = startup_check
-        self.pacer = pacer  # realtime: releases each grant at its slot (orchestrator.runtime.pacer.Pacer)
+        self.pacer = pacer  # kept for the API; realtime runs are paced by the plant (PlantParticipant)
         if config.n_steps < 1:
             raise ParticipantError(f"n_steps must be >= 1, got {config.n_steps}")
         self.transport = transport
@@ -660,8 +664,7 @@ class Orchestrator:
         self._produced = m.produced
         self._plant_heard = now
         if cnt == 0:
-            if (m.produced == k0 - 1 and k0 <= self._granted and k0 < cfg.n_steps
-                    and getattr(self, "_pending_grant", -1) < 0):
+            if m.produced == k0 - 1 and k0 <= self._granted and k0 < cfg.n_steps:
                 # an idle plant with every sample it made checked, though step k0 is granted: our
                 # GRANT was lost on the way (or crossed this report): send it again
                 self._grant(self.codec.grant(self._granted, self._granted * cfg.dt))
@@ -704,14 +707,11 @@ class Orchestrator:
                 pending.append((ev.payload, ev.sender))
 
     def _regrant(self, t: float) -> None:
-        """After checking up to step ``done - 1``: grant up to ``done - 1 + W`` (not realtime)."""
+        """After checking up to step ``done - 1``: grant up to ``done - 1 + W`` (realtime: the plant
+        releases each granted step at its own clock's slot)."""
         cfg = self.config
         N, done = cfg.n_steps, self._done
         if done >= N:
-            return
-        if self._realtime:
-            if done > self._granted:
-                self._pending_grant = done
             return
         horizon = min(N - 1, done - 1 + self._window)
         if horizon > self._granted:
@@ -757,14 +757,13 @@ class Orchestrator:
         role_of = {keys.alive(Role.PLANT): Role.PLANT, keys.alive(Role.CONTROLLER): Role.CONTROLLER}
         deadline_s = cfg.step_deadline_s
         self._realtime = realtime = cfg.realtime
-        self._window = 1 if realtime else cfg.grant_window
+        self._window = REALTIME_GRANT_WINDOW if realtime else cfg.grant_window
         # a plant silent this long at a deadline is the late one (several missed heartbeats)
         self._silent_s = min(max(6 * cfg.report_idle_s, 0.3), deadline_s / 2)
         #: a wait that returns this much later than asked means this process was stopped or starved
         stalled_s = min(0.5, deadline_s / 4)
         now = time.perf_counter
 
-        self._pending_grant = -1  # realtime: step whose grant waits for its slot
         t_start = now()
         self._plant_heard = t_start
         self._granted = granted = min(N - 1, self._window - 1)
@@ -794,24 +793,9 @@ class Orchestrator:
                     next_progress = (done // 500 + 1) * 500
                 if done >= N:
                     break
-            # 2. realtime: release the next grant at its wall-clock slot
-            pg = self._pending_grant
-            if pg >= 0:
-                wait = t_start + pg * dt - now()
-                if wait > 0 and self.pacer is not None and not pending:  # absolute-deadline sleep + spin
-                    self.pacer.sleep_until(t_start + pg * dt)
-                    wait = 0.0
-                if wait <= 0:
-                    grant_wall[pg] = now()
-                    put_grant(grant_msg(pg, pg * dt))
-                    self._granted = pg
-                    self._pending_grant = -1
-                    last_progress = grant_wall[pg]
-                    continue
-                timeout = min(wait, last_progress + deadline_s - now())
-            else:
-                timeout = last_progress + deadline_s - now()
-            # 3. wait for the next event
+            # 2. wait for the next event (realtime too: the grants go out ahead of their slots and the
+            # plant keeps the time, so the GRANT hop is on no step's critical path)
+            timeout = last_progress + deadline_s - now()
             asked = now() + max(timeout, 0.0)
             ev = recv(timeout if timeout > 0 else 0.0)
             if ev is None:

@@ -36,8 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from smcspo.common.errors import ProtocolError, SmcspoError
-from smcspo.orchestrator.runtime.protocol import (HEADER_SIZE, Codec, End, EndCode, Keys, MessageKind, Rejections, Role,
-                                   Start, max_observation_records, observation_record_size)
+from smcspo.orchestrator.runtime.pacer import Pacer
+from smcspo.orchestrator.runtime.protocol import (HEADER_SIZE, REALTIME_GRANT_WINDOW, Codec, End, EndCode, Keys,
+                                                  MessageKind, Rejections, Role, Start, max_observation_records,
+                                                  observation_record_size)
 from smcspo.orchestrator.runtime.transport import Delivery, Presence, Transport
 
 EXIT_OK = 0
@@ -91,6 +93,11 @@ class ParticipantConfig:
         END and ABORT are accepted from it only. None: the sender of the first valid START
         (plant and controller both listen to the grant key) is taken as the orchestrator,
         and only it.
+    realtime : bool
+        Plant: release SAMPLE ``k`` at its own clock's slot ``t_0 + k dt`` (``t_0``: when it
+        publishes sample 0), with grants issued ahead of the slots (the orchestrator's
+        :data:`~orchestrator.runtime.protocol.REALTIME_GRANT_WINDOW`), so that the GRANT hop
+        is off each step's critical path.
     scenario_json : bytes
         The scenario's physics description (``Scenario.physics_json``, what
         ``scenario_sha256`` hashes), published on ``Keys.scenario`` before each HELLO so
@@ -110,6 +117,7 @@ class ParticipantConfig:
     orchestrator_id: str | None = None
     grant_window: int = 1
     scenario_json: bytes = b""
+    realtime: bool = False
 
     @property
     def n_joints(self) -> int:
@@ -480,6 +488,10 @@ class PlantParticipant(Participant):
         self._n_steps = self.config.n_steps
         self._beat = 0.0  # monotonic time of the last report (the heartbeat's clock)
         self._window = max(1, self.config.grant_window)
+        # realtime: the plant paces its samples by its own clock; the grants come ahead of the slots
+        self._pacer = Pacer(self._dt) if self.config.realtime else None
+        if self._pacer is not None:
+            self._window = REALTIME_GRANT_WINDOW
         self._unacked: collections.deque = collections.deque()  # (last step, message) not known checked
         self._resend_s = 4 * self.idle_s
         self._resent = 0.0  # monotonic time of the last re-send
@@ -531,6 +543,13 @@ class PlantParticipant(Participant):
             buf[off:end] = memoryview(smsg)[HEADER_SIZE:]
             buf[end:off + self._rec_bytes - 16] = memoryview(payload)[HEADER_SIZE:]
             self._m += 1
+        if self._pacer is not None:
+            # realtime: report step k, step the plant, then publish sample k+1 at its slot (its
+            # grant came while step k-1 was checked, so it is not on this step's critical path)
+            self._flush()
+            self._step_ahead()
+            self._advance()
+            return
         self._advance()  # sample k+1
         if self._m >= self._rows.shape[0] or self.granted < self.next_k:
             self._flush()
@@ -566,6 +585,8 @@ class PlantParticipant(Participant):
             return
         self._ahead = None
         msg = self._encode(k, k * self._dt, s.q, s.qd, s.tau_applied)
+        if self._pacer is not None:
+            self._pacer.wait(k)  # the slot of step k on this plant's clock (sample 0 fixes the grid)
         self._put(msg)
         self._s_wall = time.perf_counter()
         self._smsg = msg
@@ -751,7 +772,7 @@ def run_in_process(orch_config, plant, q0, qd0, controller, trajectory, *, sink=
         report_every=orch_config.report_every,
         report_idle_s=min(0.05, orch_config.step_deadline_s / 4), n_steps=orch_config.n_steps,
         grant_window=1 if orch_config.realtime else orch_config.grant_window,
-        scenario_json=orch_config.scenario_json)
+        scenario_json=orch_config.scenario_json, realtime=orch_config.realtime)
     orch_tr = bus.endpoint()
     if pcfg.orchestrator_id is None:
         pcfg = dataclasses.replace(pcfg, orchestrator_id=orch_tr.id)

@@ -88,6 +88,9 @@ MAX_JOINTS = 64
 OBS_STRUCT = struct.Struct("<IIq")
 #: Most steps one OBSERVATION may carry (``runtime.report_every`` <= ``grant_window`` <= this).
 MAX_BATCH = 1024
+#: Grant window of a realtime run: GRANT ``g`` goes out once step ``g - 2`` is checked, a whole
+#: period before slot ``g``; the plant releases each sample at its own clock's slot.
+REALTIME_GRANT_WINDOW = 2
 #: Largest message a participant sends, bytes. Zenoh's low-latency transport (``runtime.transport =
 #: "lowlatency"``, ``orchestrator/runtime/zenoh_transport.py``) lost the first message above ~45 KB a session
 #: sent, so a plant splits an OBSERVATION batch into messages of at most

@@ -75,7 +75,7 @@ def run_in_process_scenario(scn, run_id: str, sink=None, progress=None, realtime
                              silence_timeout_s=max(5.0, 4 * ocfg.step_deadline_s),
                              report_every=scn.report_every, report_idle_s=report_idle_s(scn),
                              n_steps=scn.n_steps, grant_window=1 if ocfg.realtime else ocfg.grant_window,
-                             scenario_json=ocfg.scenario_json)
+                             scenario_json=ocfg.scenario_json, realtime=ocfg.realtime)
     plant = scn.build_plant()
     try:
         controller = scn.build_controller()

@@ -1,0 +1,57 @@
+"""What the wire codec costs per message (``smcspo bench``'s ``codec_*``).
+
+Each figure is encoding, decoding and validating one message of ``n`` joints with the calls the
+participants make (:mod:`orchestrator.runtime.participants`): a SAMPLE through
+:meth:`Codec.sample` and :meth:`Codec.decode_sample`, a COMMAND through a reused
+:class:`CommandFrame` (its payload filled with 15 arrays, then :meth:`CommandFrame.finish`) and
+:meth:`Codec.decode_command`. The figure is the best of ``repeats`` timings of ``number`` calls
+(the least disturbed by other work on the machine), in microseconds.
+
+- ``codec_sample_us``, ``codec_command_us``: one SAMPLE, one COMMAND;
+- ``codec_us``: the larger of the two (the issue's target: <= 10 us);
+- ``codec_full_decode_us``: :meth:`Codec.decode` of a COMMAND (the general path, which builds a
+  message object), for comparison.
+"""
+
+from __future__ import annotations
+
+import timeit
+
+import numpy as np
+
+from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS, Codec, MessageKind, Role
+
+RUN_ID = "bench-codec"
+
+
+def measure(n_joints: int = 7, number: int = 20000, repeats: int = 5) -> dict:
+    """The ``codec_*`` figures (us per message, best of ``repeats``)."""
+    plant = Codec(RUN_ID, n_joints, Role.PLANT)
+    ctrl = Codec(RUN_ID, n_joints, Role.CONTROLLER)
+    rng = np.random.default_rng(0)
+    q, qd, tau = (rng.standard_normal(n_joints) for _ in range(3))
+    arrays = [rng.standard_normal(n_joints) for _ in COMMAND_FIELDS]
+    arrays[COMMAND_FIELDS.index("saturated")] = np.zeros(n_joints)
+    frame = ctrl.command_frame()
+    fields = frame.fields
+
+    def sample() -> None:
+        ctrl.decode_sample(plant.sample(5, 0.01, q, qd, tau), 5)
+
+    def command() -> None:
+        for i, a in enumerate(arrays):
+            fields[i] = a
+        plant.decode_command(frame.finish(5, 0.01), 5)
+
+    msg = ctrl.command(5, 0.01, arrays)
+
+    def full() -> None:
+        plant.decode(msg, MessageKind.COMMAND, 5)
+
+    def best(fn) -> float:
+        return min(timeit.repeat(fn, number=number, repeat=repeats)) / number * 1e6
+
+    out = {"codec_sample_us": best(sample), "codec_command_us": best(command),
+           "codec_full_decode_us": best(full), "codec_n_joints": n_joints}
+    out["codec_us"] = max(out["codec_sample_us"], out["codec_command_us"])
+    return out

@@ -199,7 +199,7 @@ def test_kill9_of_a_participant_names_it_at_its_step(spawn, tmp_path, reference,
     assert m, (at, s["error"])
     k = int(m.group(1))
     assert s["blamed"] == victim and s["end_code"] == "DIED"
-    assert s["steps"] == k >= g, (at, g, k)  # GRANT g went out once step g-1 was checked
+    assert s["steps"] == k >= g - 1, (at, g, k)  # GRANT g went out once step g-2 was checked (window 2)
     other = "controller" if victim == "plant" else "plant"
     assert s["participant_exit"] == {victim: -9, other: 3}  # the other was aborted, not reaped
     wait_gone(pids.values())
@@ -267,9 +267,10 @@ def test_a_frozen_participant_is_named_at_the_first_step_it_did_not_complete(spa
     k = int(m.group(1))
     assert s["blamed"] == victim and s["end_code"] == "DEADLINE"
     # k: the first step not completed when the deadline passed (the grant of step g went out once
-    # step g-1 was checked). Every step before it is recorded; once thawed, the victim may still
-    # complete the step it held (its partial batch is taken while the orchestrator waits for it)
-    assert k >= g, (at, g, k)
+    # step g-2 was checked: REALTIME_GRANT_WINDOW = 2). Every step before it is recorded; once thawed,
+    # the victim may still complete the step it held (its partial batch is taken while the
+    # orchestrator waits for it)
+    assert k >= g - 1, (at, g, k)
     assert s["steps"] >= k, (k, s["steps"])
     assert set(s["participant_exit"].values()) <= {1, 3}, s["participant_exit"]  # exited, not reaped
     wait_gone(pids.values())

@@ -176,8 +176,12 @@ def test_a_realtime_plant_keeps_the_slots_itself_with_its_grants_issued_ahead():
     assert np.all(res.done_wall >= sched)
     # the whole run took its n slots (paced), not less
     assert res.done_wall[-1] - res.grant_wall[0] >= (n - 1) * dt
+    # the step time is the plant's, from each slot to its COMMAND (the orchestrator's view beside it)
     tm = res.timing()
-    assert tm["step_time_s"]["p50"] > 0
+    assert tm["step_time_clock"].startswith("plant")
+    assert np.all(res.exchange_latency > 0) and res.exchange_latency.shape == (n,)
+    assert tm["step_time_s"]["p50"] == np.percentile(res.exchange_latency, 50)
+    assert tm["report_time_s"]["p50"] > 0
 
 
 def test_pacer_releases_no_step_before_its_slot_and_realtime_setup_never_raises():

@@ -223,6 +223,8 @@ class RunResult:
     xhat1: np.ndarray | None = None   # (steps, n) the controller's position estimate, rad (ehat = xhat1 - q_ref)
     #: role label -> sessions refused that role because another session held it (second claimants)
     refused_sessions: dict = field(default_factory=dict)
+    #: (steps,) the plant's exchange_latency_s of each step (realtime: from its slot to COMMAND k), s
+    exchange_latency: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -253,27 +255,44 @@ class RunResult:
         return out
 
     def timing(self) -> dict:
-        """Wall-clock statistics: per-step time (grant to completion) and grant lateness."""
+        """Wall-clock statistics: per-step time and deadline misses, grant lateness.
+
+        A realtime run whose plant measured each step (:attr:`exchange_latency`; the plant keeps
+        the slots): ``step_time_s`` is the plant's time from step ``k``'s slot to COMMAND ``k``,
+        a miss a step whose COMMAND came after its slot ended, and ``report_time_s`` the
+        orchestrator's time from its own schedule's slot to the step's OBSERVATION. Otherwise:
+        from the GRANT to the OBSERVATION, a miss a step reported after its slot.
+        """
         if self.steps == 0:
             return {}
+        dt = self.config.dt
         t0 = self.grant_wall[0]
-        sched = t0 + np.arange(self.steps) * self.config.dt
-        # realtime: a step starts at its slot (the plant holds an early grant until then)
-        start = np.maximum(self.grant_wall, sched) if self.config.realtime else self.grant_wall
-        step_s = self.done_wall - start
-        late = self.done_wall - (sched + self.config.dt)   # > 0: step finished after its slot
+        sched = t0 + np.arange(self.steps) * dt
         grant_late = self.grant_wall - sched
+        plant_clock = self.config.realtime and self.exchange_latency is not None
+        if plant_clock:
+            step_s = self.exchange_latency
+            late = step_s - dt   # > 0: COMMAND k reached the plant after the end of slot k
+        else:
+            step_s = self.done_wall - self.grant_wall
+            late = self.done_wall - (sched + dt)   # > 0: step finished after its slot
 
         def pct(x):
             return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),
                     "max": float(np.max(x))}
 
         missed = np.flatnonzero(late > 0.0)
-        return {"step_time_s": pct(step_s), "grant_jitter_s": pct(grant_late),
-                "deadline_misses": int(missed.size),
-                # where they were (the first 20 steps), and by how much each overran its slot
-                "deadline_miss_steps": [int(k) for k in missed[:20]],
-                "deadline_miss_overrun_s": [float(late[k]) for k in missed[:20]]}
+        out = {"step_time_s": pct(step_s), "grant_jitter_s": pct(grant_late),
+               "deadline_misses": int(missed.size),
+               # where they were (the first 20 steps), and by how much each overran its slot
+               "deadline_miss_steps": [int(k) for k in missed[:20]],
+               "deadline_miss_overrun_s": [float(late[k]) for k in missed[:20]],
+               "step_time_clock": "plant (slot to COMMAND)" if plant_clock else "orchestrator (GRANT to OBSERVATION)"}
+        if plant_clock:
+            report = self.done_wall - sched
+            out["report_time_s"] = pct(report)
+            out["reported_after_slot"] = int(np.count_nonzero(report > dt))
+        return out
 
     def summary(self, recording: str | None = None, extra: dict | None = None) -> dict:
         sim_time = self.steps * self.config.dt
@@ -593,6 +612,7 @@ class Orchestrator:
         QREF = np.zeros((N, n))
         LAM = np.zeros((N, n))
         self._XH1 = XH1 = np.zeros((N, n))
+        self._LAT = np.zeros(N)
         grant_wall = np.zeros(N)
         done_wall = np.zeros(N)
         wall0 = time.perf_counter()
@@ -626,7 +646,7 @@ class Orchestrator:
                            grant_wall[:done], done_wall[:done], dict(self.rejected), error,
                            getattr(error, "code", EndCode.OK), getattr(error, "role", Role.NONE),
                            rejected_examples={r: list(e) for r, e in self.rejections.examples.items()},
-                           xhat1=XH1[:done],
+                           xhat1=XH1[:done], exchange_latency=self._LAT[:done],
                            refused_sessions={r.label: len(ids) for r, ids in self.refused.items() if ids})
         if self.sink is not None:
             self.sink.close(result.status)
@@ -676,6 +696,7 @@ class Orchestrator:
         self._QREF[k0:k0 + cnt] = rec[:, self._c_qref:self._c_qref + n]
         self._LAM[k0:k0 + cnt] = rec[:, self._c_lam:self._c_lam + n]
         self._XH1[k0:k0 + cnt] = rec[:, self._c_xh1:self._c_xh1 + n]
+        self._LAT[k0:k0 + cnt] = rec[:, 1]
         self._done_wall[k0:k0 + cnt] = now
         sink = self.sink
         if sink is not None:

@@ -587,8 +587,12 @@ class PlantParticipant(Participant):
         msg = self._encode(k, k * self._dt, s.q, s.qd, s.tau_applied)
         if self._pacer is not None:
             self._pacer.wait(k)  # the slot of step k on this plant's clock (sample 0 fixes the grid)
-        self._put(msg)
-        self._s_wall = time.perf_counter()
+            self._put(msg)
+            # exchange_latency_s counts from the slot: a late release is part of the step's time
+            self._s_wall = self._pacer.t_start + k * self._dt
+        else:
+            self._put(msg)
+            self._s_wall = time.perf_counter()
         self._smsg = msg
         self.next_k = k + 1
         self._activity = time.monotonic()

@@ -54,6 +54,8 @@ import time
 import numpy as np
 
 PING_RUN_ID = "bench-pingpong"
+#: Round trips of one kind in a row in the interleaved ping-pong (raw, codec, raw, ...).
+PING_BLOCK = 50
 #: Insecure-then-secure pairs of distributed runs behind ``ratio_secure_to_insecure``.
 SECURE_PAIRS = 3
 
@@ -62,12 +64,14 @@ def _pong_main(endpoint: str, n_joints: int, payload: str = "raw", cpu: int | No
     """Echo side of the ping-pong: answer every ping with a pong of COMMAND's size, in the receive callback.
 
     ``payload = "raw"``: the pong is fixed bytes of COMMAND's size, nothing decoded; ``"codec"``:
-    the ping is decoded as a SAMPLE and answered with an encoded COMMAND of the same step.
+    the ping is decoded as a SAMPLE and answered with an encoded COMMAND of the same step;
+    ``"interleaved"``: each ping as what it is (a SAMPLE starts with the magic, a raw ping is zeros).
     """
     import os
     import threading
 
-    from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS, HEADER_SIZE, Codec, Keys, MessageKind, Role, payload_size
+    from smcspo.orchestrator.runtime.protocol import (COMMAND_FIELDS, HEADER_SIZE, MAGIC, Codec, Keys, MessageKind, Role,
+                                                      payload_size)
     from smcspo.orchestrator.runtime.zenoh_transport import ZenohSettings, ZenohTransport
 
     if cpu is not None:
@@ -81,19 +85,29 @@ def _pong_main(endpoint: str, n_joints: int, payload: str = "raw", cpu: int | No
     done = threading.Event()
     state = [0]  # the next SAMPLE step expected
 
+    # as the controller participant: decode_sample, then the COMMAND of a reused frame (the
+    # controller computes into the frame's fields, which is its step's work, not the codec's)
+    frame = codec.command_frame()
+    for i, a in enumerate(arrays):
+        frame.fields[i] = a
+
+    def answer_codec(msg: bytes) -> None:
+        step, t, values = codec.decode_sample(msg, state[0])
+        state[0] = step + 1
+        put(frame.finish(step, t))
+
     if payload == "raw":
         def answer(key: str, msg: bytes) -> None:
             put(pong)
-    else:
-        frame = codec.command_frame()  # as the controller participant: decode_sample, a reused frame
-        fields = frame.fields
-
+    elif payload == "codec":
         def answer(key: str, msg: bytes) -> None:
-            step, t, values = codec.decode_sample(msg, state[0])
-            for i, a in enumerate(arrays):
-                fields[i] = a
-            state[0] = step + 1
-            put(frame.finish(step, t))
+            answer_codec(msg)
+    else:  # interleaved: a raw ping (zeros) gets the raw pong, a SAMPLE its COMMAND
+        def answer(key: str, msg: bytes) -> None:
+            if msg[:4] == MAGIC:
+                answer_codec(msg)
+            else:
+                put(pong)
 
     tr.subscribe(keys.sample, answer)
     tr.subscribe(keys.control, lambda key, msg: done.set())
@@ -133,28 +147,51 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, pa
     proc = None
     z = np.zeros(n_joints)
     ping = bytes(HEADER_SIZE + payload_size(MessageKind.SAMPLE, n_joints))
-    raw = payload == "raw"
-    state = {"t0": 0.0, "t1": 0.0, "sizes": (0, 0), "error": None, "k": 0}
+    interleaved = payload == "interleaved"
+    # round trip i is codec (a SAMPLE out, a COMMAND back) or raw; interleaved: in blocks of BLOCK
+    if interleaved:
+        def is_codec(i: int) -> bool:
+            return (i // PING_BLOCK) % 2 == 1
+    else:
+        codec_all = payload == "codec"
+
+        def is_codec(i: int) -> bool:
+            return codec_all
+    state = {"sizes": (0, 0), "error": None, "i": 0, "k": 0, "sent": 0.0}
+    spent = {False: [0.0, 0], True: [0.0, 0]}  # codec? -> [seconds, round trips] after the warm-up
     finished = threading.Event()
-    total = warmup + n_round_trips
+    total = warmup + n_round_trips * (2 if interleaved else 1)
     decode_command = codec.decode_command
+    now = time.perf_counter
+
+    def send(i: int) -> None:
+        if is_codec(i):
+            k = state["k"]
+            msg = codec.sample(k, k * 0.002, z, z, z)
+        else:
+            msg = ping
+        state["sent"] = now()
+        put(msg)
 
     def on_pong(key: str, msg: bytes) -> None:  # the next ping from the callback
         try:
-            if raw:
-                k = state["k"] + 1
-                state["k"] = k
-            else:
-                k = decode_command(msg, state["k"])[0] + 1  # as the plant participant
-                state["k"] = k
-            if k == warmup:
-                state["t0"] = time.perf_counter()
-            if k == total:
-                state["t1"] = time.perf_counter()
-                state["sizes"] = (len(ping), len(msg))
+            t = now()
+            i = state["i"]
+            c = is_codec(i)
+            if c:
+                state["k"] = decode_command(msg, state["k"])[0] + 1  # as the plant participant
+            if i >= warmup:
+                acc = spent[c]
+                acc[0] += t - state["sent"]
+                acc[1] += 1
+            i += 1
+            state["i"] = i
+            if i == total:
+                state["sizes"] = (len(ping), len(msg) if not c else HEADER_SIZE + payload_size(MessageKind.COMMAND,
+                                                                                                 n_joints))
                 finished.set()
                 return
-            put(ping if raw else codec.sample(k, k * 0.002, z, z, z))
+            send(i)
         except Exception as exc:  # noqa: BLE001 - reported by the waiting thread
             state["error"] = exc
             finished.set()
@@ -174,7 +211,7 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, pa
             if getattr(ev, "alive", False):
                 break
         time.sleep(0.3)  # let its subscriber declaration settle
-        put(ping if raw else codec.sample(0, 0.0, z, z, z))
+        send(0)
         if not finished.wait(60.0) or state["error"] is not None:
             raise RuntimeError(f"ping-pong ({payload}) did not complete: {state['error'] or 'timeout'}")
         stop(codec.end(0, 0.0, EndCode.OK))
@@ -188,10 +225,14 @@ def pingpong(n_round_trips: int = 3000, n_joints: int = 7, warmup: int = 300, pa
         tr.close()
         if saved_affinity is not None:
             os.sched_setaffinity(0, saved_affinity)
-    rt = (state["t1"] - state["t0"]) / n_round_trips
-    return {"pingpong_steps_per_s": 1.0 / rt, "pingpong_round_trip_us": rt * 1e6,
-            "sample_bytes": state["sizes"][0], "command_bytes": state["sizes"][1], "pingpong_payload": payload,
-            "pingpong_cpus": dict(cpus)}
+    out = {"sample_bytes": state["sizes"][0], "command_bytes": state["sizes"][1], "pingpong_payload": payload,
+           "pingpong_cpus": dict(cpus)}
+    for c, prefix in ((False, "pingpong"), (True, "pingpong_codec" if interleaved else "pingpong")):
+        secs, count = spent[c]
+        if count:
+            rt = secs / count
+            out.update({f"{prefix}_steps_per_s": 1.0 / rt, f"{prefix}_round_trip_us": rt * 1e6})
+    return out
 
 
 def _best_us(fn, n: int, repeats: int = 3) -> float:
@@ -375,13 +416,13 @@ def measure(duration_s: float = 4.0, scenario: str = "default", round_trips: int
     base = [scenario, "--duration", str(duration_s)]
     for i in range(repeats):
         say(f"bench: round {i + 1}/{repeats}")
-        pp = pingpong(round_trips, scn.n_joints, payload="raw", cpus=cpus)
-        out.update({k: pp[k] for k in ("sample_bytes", "command_bytes", "pingpong_payload", "pingpong_cpus")})
-        raw["pingpong_steps_per_s"].append(pp["pingpong_steps_per_s"])
-        raw["pingpong_round_trip_us"].append(pp["pingpong_round_trip_us"])
-        cp = pingpong(round_trips, scn.n_joints, payload="codec", cpus=cpus)
-        raw["pingpong_codec_steps_per_s"].append(cp["pingpong_steps_per_s"])
-        raw["pingpong_codec_round_trip_us"].append(cp["pingpong_round_trip_us"])
+        # raw and codec round trips interleaved in one session, so both see the same load
+        pp = pingpong(round_trips, scn.n_joints, payload="interleaved", cpus=cpus)
+        out.update({k: pp[k] for k in ("sample_bytes", "command_bytes", "pingpong_cpus")})
+        out["pingpong_payload"] = "raw"
+        for k in ("pingpong_steps_per_s", "pingpong_round_trip_us", "pingpong_codec_steps_per_s",
+                  "pingpong_codec_round_trip_us"):
+            raw[k].append(pp[k])
         comp = component_steps(scn)
         raw["plant_step_us"].append(comp["plant_step_us"])
         raw["controller_step_us"].append(comp["controller_step_us"])

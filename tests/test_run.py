@@ -211,7 +211,9 @@ def test_launcher_template_and_realtime_report(procs):
                          "--set", 'launcher.hosts.plant="p"', "--set", 'launcher.hosts.controller="c"'])
     assert s["steps"] == 200 and s["participant_exit"] == {"plant": 0, "controller": 0}
     tm = s["timing"]
-    assert set(tm) == {"step_time_s", "grant_jitter_s", "deadline_misses", "deadline_miss_steps", "deadline_miss_overrun_s"}
+    assert set(tm) == {"step_time_s", "grant_jitter_s", "deadline_misses", "deadline_miss_steps", "deadline_miss_overrun_s",
+                       "step_time_clock", "report_time_s", "reported_after_slot"}
+    assert tm["step_time_clock"] == "plant (slot to COMMAND)"  # the plant keeps the slots
     assert len(tm["deadline_miss_steps"]) == min(tm["deadline_misses"], 20)
     assert set(tm["step_time_s"]) == {"p50", "p99", "max"}
     # paced to the wall clock: 200 steps of 2 ms cannot take less than 0.398 s (199 slots)

@@ -78,12 +78,17 @@ class ControllerParticipant(Participant):
         if not 0 <= i < len(self._ref_t):
             if self._ref_many is None:
                 return self._ref(t)
-            self._ref_k0, i = k, 0
-            self._ref_t = np.arange(k, k + REF_BLOCK) * self.config.dt
-            self._ref_block = self._ref_many(self._ref_t)
+            self._ref_from(k)
+            i = 0
         if self._ref_t[i] != t:  # not on the grid (never in a run: t_k = k dt is checked)
             return self._ref(t)
         return self._ref_block[i]
+
+    def _ref_from(self, k: int) -> None:
+        """Compute the reference block of steps ``k .. k + REF_BLOCK - 1``."""
+        self._ref_k0 = k
+        self._ref_t = np.arange(k, k + REF_BLOCK) * self.config.dt
+        self._ref_block = self._ref_many(self._ref_t)
 
     def on_input(self, key: str, payload: bytes, sender: str = "") -> None:
         if sender != self._peer_id:
@@ -112,6 +117,10 @@ class ControllerParticipant(Participant):
         self._put(msg)
         self._last_sample, self._last_command = payload, msg
         self.next_k = k + 1
+        if self._ref_many is not None and k + 1 - self._ref_k0 == len(self._ref_t):
+            # the block ends with this step: compute the next one now, after COMMAND k went out,
+            # not on step k+1's critical path (REF_BLOCK steps at once take up to about a millisecond)
+            self._ref_from(k + 1)
 
 
 def command_arrays(out, q_ref, qd_ref, qdd_ref) -> tuple[np.ndarray, ...]:

@@ -96,3 +96,38 @@ def test_controller_participant_reference_blocks_match_the_trajectory():
         t = k * 0.002
         assert_array_equal(np.stack(part._reference(k, t)), np.stack(traj.sample(t)))
     assert_array_equal(np.stack(part._reference(7, 0.0141)), np.stack(traj.sample(0.0141)))  # off the grid
+
+
+def test_the_next_reference_block_is_computed_after_the_command_that_ends_a_block():
+    # the controller participant computes REF_BLOCK steps of reference at once; the next block is
+    # computed right after the COMMAND of a block's last step, not when the next SAMPLE arrives
+    from smcspo.orchestrator.runtime.participants import REF_BLOCK, ControllerParticipant, ParticipantConfig
+    from smcspo.orchestrator.runtime.protocol import Codec, Role
+    from smcspo.orchestrator.runtime.transport import InProcessBus
+
+    calls = []
+
+    class Counting(CubicTrajectory):
+        def sample_many(self, t):
+            calls.append(int(round(t[0] / 0.002)))
+            return super().sample_many(t)
+
+    class IntoFrame:
+        def step(self, *args):
+            raise AssertionError("step_into is used")
+
+        def step_into(self, k, t, q, qd, q_ref, qd_ref, qdd_ref, rows):
+            rows[...] = 0.0
+
+    traj = Counting(np.array([0.1, -0.4]), np.array([0.9, 0.3]), 0.2, 1.0)
+    cfg = ParticipantConfig("ref-blocks", bytes(32), ("a", "b"), 0.002)
+    part = ControllerParticipant(InProcessBus().endpoint(), cfg, controller=IntoFrame(), trajectory=traj)
+    part.on_start()
+    part._peer_id = "plant"  # as START would have admitted it
+    plant = Codec("ref-blocks", 2, Role.PLANT)
+    z = np.zeros(2)
+    for k in range(REF_BLOCK + 2):
+        part.on_input(part.keys.sample, plant.sample(k, k * 0.002, z, z, z), "plant")
+        if k == REF_BLOCK - 1:
+            assert calls == [0, REF_BLOCK]  # after COMMAND REF_BLOCK - 1, before SAMPLE REF_BLOCK
+    assert calls == [0, REF_BLOCK] and part.next_k == REF_BLOCK + 2

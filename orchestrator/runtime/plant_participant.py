@@ -38,8 +38,12 @@ class PlantParticipant(Participant):
     failure (the partial batch). State: the plant itself, the next step ``k``
     to produce, the highest grant, the torques received, the open batch.
     Waiting for a grant with COMMAND ``k-1`` in, it steps the plant at once
-    and holds sample ``k`` until the grant (real-time runs grant each step at
-    its slot: the step is then off the slot's critical path).
+    and holds sample ``k`` until the grant. In a real-time run
+    (``config.realtime``) it keeps the slots itself: step ``k`` is reported as
+    soon as COMMAND ``k`` is in, the plant is stepped, and sample ``k+1`` is
+    held until its slot ``t_0 + (k+1) dt`` on this plant's clock (its grant came
+    a period before), so neither the grant nor the plant step is on a slot's
+    critical path.
 
     With ``actuation_delay_steps = 1`` the plant applies ``tau_{k-1}`` over
     ``[t_k, t_{k+1}]`` (``tau_{-1} = 0``) but still waits for ``tau_k``, so

@@ -304,10 +304,12 @@ def print_summary(summary: dict, as_json: bool, out=None) -> None:
               "final pp: peak-to-peak e over the last 2 s (or the final hold if shorter)", file=out)
     if "timing" in summary and summary["timing"]:
         tm = summary["timing"]
+        other = ("report_time_s", "orchestrator's slot to report") if "report_time_s" in tm else \
+            ("grant_jitter_s", "grant jitter")
         print(f"realtime: {tm['deadline_misses']} deadline misses; step time p50/p99/max = "
               + "/".join(f"{tm['step_time_s'][p] * 1e6:.0f}" for p in ("p50", "p99", "max"))
-              + " us; grant jitter p50/p99/max = "
-              + "/".join(f"{tm['grant_jitter_s'][p] * 1e6:.0f}" for p in ("p50", "p99", "max")) + " us",
+              + f" us; {other[1]} p50/p99/max = "
+              + "/".join(f"{tm[other[0]][p] * 1e6:.0f}" for p in ("p50", "p99", "max")) + " us",
               file=out)
     print(f"trajectory_sha256 {summary['trajectory_sha256']}", file=out)
     _print_outputs(summary, out)

@@ -58,7 +58,8 @@ def _controller(endpoint: str, n_steps: int, cpu: int | None) -> None:
 
 
 def floor_steps_per_s(n_steps: int = 2000, cpus: dict[str, int] | None = None) -> float:
-    """Steps/s of the minimal pair over ``n_steps`` (``cpus``: ``orchestrator.runtime.cpus.bench_cpus`` of the default scenario)."""
+    """Steps/s of the minimal pair over ``n_steps`` (``cpus``: ``orchestrator.runtime.cpus.bench_cpus``
+    of the default scenario)."""
     if cpus is None:
         from smcspo.orchestrator.runtime.cpus import bench_cpus
         from smcspo.orchestrator.runtime.scenario import load_scenario

@@ -5,8 +5,8 @@ it (torque validation and clipping, torque send, the physics step, the
 state read and the :class:`plant.base.PlantSample`), for every requested
 plant kind (``"pybullet"``, ``"fmu"``, ``"mujoco"``, see
 :func:`orchestrator.runtime.plants.make_plant`) and robot, and the ratios FMU / PyBullet and
-MuJoCo / PyBullet per robot when those kinds are in the same run. The torque is a PD hold around ``q_initial`` (gains from the
-interface-only probe of :mod:`plant.identify`), so every plant steps through
+MuJoCo / PyBullet per robot when those kinds are in the same run. The torque is a PD hold around
+``q_initial`` (gains from the interface-only probe of :mod:`plant.identify`), so every plant steps through
 the same kind of motion near its initial pose; the kinds of one robot are
 timed interleaved, repeat by repeat, and each keeps its best repeat. No timing
 asserts anywhere: this is a measurement. ``smcspo bench`` can call :func:`measure`.

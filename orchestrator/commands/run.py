@@ -136,6 +136,7 @@ def end_viewer(viewer, args) -> None:
     if not viewer.web:
         viewer.stop(keep_window=True)
         return
+    sys.stdout.flush()  # the summary is out before the wait (a pipe or a file sees it now)
     print(f"smcspo {args.command}: the run stays in the web viewer at {viewer.url}; Ctrl-C stops it",
           file=sys.stderr, flush=True)
     try:

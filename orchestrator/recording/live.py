@@ -129,6 +129,22 @@ def die_with_parent() -> None:
         pass
 
 
+def viewer_preexec(web: bool):
+    """``preexec_fn`` of a live viewer: the lowest CPU priority (nice 19, ``SCHED_IDLE`` where
+    Linux has it), so it runs on what the run's processes leave (a real-time run's participants
+    and recorder come first); a web viewer also dies with its parent (:func:`die_with_parent`)."""
+    def preexec() -> None:
+        try:
+            os.nice(19)
+            if hasattr(os, "SCHED_IDLE"):
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError:
+            pass
+        if web:
+            die_with_parent()
+    return preexec
+
+
 def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> None:
     """Terminate a viewer started in its own session (its whole process group), then kill it if it lingers."""
     import signal
@@ -188,7 +204,7 @@ class LiveViewer:
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                          stderr=subprocess.DEVNULL, start_new_session=True,
-                                         preexec_fn=die_with_parent if self.web else None)
+                                         preexec_fn=viewer_preexec(self.web))
         except OSError as exc:
             raise RecordingError(f"cannot start the Rerun viewer ({' '.join(cmd)}): {exc}") from exc
         try:

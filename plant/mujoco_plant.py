@@ -64,6 +64,7 @@ from typing import Sequence
 import numpy as np
 
 from smcspo.common.errors import PlantError
+from smcspo.plant.arm_options import per_joint_option, resolve_payload
 from smcspo.plant.base import Plant, PlantSample
 from smcspo.plant.robots import RobotInfo, get_robot
 
@@ -278,29 +279,10 @@ class MuJoCoPlant(Plant):
         self._payload_id = m.body(PAYLOAD_BODY).id if self._payload is not None else None
 
     def _per_joint(self, spec, name: str, unit: str) -> np.ndarray:
-        n = self.n_joints
-        a = np.asarray(spec, dtype=float)
-        if a.ndim == 0:
-            a = np.full(n, float(a))
-        if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0):
-            raise PlantError(f"options.{name} must be >= 0 {unit}, a number or {n} numbers "
-                             f"(joints {list(self.joint_names)}), got {spec!r}")
-        return a
+        return per_joint_option(spec, name, unit, self.joint_names)
 
     def _resolve_payload(self):
-        o = self.options
-        m, t_at = o.payload_mass, o.payload_t_attach
-        if isinstance(m, bool) or not isinstance(m, (int, float)) or not (math.isfinite(m) and m >= 0):
-            raise PlantError(f"options.payload_mass must be >= 0 kg, got {m!r}")
-        off = np.asarray(o.payload_offset, dtype=float)
-        if off.shape != (3,) or not np.all(np.isfinite(off)):
-            raise PlantError(f"options.payload_offset must be 3 finite numbers (m, flange frame), got "
-                             f"{o.payload_offset!r}")
-        if isinstance(t_at, bool) or not isinstance(t_at, (int, float)) or not (math.isfinite(t_at) and t_at >= 0):
-            raise PlantError(f"options.payload_t_attach must be >= 0 s, got {t_at!r}")
-        if m == 0:
-            return None
-        return float(m), off, float(t_at)
+        return resolve_payload(self.options)
 
     def _set_payload(self, on: bool) -> None:
         if self._payload is not None:

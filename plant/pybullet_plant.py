@@ -72,6 +72,7 @@ from typing import Sequence
 import numpy as np
 
 from smcspo.common.errors import PlantError
+from smcspo.plant.arm_options import per_joint_option, resolve_payload
 from smcspo.plant.base import Plant, PlantSample
 from smcspo.plant.pybullet_model import PyBulletModelAccess
 from smcspo.plant.robots import RobotInfo, get_robot
@@ -315,13 +316,7 @@ class PyBulletPlant(PyBulletModelAccess, Plant):
 
     def _resolve_armature(self, spec, name: str = "armature", unit: str = "kg m^2") -> np.ndarray:
         """A per-joint ``>= 0`` option (armature, viscous, coulomb) as an (n,) array."""
-        n = self.n_joints
-        a = np.asarray(spec, dtype=float)
-        if a.ndim == 0:
-            a = np.full(n, float(a))
-        if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0):
-            raise PlantError(f"options.{name} must be >= 0 {unit}, a number or {n} numbers "
-                             f"(joints {list(self.joint_names)}), got {spec!r}")
+        a = per_joint_option(spec, name, unit, self.joint_names)
         if name == "armature" and np.any(a > 0) and self.options.link_damping != 0.0:
             raise PlantError("options.armature needs options.link_damping = 0: PyBullet's link damping "
                              "is not a joint torque, so the armature cannot be added exactly with it")
@@ -329,19 +324,7 @@ class PyBulletPlant(PyBulletModelAccess, Plant):
 
     def _resolve_payload(self):
         """(mass kg, offset m (3,), t_attach s) or None when there is no payload."""
-        o = self.options
-        m, t_at = o.payload_mass, o.payload_t_attach
-        if isinstance(m, bool) or not isinstance(m, (int, float)) or not (math.isfinite(m) and m >= 0):
-            raise PlantError(f"options.payload_mass must be >= 0 kg, got {m!r}")
-        off = np.asarray(o.payload_offset, dtype=float)
-        if off.shape != (3,) or not np.all(np.isfinite(off)):
-            raise PlantError(f"options.payload_offset must be 3 finite numbers (m, flange frame), got "
-                             f"{o.payload_offset!r}")
-        if isinstance(t_at, bool) or not isinstance(t_at, (int, float)) or not (math.isfinite(t_at) and t_at >= 0):
-            raise PlantError(f"options.payload_t_attach must be >= 0 s, got {t_at!r}")
-        if m == 0:
-            return None
-        return float(m), off, float(t_at)
+        return resolve_payload(self.options)
 
     def _load_with_payload_link(self) -> int:
         """Load the URDF with a link ``smcspo_payload`` (the point mass) fixed to the last link at the offset."""

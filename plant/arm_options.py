@@ -1,0 +1,44 @@
+"""The arm options our own plants share, checked the same way on each (PyBullet, MuJoCo).
+
+Per-joint values (armature, viscous and Coulomb friction: one number for every joint or one per
+joint, finite, >= 0) and the payload (a point mass on the last link from ``payload_t_attach``
+on). The scenario checks these before anything starts (``orchestrator.runtime.scenario``); a
+plant built directly from Python gets the same rules here, as :class:`common.errors.PlantError`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from smcspo.common.errors import PlantError
+
+
+def per_joint_option(spec, name: str, unit: str, joint_names: Sequence[str]) -> np.ndarray:
+    """``spec`` (a number or one per joint, each finite and >= 0, in ``unit``) as an array ``(n,)``."""
+    n = len(joint_names)
+    a = np.asarray(spec, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise PlantError(f"options.{name} must be >= 0 {unit}, a number or {n} numbers "
+                         f"(joints {list(joint_names)}), got {spec!r}")
+    return a
+
+
+def resolve_payload(options) -> tuple[float, np.ndarray, float] | None:
+    """``(mass kg, offset m (3,), t_attach s)`` of ``options.payload_*``, or None when there is no payload."""
+    m, t_at = options.payload_mass, options.payload_t_attach
+    if isinstance(m, bool) or not isinstance(m, (int, float)) or not (math.isfinite(m) and m >= 0):
+        raise PlantError(f"options.payload_mass must be >= 0 kg, got {m!r}")
+    off = np.asarray(options.payload_offset, dtype=float)
+    if off.shape != (3,) or not np.all(np.isfinite(off)):
+        raise PlantError(f"options.payload_offset must be 3 finite numbers (m, flange frame), got "
+                         f"{options.payload_offset!r}")
+    if isinstance(t_at, bool) or not isinstance(t_at, (int, float)) or not (math.isfinite(t_at) and t_at >= 0):
+        raise PlantError(f"options.payload_t_attach must be >= 0 s, got {t_at!r}")
+    if m == 0:
+        return None
+    return float(m), off, float(t_at)

@@ -1,9 +1,10 @@
 """The arm options our own plants share, checked the same way on each (PyBullet, MuJoCo).
 
-Per-joint values (armature, viscous and Coulomb friction: one number for every joint or one per
-joint, finite, >= 0) and the payload (a point mass on the last link from ``payload_t_attach``
-on). The scenario checks these before anything starts (``orchestrator.runtime.scenario``); a
-plant built directly from Python gets the same rules here, as :class:`common.errors.PlantError`.
+The sample time and gravity; per-joint values (armature, viscous and Coulomb friction: one
+number for every joint or one per joint, finite, >= 0) and the payload (a point mass on the
+last link from ``payload_t_attach`` on). The scenario checks these before anything starts
+(``orchestrator.runtime.scenario``); a plant built directly from Python gets the same rules
+here, as :class:`common.errors.PlantError`.
 """
 
 from __future__ import annotations
@@ -14,6 +15,27 @@ from collections.abc import Sequence
 import numpy as np
 
 from smcspo.common.errors import PlantError
+
+
+def sample_time(dt) -> float:
+    """``dt`` (s) as a positive finite float, or :class:`PlantError` naming it."""
+    try:
+        value = float(dt)
+    except (TypeError, ValueError):
+        raise PlantError(f"dt must be a number of seconds, got {dt!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise PlantError(f"dt must be a positive number of seconds, got {dt!r}")
+    return value
+
+
+def gravity_vector(gravity) -> np.ndarray:
+    """Gravity as a 3-vector (m/s^2): a magnitude means ``(0, 0, -g)``."""
+    g = np.asarray(gravity, dtype=float)
+    if g.shape == ():
+        g = np.array([0.0, 0.0, -float(g)])
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise PlantError(f"gravity must be a magnitude (m/s^2) or a 3-vector, got {gravity!r}")
+    return g
 
 
 def per_joint_option(spec, name: str, unit: str, joint_names: Sequence[str]) -> np.ndarray:

@@ -64,7 +64,7 @@ from typing import Sequence
 import numpy as np
 
 from smcspo.common.errors import PlantError
-from smcspo.plant.arm_options import per_joint_option, resolve_payload
+from smcspo.plant.arm_options import gravity_vector, per_joint_option, resolve_payload, sample_time
 from smcspo.plant.base import Plant, PlantSample
 from smcspo.plant.robots import RobotInfo, get_robot
 
@@ -190,19 +190,8 @@ class MuJoCoPlant(Plant):
         self._k: int | None = None
         self.robot = robot if isinstance(robot, RobotInfo) else get_robot(robot)
         self.options = opts = options if options is not None else MuJoCoOptions()
-        try:
-            dt = float(dt)
-        except (TypeError, ValueError):
-            raise PlantError(f"dt must be a number of seconds, got {dt!r}") from None
-        if not (math.isfinite(dt) and dt > 0.0):
-            raise PlantError(f"dt must be a positive number of seconds, got {dt!r}")
-        self.dt = dt
-        g = np.asarray(gravity, dtype=float)
-        if g.shape == ():
-            g = np.array([0.0, 0.0, -float(g)])
-        if g.shape != (3,) or not np.all(np.isfinite(g)):
-            raise PlantError(f"gravity must be a magnitude (m/s^2) or a 3-vector, got {gravity!r}")
-        self.gravity = g
+        self.dt = sample_time(dt)
+        self.gravity = gravity_vector(gravity)
         self.joints = self.robot.joint_specs()
         self._tau_max = self.effort_limits
         self._neg_tau_max = -self._tau_max

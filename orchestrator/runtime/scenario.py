@@ -84,6 +84,7 @@ from pathlib import Path
 import numpy as np
 
 from smcspo.common.errors import ParameterError, ScenarioError, SmcspoError
+from smcspo.orchestrator.runtime.scenario_check import check
 from smcspo.orchestrator.runtime.scenario_flags import add_scenario_arguments, scenario_overrides_from_args
 from smcspo.orchestrator.runtime.scenario_model import REPO_ROOT, SCENARIO_DIR, SCHEMA, Scenario, scenario_path
 from smcspo.orchestrator.runtime.scenario_plant import (_Arm, _check_fmu_file, _check_plant_options, _is_number,
@@ -119,9 +120,7 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
     _check_keys(where, raw, SCHEMA, "")
 
     sc = _Reader(where, raw, "scenario")
-    name = sc.get("name", Path(where).stem)
-    if not isinstance(name, str) or not name or any(c in name for c in "/\\ "):
-        raise sc.err("name", f"must be a non-empty word usable in a file name, got {name!r}")
+    name = sc.value("name", Path(where).stem)
 
     arm = _parse_plant(where, raw, overrides, base)
     dt, duration = _parse_time(where, raw)
@@ -162,8 +161,8 @@ def parse_scenario(raw: dict, where: str, text: str = "", overrides: tuple[str, 
 def _parse_time(where: str, raw: dict) -> tuple[float, float]:
     """``[time]``: ``dt`` and ``duration`` (s), at least one step."""
     tm = _Reader(where, raw, "time")
-    dt = tm.number("dt", 0.002, positive=True)
-    duration = tm.number("duration", 6.0, positive=True)
+    dt = tm.number("dt", 0.002)
+    duration = tm.number("duration", 6.0)
     if round(duration / dt) < 1:
         raise tm.err("duration", f"{duration} s is shorter than one step of dt = {dt} s")
     return dt, duration
@@ -215,14 +214,12 @@ def _parse_trajectory(where: str, raw: dict, arm: _Arm, q0: tuple):
     """``[trajectory]``: its kind, ``t_hold``, ``t_move`` (s), ``cycles`` and the goal (rad)."""
     n, robot_goal = arm.n, arm.robot_goal
     tr = _Reader(where, raw, "trajectory")
-    traj_kind = tr.choice("kind", "cubic", ("cubic", "hold", "cycles"))
-    t_hold = tr.number("t_hold", 1.0, minimum=0.0)
-    t_move = tr.number("t_move", 5.0, positive=True)
-    cycles = tr.get("cycles", 1)
+    traj_kind = tr.choice("kind", "cubic")
+    t_hold = tr.number("t_hold", 1.0)
+    t_move = tr.number("t_move", 5.0)
     if "cycles" in tr.d and traj_kind != "cycles":
         raise tr.err("cycles", f'applies to kind = "cycles" only (kind is {traj_kind!r})')
-    if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 1:
-        raise tr.err("cycles", f"must be an integer >= 1 (number of move-and-return cycles), got {cycles!r}")
+    cycles = tr.value("cycles", 1)
     goals = [k for k in ("q_goal", "q_goal_deg", "goal_offset_deg") if k in tr.d]
     if len(goals) > 1:
         raise tr.err(goals[1], f"give only one of q_goal, q_goal_deg, goal_offset_deg (got {goals})")
@@ -251,7 +248,7 @@ def _parse_trajectory(where: str, raw: dict, arm: _Arm, q0: tuple):
 def _identified(ct: _Reader, controller: dict, base: Path, arm: _Arm) -> str:
     """``controller.identified``: fill J and B (with ``identified_table = "recommended"`` also eps_o,
     eps_c, lambda_d_ini) from that file, unless the table gives them; the file's path."""
-    table = ct.choice("identified_table", "controller", ("controller", "recommended"))
+    table = ct.choice("identified_table", "controller")
     if ct.d["identified"] == "auto":
         # the committed identification of this robot on PyBullet (our arm FMU is
         # the same rigid-body model: plant/robots/identified/)
@@ -294,7 +291,7 @@ def _parse_controller(where: str, raw: dict, arm: _Arm, base: Path, dt: float, t
     ct = _Reader(where, raw, "controller")
     controller = {k: v for k, v in ct.d.items()
                   if k not in ("implementation", "fmu_path", "identified", "identified_table")}
-    implementation = ct.choice("implementation", "python", ("python", "fmu"))
+    implementation = ct.choice("implementation", "python")
     if implementation == "fmu" and plant_kind == "fake":
         raise ct.err("implementation", '"fmu" needs a real plant (plant.kind "pybullet" or "fmu"), not "fake"')
     controller_fmu_path = None
@@ -306,7 +303,7 @@ def _parse_controller(where: str, raw: dict, arm: _Arm, base: Path, dt: float, t
             raise ct.err("fmu_path", f"controller FMU {cp} does not exist")
         controller_fmu_path = str(cp)
     identified_path = None
-    ct.choice("identified_table", "controller", ("controller", "recommended"))
+    ct.choice("identified_table", "controller")
     if "identified_table" in ct.d and "identified" not in ct.d:
         raise ct.err("identified_table", "needs identified = FILE")
     if "identified" in ct.d:
@@ -350,30 +347,17 @@ def _parse_controller(where: str, raw: dict, arm: _Arm, base: Path, dt: float, t
 def _parse_runtime(where: str, raw: dict) -> dict:
     """``[runtime]``: deadlines, delay, realtime, the grant window and report batches, transport, CPUs."""
     rt = _Reader(where, raw, "runtime")
-    deadline = rt.number("step_deadline_s", 5.0, positive=True)
-    startup = rt.number("startup_timeout_s", 60.0, positive=True)
-    delay = rt.get("actuation_delay_steps", 0)
-    if delay not in (0, 1) or isinstance(delay, bool):
-        raise rt.err("actuation_delay_steps", f"must be 0 or 1, got {delay!r}")
+    deadline = rt.number("step_deadline_s", 5.0)
+    startup = rt.number("startup_timeout_s", 60.0)
+    delay = rt.value("actuation_delay_steps", 0)
     realtime = rt.boolean("realtime", False)
-    window = rt.get("grant_window", 1)
-    if isinstance(window, bool) or not isinstance(window, int) or not 1 <= window <= 1024:
-        raise rt.err("grant_window", f"must be an integer in 1..1024, got {window!r}")
-    report_every = rt.get("report_every", min(8, window))
-    if isinstance(report_every, bool) or not isinstance(report_every, int) or not 1 <= report_every <= window:
+    window = rt.value("grant_window", 1)
+    report_every = rt.value("report_every", min(8, window))
+    if report_every > window:
         raise rt.err("report_every", f"must be an integer in 1..grant_window ({window}), got {report_every!r}")
-    from smcspo.orchestrator.runtime.zenoh_transport import DEFAULT_TRANSPORT, TRANSPORTS
-    transport = rt.get("transport", DEFAULT_TRANSPORT)
-    if transport not in TRANSPORTS:
-        raise rt.err("transport", f"must be one of {', '.join(map(repr, TRANSPORTS))} (Zenoh's unicast transport, "
-                                  f"the same for every process of the run), got {transport!r}")
-    pin = rt.get("pin_cpus", "auto")
-    if isinstance(pin, list) and len(pin) == 2 and all(
-            isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in pin):
-        pin = (int(pin[0]), int(pin[1]))
-    elif pin not in ("auto", "off"):
-        raise rt.err("pin_cpus", f'must be "auto", "off" or [plant_cpu, controller_cpu] (CPU numbers >= 0), '
-                                 f"got {pin!r}")
+    from smcspo.orchestrator.runtime.zenoh_transport import DEFAULT_TRANSPORT
+    transport = rt.choice("transport", DEFAULT_TRANSPORT)
+    pin = rt.value("pin_cpus", "auto")
     return dict(deadline=deadline, startup=startup, delay=delay, realtime=realtime, window=window,
                 report_every=report_every, transport=transport, pin=pin)
 
@@ -381,14 +365,10 @@ def _parse_runtime(where: str, raw: dict) -> dict:
 def _parse_launcher(where: str, raw: dict) -> tuple[str, dict]:
     """``[launcher]``: the command template and the hosts of the plant and the controller."""
     la = _Reader(where, raw, "launcher")
-    template = la.get("template", "{command}")
-    if not isinstance(template, str) or "{command}" not in template:
-        raise la.err("template", f"must be a string containing {{command}}, got {template!r}")
+    template = la.value("template", "{command}")
     hosts = dict(la.get("hosts", {}))
     for role, host in hosts.items():
-        if not isinstance(host, str) or not host.strip():
-            raise ScenarioError(f"{where}: launcher.hosts.{role}: must be a host name (a non-empty string), "
-                                f"got {host!r}")
+        check(where, f"launcher.hosts.{role}", host)
     if "{host}" in template and not hosts:
         raise la.err("hosts", "the template uses {host}: give [launcher.hosts] plant = ..., controller = ...")
     return template, hosts
@@ -398,19 +378,15 @@ def _parse_recording(where: str, raw: dict) -> tuple[bool, str | None]:
     """``[recording]``: on or off, and the file's path."""
     rec = _Reader(where, raw, "recording")
     rec_enabled = rec.boolean("enabled", True)
-    rec_path = rec.get("path")
-    if rec_path is not None and (not isinstance(rec_path, str) or not rec_path.strip()):
-        raise rec.err("path", f"must be a file path string, got {rec_path!r}")
+    rec_path = rec.value("path") if "path" in rec.d else None
     return rec_enabled, rec_path
 
 
 def _parse_security(where: str, raw: dict, base: Path) -> str | None:
     """``[security]``: the directory of secure mode, resolved (the scenario's folder, else the working one)."""
     se = _Reader(where, raw, "security")
-    security_dir = se.get("dir")
+    security_dir = se.value("dir") if "dir" in se.d else None
     if security_dir is not None:
-        if not isinstance(security_dir, str) or not security_dir:
-            raise se.err("dir", f"must be the directory `smcspo secure init` made, got {security_dir!r}")
         p = Path(security_dir).expanduser()
         security_dir = str(p if p.is_absolute() else (base / p if (base / p).is_dir() else Path.cwd() / p).resolve())
         if not Path(security_dir).is_dir():
@@ -426,21 +402,9 @@ def _parse_imperfections(where: str, raw: dict, n: int):
     from smcspo.plant.imperfections import Imperfections
 
     im = _Reader(where, raw, "imperfections")
-    vectors = {}
-    for key, unit in (("q_noise_std", "rad"), ("encoder_counts_per_rev", "counts per revolution"),
-                      ("torque_rate_limit", "N m/s")):
-        if key in im.d:
-            v = im.vector(key, n)
-            if key == "encoder_counts_per_rev":
-                if any(x < 1 or x != int(x) for x in v):
-                    raise im.err(key, f"must be whole numbers >= 1 ({unit}; leave the key out for an ideal "
-                                      f"sensor), got {im.d[key]!r}")
-            elif any(x < 0 for x in v):
-                raise im.err(key, f"must be >= 0 ({unit}; 0 = off), got {list(v)}")
-            vectors[key] = v
-    seed = im.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise im.err("seed", f"must be an integer >= 0, got {seed!r}")
+    vectors = {key: im.vector(key, n) for key in ("q_noise_std", "encoder_counts_per_rev", "torque_rate_limit")
+               if key in im.d}
+    seed = im.value("seed", 0)
     imp = Imperfections(seed=seed, **vectors)
     return imp if imp.active else None
 

@@ -11,9 +11,12 @@
   and checks.
 
 The defaults of ``[controller]`` keys that are fields of :class:`controller.adaptive.ControllerConfig`
-are read from the dataclass. The values themselves (ranges, lengths per joint, rules between keys)
-are checked by :func:`orchestrator.runtime.scenario.parse_scenario`, table by table; the JSON Schema
-carries the types and allowed words, not those rules. Tests keep ``docs/scenarios.md`` equal to
+are read from the dataclass. Each key's rule (bounds, whole numbers, non-empty, a pattern, the words a
+refusal says) is data of its :class:`Key`: :func:`orchestrator.runtime.scenario_check.check` checks a
+value against it (a per-joint list's length is the robot's joint count, which the parser gives it),
+the JSON Schema and the docs carry it. The rules between keys are
+:func:`orchestrator.runtime.scenario.parse_scenario`'s, table by table; the values of the controller's own keys and of your FMU's variable mapping are checked by the
+controller and the FMU plant (:data:`CHECKED_ELSEWHERE`). Tests keep ``docs/scenarios.md`` equal to
 :func:`markdown` (regenerate with ``smcspo scenarios --keys > docs/scenarios.md``) and the shipped
 JSON Schema equal to :func:`json_schema` (``smcspo scenarios --schema > orchestrator/runtime/scenario.schema.json``).
 """
@@ -51,73 +54,99 @@ TYPES: dict[str, dict] = {
 
 
 class Key(NamedTuple):
-    """One scenario key: its type (a name in :data:`TYPES` or ``enum:a,b,...``), default, unit, meaning."""
+    """One scenario key: its type (a name in :data:`TYPES` or ``enum:a,b,...``), default, unit, meaning,
+    and the rule its value keeps beyond its type, as data (each number of a per-joint value keeps it
+    too; the joint count of ``per_joint`` and ``arm`` is the robot's):
+
+    - ``gt``, ``ge``, ``le``: the value ``>``, ``>=``, ``<=`` that bound;
+    - ``whole``: numbers with whole values (counts; ``4096.0`` is one);
+    - ``nonempty``: a string that is not blank; ``pattern``: a string in which this regular
+      expression is found (``re.search``, as JSON Schema's ``pattern``);
+    - ``says``: how a refusal names the rule in words: for a number, what follows the rule in
+      parentheses (its unit, what 0 means); for a string, what it must be.
+
+    :func:`orchestrator.runtime.scenario_check.check` checks a value against type and rule;
+    :func:`json_schema` and :func:`markdown` carry the same rule."""
 
     type: str
     default: object
     unit: str
     meaning: str
+    gt: float | None = None
+    ge: float | None = None
+    le: float | None = None
+    whole: bool = False
+    nonempty: bool = False
+    pattern: str | None = None
+    says: str = ""
 
 
 K = Key
 
 
 KEYS: dict[str, Key] = {
-    "scenario.name": K("string", "the file name", "", "a word used in run ids and recording names"),
+    "scenario.name": K("string", "the file name", "", "a word used in run ids and recording names",
+        pattern=r"^[^/\\ ]+$", says="a non-empty word usable in a file name"),
     "scenario.description": K("string", "\"\"", "", "one line for `smcspo scenarios`"),
     "robot.name": K("string", "\"kuka_iiwa\"", "",
         "`kuka_iiwa` or `indy7` (plant.robots); `fakeN` with plant.kind = \"fake\""),
     "robot.urdf": K("string", "none", "",
         "any serial revolute arm: path of its URDF (relative to the scenario file) or "
-                   "`pybullet_data:REL`; instead of robot.name (plant/robots/README.md, Your own arm)"),
+                   "`pybullet_data:REL`; instead of robot.name (plant/robots/README.md, Your own arm)",
+        nonempty=True, says="the path of a URDF file (a string)"),
     "plant.kind": K("enum:pybullet,fmu,mujoco,fake", "\"pybullet\"", "",
         "`pybullet`, `fmu` (our arm FMU or plant.fmu.path), `mujoco` or `fake` (tests)"),
     "plant.gravity": K("number", 9.81, "m/s^2", "gravity along -z"),
     "plant.armature": K("arm", 0.0, "kg m^2",
         "reflected rotor inertia per joint, PyBullet, MuJoCo and our arm FMU (not your FMU); "
-        "\"robot\": the robot's geared model"),
+        "\"robot\": the robot's geared model", ge=0),
     "plant.viscous": K("arm", 0.0, "N m s/rad",
         "viscous joint friction per joint, PyBullet, MuJoCo and our arm FMU (not your FMU); "
-        "\"robot\": the robot's geared model"),
+        "\"robot\": the robot's geared model", ge=0),
     "plant.coulomb": K("per_joint", 0.0, "N m",
-        "Coulomb friction per joint, every plant (not your FMU): coulomb tanh(qd / coulomb_velocity_scale)"),
+        "Coulomb friction per joint, every plant (not your FMU): coulomb tanh(qd / coulomb_velocity_scale)", ge=0),
     "plant.coulomb_velocity_scale": K("number", 0.05, "rad/s",
-        "smoothing of the Coulomb friction, every plant (not your FMU)"),
+        "smoothing of the Coulomb friction, every plant (not your FMU)", gt=0),
     "plant.payload_mass": K("number", 0.0, "kg",
-        "a payload on the last link, PyBullet, MuJoCo and our arm FMU (not your FMU)"),
-    "plant.payload_offset": K("vector3", "[0, 0, 0]", "m", "payload position in the last link's frame"),
-    "plant.payload_t_attach": K("number", 0.0, "s", "time from which the payload acts"),
+        "a payload on the last link, PyBullet, MuJoCo and our arm FMU (not your FMU)", ge=0),
+    "plant.payload_offset": K("vector3", "[0, 0, 0]", "m", "payload position in the last link's frame",
+        says="m, in the last link's frame"),
+    "plant.payload_t_attach": K("number", 0.0, "s", "time from which the payload acts", ge=0),
     "plant.enforce_limits": K("boolean", "false", "",
         "clip speeds and stop joints at their limits (our arm FMU's model), every plant"),
     "plant.friction_scale_after": K("number", 1.0, "x",
-        "PyBullet plant: viscous and Coulomb friction times this from friction_t_change on (1 = no change)"),
-    "plant.friction_t_change": K("number", 0.0, "s", "PyBullet plant: time of the friction change"),
-    "plant.pybullet.link_damping": K("number", 0.0, "-", "PyBullet's per-link linear and angular damping"),
+        "PyBullet plant: viscous and Coulomb friction times this from friction_t_change on (1 = no change)", ge=0),
+    "plant.friction_t_change": K("number", 0.0, "s", "PyBullet plant: time of the friction change", ge=0),
+    "plant.pybullet.link_damping": K("number", 0.0, "-", "PyBullet's per-link linear and angular damping", ge=0),
     "plant.pybullet.joint_damping": K("joint_damping", "\"none\"", "N m s/rad",
-        "PyBullet joint damping: \"none\", \"urdf\" or values"),
-    "plant.pybullet.num_solver_iterations": K("integer", 50, "-", "PyBullet constraint-solver iterations"),
-    "plant.pybullet.num_substeps": K("integer", 0, "-", "PyBullet sub-steps per dt"),
-    "plant.pybullet.armature": K("per_joint", 0.0, "kg m^2", "armature for PyBullet only (prefer plant.armature)"),
-    "plant.pybullet.viscous": K("per_joint", 0.0, "N m s/rad", "PyBullet only (prefer plant.viscous)"),
-    "plant.pybullet.coulomb": K("per_joint", 0.0, "N m", "PyBullet only (prefer plant.coulomb)"),
+        "PyBullet joint damping: \"none\", \"urdf\" or values", ge=0),
+    "plant.pybullet.num_solver_iterations": K("integer", 50, "-", "PyBullet constraint-solver iterations", ge=1),
+    "plant.pybullet.num_substeps": K("integer", 0, "-", "PyBullet sub-steps per dt", ge=0),
+    "plant.pybullet.armature": K("per_joint", 0.0, "kg m^2", "armature for PyBullet only (prefer plant.armature)",
+        ge=0),
+    "plant.pybullet.viscous": K("per_joint", 0.0, "N m s/rad", "PyBullet only (prefer plant.viscous)", ge=0),
+    "plant.pybullet.coulomb": K("per_joint", 0.0, "N m", "PyBullet only (prefer plant.coulomb)", ge=0),
     "plant.pybullet.coulomb_velocity_scale": K("number", 0.05, "rad/s",
-        "PyBullet only (prefer plant.coulomb_velocity_scale)"),
-    "plant.pybullet.payload_mass": K("number", 0.0, "kg", "PyBullet only (prefer plant.payload_mass)"),
-    "plant.pybullet.payload_offset": K("vector3", "[0, 0, 0]", "m", "PyBullet only (prefer plant.payload_offset)"),
-    "plant.pybullet.payload_t_attach": K("number", 0.0, "s", "PyBullet only (prefer plant.payload_t_attach)"),
+        "PyBullet only (prefer plant.coulomb_velocity_scale)", gt=0),
+    "plant.pybullet.payload_mass": K("number", 0.0, "kg", "PyBullet only (prefer plant.payload_mass)", ge=0),
+    "plant.pybullet.payload_offset": K("vector3", "[0, 0, 0]", "m", "PyBullet only (prefer plant.payload_offset)",
+        says="m, in the last link's frame"),
+    "plant.pybullet.payload_t_attach": K("number", 0.0, "s", "PyBullet only (prefer plant.payload_t_attach)", ge=0),
     "plant.pybullet.enforce_limits": K("boolean", "false", "", "PyBullet only (prefer plant.enforce_limits)"),
-    "plant.pybullet.friction_scale_after": K("number", 1.0, "x", "as plant.friction_scale_after"),
-    "plant.pybullet.friction_t_change": K("number", 0.0, "s", "as plant.friction_t_change"),
+    "plant.pybullet.friction_scale_after": K("number", 1.0, "x", "as plant.friction_scale_after", ge=0),
+    "plant.pybullet.friction_t_change": K("number", 0.0, "s", "as plant.friction_t_change", ge=0),
     "plant.fmu.path": K("string", "our arm FMU", "", "a plant FMU (FMI 2.0/3.0 co-simulation) to run instead"),
-    "plant.fmu.viscous": K("per_joint", 0.0, "N m s/rad", "our arm FMU: viscous friction (prefer plant.viscous)"),
+    "plant.fmu.viscous": K("per_joint", 0.0, "N m s/rad", "our arm FMU: viscous friction (prefer plant.viscous)", ge=0),
     "plant.fmu.coulomb": K("per_joint", 0.0, "N m",
-        "our arm FMU: Coulomb friction, coulomb tanh(qd / coulomb_velocity_scale)"),
-    "plant.fmu.coulomb_velocity_scale": K("number", 0.05, "rad/s", "our arm FMU: smoothing of the Coulomb friction"),
-    "plant.fmu.armature": K("per_joint", 0.0, "kg m^2", "our arm FMU: armature (prefer plant.armature)"),
-    "plant.fmu.n_substeps": K("integer", 2, "-", "our arm FMU: RK4 sub-steps per dt"),
-    "plant.fmu.payload_mass": K("number", 0.0, "kg", "our arm FMU only (prefer plant.payload_mass)"),
-    "plant.fmu.payload_offset": K("vector3", "[0, 0, 0]", "m", "our arm FMU only (prefer plant.payload_offset)"),
-    "plant.fmu.payload_t_attach": K("number", 0.0, "s", "our arm FMU only (prefer plant.payload_t_attach)"),
+        "our arm FMU: Coulomb friction, coulomb tanh(qd / coulomb_velocity_scale)", ge=0),
+    "plant.fmu.coulomb_velocity_scale": K("number", 0.05, "rad/s", "our arm FMU: smoothing of the Coulomb friction",
+        gt=0),
+    "plant.fmu.armature": K("per_joint", 0.0, "kg m^2", "our arm FMU: armature (prefer plant.armature)", ge=0),
+    "plant.fmu.n_substeps": K("integer", 2, "-", "our arm FMU: RK4 sub-steps per dt", ge=1),
+    "plant.fmu.payload_mass": K("number", 0.0, "kg", "our arm FMU only (prefer plant.payload_mass)", ge=0),
+    "plant.fmu.payload_offset": K("vector3", "[0, 0, 0]", "m", "our arm FMU only (prefer plant.payload_offset)",
+        says="m, in the last link's frame"),
+    "plant.fmu.payload_t_attach": K("number", 0.0, "s", "our arm FMU only (prefer plant.payload_t_attach)", ge=0),
     "plant.fmu.enforce_limits": K("boolean", "false", "", "our arm FMU only (prefer plant.enforce_limits)"),
     "plant.fmu.torque_inputs": K("names", "required with path", "",
         "your FMU: its torque input variables, one per joint"),
@@ -135,21 +164,22 @@ KEYS: dict[str, Key] = {
         "your FMU: torque limits (the controller's tau_max default)"),
     "plant.mujoco.integrator": K("enum:RK4,implicitfast,implicit,Euler", "\"RK4\"", "",
         "MuJoCo's integrator: RK4, implicitfast, implicit, Euler (plant/robots/README.md)"),
-    "plant.mujoco.n_substeps": K("integer", 1, "-", "MuJoCo steps per dt"),
-    "time.dt": K("number", 0.002, "s", "sampling interval of plant and controller"),
-    "time.duration": K("number", 6.0, "s", "length of the run (round(duration/dt) steps)"),
+    "plant.mujoco.n_substeps": K("integer", 1, "-", "MuJoCo steps per dt", ge=1),
+    "time.dt": K("number", 0.002, "s", "sampling interval of plant and controller", gt=0),
+    "time.duration": K("number", 6.0, "s", "length of the run (round(duration/dt) steps)", gt=0),
     "initial.q0": K("per_joint", "the robot's q_initial", "rad", "initial joint positions (or q0_deg)"),
     "initial.q0_deg": K("per_joint", "-", "deg", "initial joint positions in degrees"),
     "initial.qd0": K("per_joint", 0.0, "rad/s", "initial joint velocities"),
     "trajectory.kind": K("enum:cubic,hold,cycles", "\"cubic\"", "",
         "`cubic` (hold, third-order move, hold), `hold` or `cycles` "
                         "(hold, then move, hold, return, hold, `cycles` times)"),
-    "trajectory.t_hold": K("number", 1.0, "s", "hold at q0 before the move (the start-up phase of the summary)"),
-    "trajectory.t_move": K("number", 5.0, "s", "duration of the move"),
+    "trajectory.t_hold": K("number", 1.0, "s", "hold at q0 before the move (the start-up phase of the summary)", ge=0),
+    "trajectory.t_move": K("number", 5.0, "s", "duration of the move", gt=0),
     "trajectory.q_goal": K("arm", "q0", "rad", "goal; \"robot\": the robot's default goal"),
     "trajectory.q_goal_deg": K("per_joint", "-", "deg", "goal in degrees"),
     "trajectory.goal_offset_deg": K("per_joint", "-", "deg", "goal as an offset from q0"),
-    "trajectory.cycles": K("integer", 1, "", "kind `cycles`: number of move-and-return cycles"),
+    "trajectory.cycles": K("integer", 1, "", "kind `cycles`: number of move-and-return cycles",
+        ge=1, says="number of move-and-return cycles"),
     "controller.implementation": K("enum:python,fmu", "\"python\"", "",
         "`python` (AdaptiveController) or `fmu` (the controller FMU)"),
     "controller.fmu_path": K("string", "ours, built from source", "",
@@ -200,29 +230,37 @@ KEYS: dict[str, Key] = {
         "es_update `cycle`: a frozen ES re-arms once a cycle's mean cost "
                                "exceeds (1 + cycle_rearm) x the cost it froze at (0 = never)"),
     "controller.kernel": K("string", _FROM_CONFIG, "", "`auto`, `native` (C), `modular` or `fused` (numpy)"),
-    "runtime.step_deadline_s": K("number", 5.0, "s", "longest wait for the next message once running"),
-    "runtime.startup_timeout_s": K("number", 60.0, "s", "longest wait for both participants to say hello"),
+    "runtime.step_deadline_s": K("number", 5.0, "s", "longest wait for the next message once running", gt=0),
+    "runtime.startup_timeout_s": K("number", 60.0, "s", "longest wait for both participants to say hello", gt=0),
     "runtime.actuation_delay_steps": K("enum:0,1", 0, "steps", "0, or 1: the torque of step k acts over step k+1"),
     "runtime.realtime": K("boolean", "false", "", "pace the steps to the wall clock"),
-    "runtime.grant_window": K("integer", 1, "steps", "how far the plant may run ahead of the orchestrator's checks"),
-    "runtime.report_every": K("integer", "min(8, grant_window)", "steps", "batch size of the plant's reports"),
+    "runtime.grant_window": K("integer", 1, "steps", "how far the plant may run ahead of the orchestrator's checks",
+        ge=1, le=1024),
+    "runtime.report_every": K("integer", "min(8, grant_window)", "steps", "batch size of the plant's reports", ge=1),
     "runtime.pin_cpus": K("pin_cpus", "\"auto\"", "", "`auto`, `off` or [plant CPU, controller CPU]"),
     "runtime.transport": K("enum:queued,lowlatency", "\"queued\"", "",
         "Zenoh's unicast transport: `queued` (a slow extra reader never "
                           "stalls the run) or `lowlatency` (faster; docs/protocol.md, Congestion and loss)"),
-    "launcher.template": K("string", "\"{command}\"", "", "how to start a participant, e.g. \"ssh {host} {command}\""),
-    "launcher.hosts.plant": K("string", "-", "", "host of the plant for {host}"),
-    "launcher.hosts.controller": K("string", "-", "", "host of the controller for {host}"),
+    "launcher.template": K("string", "\"{command}\"", "", "how to start a participant, e.g. \"ssh {host} {command}\"",
+        pattern=r"\{command\}", says="a string containing {command}"),
+    "launcher.hosts.plant": K("string", "-", "", "host of the plant for {host}",
+        nonempty=True, says="a host name (a non-empty string)"),
+    "launcher.hosts.controller": K("string", "-", "", "host of the controller for {host}",
+        nonempty=True, says="a host name (a non-empty string)"),
     "recording.enabled": K("boolean", "true", "", "write recordings/<run id>-<UTC>.rrd (run id: <scenario>-<12 hex>)"),
-    "recording.path": K("string", "-", "", "record to this file instead"),
-    "imperfections.q_noise_std": K("per_joint", "off", "rad", "Gaussian noise on each measured position"),
+    "recording.path": K("string", "-", "", "record to this file instead", nonempty=True, says="a file path string"),
+    "imperfections.q_noise_std": K("per_joint", "off", "rad", "Gaussian noise on each measured position",
+        ge=0, says="rad; 0 = off"),
     "imperfections.encoder_counts_per_rev": K("per_joint", "off", "counts",
-        "encoder resolution per joint (2 pi / counts rad), whole numbers >= 1"),
-    "imperfections.torque_rate_limit": K("per_joint", "off", "N m/s", "largest torque change per second per joint"),
-    "imperfections.seed": K("integer", 0, "-", "seed of the noise generator (re-seeded at every reset)"),
+        "encoder resolution per joint (2 pi / counts rad), whole numbers >= 1",
+        whole=True, ge=1, says="counts per revolution; leave the key out for an ideal sensor"),
+    "imperfections.torque_rate_limit": K("per_joint", "off", "N m/s", "largest torque change per second per joint",
+        ge=0, says="N m/s; 0 = off"),
+    "imperfections.seed": K("integer", 0, "-", "seed of the noise generator (re-seeded at every reset)", ge=0),
     "faults": K("faults", "none", "", "[[faults]] entries: signal, joint, kind, ... (orchestrator/runtime/faults.py)"),
     "security.dir": K("string", "-", "", "secure mode, as --secure DIR: the directory `smcspo secure init` made "
-                     "(relative to the scenario's folder, else the working directory; docs/security.md)"),
+                     "(relative to the scenario's folder, else the working directory; docs/security.md)",
+        nonempty=True, says="the directory `smcspo secure init` made"),
 }
 
 
@@ -271,9 +309,71 @@ def type_schema(name: str) -> dict:
     return dict(TYPES[name])
 
 
+#: The keys of [plant.fmu] that map your FMU's variables (plant.fmu_plant.FmuMapping checks them).
+FMU_MAPPING_KEYS = ("torque_inputs", "position_outputs", "velocity_outputs", "applied_torque_outputs",
+                    "initial_position_parameters", "initial_velocity_parameters", "parameters",
+                    "joint_names", "lower", "upper", "velocity_limit", "effort_limit")
+
+#: JSON Schema's names of the bounds of :class:`Key`.
+_BOUNDS = (("gt", "exclusiveMinimum"), ("ge", "minimum"), ("le", "maximum"))
+
+#: Where the values of the keys the generic checker does not read are checked (key or table prefix -> checker).
+CHECKED_ELSEWHERE: dict[str, str] = {
+    "controller.": "controller.adaptive.ControllerConfig",
+    "faults": "orchestrator.runtime.faults.parse_faults",
+    **{f"plant.fmu.{k}": "plant.fmu_plant.FmuMapping" for k in FMU_MAPPING_KEYS},
+}
+
+
+def checked_elsewhere(key: str) -> str | None:
+    """The checker of ``key``'s value when it is not :func:`orchestrator.runtime.scenario_check.check`
+    (the controller's own table, your FMU's variable mapping, the faults), else None. The keys of
+    ``[controller]`` the parser reads itself (implementation, identified_table) are the checker's."""
+    if key in ("controller.implementation", "controller.identified_table"):
+        return None
+    return next((v for k, v in CHECKED_ELSEWHERE.items() if key == k or (k.endswith(".") and key.startswith(k))),
+                None)
+
+
+def key_schema(key: str) -> dict:
+    """The JSON Schema fragment of one key: its type with its rule (bounds, whole numbers,
+    non-empty, pattern), also on each number of a per-joint value."""
+    k = KEYS[key]
+    bounds = {name: getattr(k, field) for field, name in _BOUNDS if getattr(k, field) is not None}
+    if k.type in ("number", "integer"):
+        return {"type": k.type, **bounds}
+    if k.type in ("per_joint", "arm", "joint_damping"):
+        item = {"type": "integer" if k.whole else "number", **bounds}
+        per_joint = {"anyOf": [item, {"type": "array", "items": item, "minItems": 1}]}
+        words = {"arm": {"const": "robot"}, "joint_damping": {"enum": ["none", "urdf"]}}.get(k.type)
+        return {"anyOf": [words, per_joint]} if words else per_joint
+    if k.type == "string" and (k.nonempty or k.pattern):
+        return {"type": "string", "minLength": 1, "pattern": k.pattern or r"\S"}
+    return type_schema(k.type)
+
+
+def rule_text(key: str) -> str:
+    """The rule of ``key`` beyond its type, as docs/scenarios.md shows it (``""``: none)."""
+    k = KEYS[key]
+    words = ["whole"] if k.whole else []
+    if k.type == "integer" and k.ge is not None and k.le is not None:
+        words.append(f"in {k.ge}..{k.le}")
+    else:
+        words += [f"{op} {getattr(k, field)}" for field, op in (("gt", ">"), ("ge", ">="), ("le", "<="))
+                  if getattr(k, field) is not None]
+    if k.type == "string" and k.says:
+        words.append(k.says)
+    elif k.pattern:
+        words.append(f"matches `{k.pattern}`")
+    elif k.nonempty:
+        words.append("not blank")
+    return ", ".join(words)
+
+
 def json_schema() -> dict:
-    """The JSON Schema (draft 2020-12) of a scenario file: every table with its keys, their types
-    and meanings; unknown keys are refused (``additionalProperties: false``)."""
+    """The JSON Schema (draft 2020-12) of a scenario file: every table with its keys, their types,
+    rules and meanings; unknown keys are refused (``additionalProperties: false``). The rules
+    between keys (and the joint count of a per-joint list) are the parser's only."""
     def table(node: dict, prefix: str) -> dict:
         props = {}
         for key, sub in node.items():
@@ -283,7 +383,7 @@ def json_schema() -> dict:
                 continue
             k = KEYS[dotted]
             unit = f" ({k.unit})" if k.unit and k.unit != "-" else ""
-            props[key] = {**type_schema(k.type),
+            props[key] = {**key_schema(dotted),
                           "description": f"{k.meaning}{unit}; default: {default_of(dotted)}"}
         return {"type": "object", "properties": props, "additionalProperties": False}
 
@@ -343,7 +443,14 @@ def markdown() -> str:
         "",
         "The types: `per_joint` is one number for every joint or a list of one per joint; `arm` is",
         "`per_joint` or the word `\"robot\"` (the robot's own values); `names` one variable name or a",
-        "list; `vector3` three numbers; `one of ...` one of those words.",
+        "list; `vector3` three numbers; `one of ...` one of those words. Numbers are finite (your FMU's",
+        "limits may be `inf`). The",
+        "rule column is what a value must keep beyond its type (each number of a per-joint value too):",
+        "bounds, `whole` numbers (counts), what a string must be; the keys of",
+        "`[controller]` that configure the controller are checked by the controller itself, your FMU's",
+        "variable mapping (`plant.fmu.torque_inputs`, ...) by the FMU plant. The rules between keys",
+        "(`q0` or `q0_deg`, `report_every <= grant_window`, `cycles` with kind `cycles` only, ...) are",
+        "`smcspo run`'s checks, listed in orchestrator/runtime/scenario.py.",
         "",
         "## Editor support",
         "",
@@ -353,15 +460,19 @@ def markdown() -> str:
         "their meaning and marks unknown keys and wrong types: put a first line",
         "`#:schema ./scenario.schema.json` in your scenario file after",
         "`smcspo scenarios --schema > scenario.schema.json`. In a checkout, `.taplo.toml` already maps",
-        "`orchestrator/scenarios/*.toml` to the shipped schema. The schema carries types and allowed",
-        "words; the rules between keys and the value ranges are `smcspo run`'s checks.",
+        "`orchestrator/scenarios/*.toml` to the shipped schema. The schema carries the types, the allowed",
+        "words and the rule column below (bounds, integers, non-empty strings, also on each number of a",
+        "per-joint list); the number of joints of a per-joint list and the rules between keys remain",
+        "`smcspo run`'s checks.",
     ]
     table = None
     for key in schema_keys():
         top = key.split(".")[0]
         if top != table:
             table = top
-            lines += ["", f"## [{top}]", "", "| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
+            lines += ["", f"## [{top}]", "", "| key | type | rule | default | unit | meaning |",
+                      "|---|---|---|---|---|---|"]
         k = KEYS[key]
-        lines.append(f"| `{key}` | {_type_text(k.type)} | {default_of(key)} | {k.unit or '-'} | {k.meaning} |")
+        rule = rule_text(key) or "-"
+        lines.append(f"| `{key}` | {_type_text(k.type)} | {rule} | {default_of(key)} | {k.unit or '-'} | {k.meaning} |")
     return "\n".join(lines) + "\n"

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from smcspo.common.errors import ScenarioError
+from smcspo.orchestrator.runtime.scenario_keys import FMU_MAPPING_KEYS
 from smcspo.orchestrator.runtime.scenario_keys import SCHEMA as _KEY_SCHEMA
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -26,9 +27,7 @@ SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
-_FMU_MAPPING_KEYS = ("torque_inputs", "position_outputs", "velocity_outputs", "applied_torque_outputs",
-                     "initial_position_parameters", "initial_velocity_parameters", "parameters",
-                     "joint_names", "lower", "upper", "velocity_limit", "effort_limit")
+_FMU_MAPPING_KEYS = FMU_MAPPING_KEYS
 
 
 #: table -> allowed keys, made from the typed key description (orchestrator/runtime/scenario_keys.py)

@@ -1,19 +1,19 @@
 """The ``[robot]`` and ``[plant]`` tables: the robot (a registry name or a URDF), its joints, the
 arm's properties copied into each plant's options (:func:`_parse_plant`, resolved into an
-:class:`_Arm`); every physics option checked against the rule table :data:`_PLANT_RULES`
-(key -> rule -> the reason a value is refused), the MuJoCo options, and the checks of your own
+:class:`_Arm`); every physics option checked against its rule in the key table (:func:`_check_plant_options`,
+through :func:`orchestrator.runtime.scenario_check.check`), the MuJoCo options, and the checks of your own
 FMU (``plant.fmu.path``: the file, its variable mapping, the arm properties that do not reach it).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from smcspo.common.errors import PlantError, ScenarioError, SmcspoError
+from smcspo.orchestrator.runtime.scenario_check import check
 from smcspo.orchestrator.runtime.scenario_model import _FMU_MAPPING_KEYS
 from smcspo.orchestrator.runtime.scenario_tables import _flag_of, _Reader, _resolve_path
 
@@ -31,104 +31,25 @@ def _mujoco_options(where: str, raw: dict, pyb: dict) -> dict:
     out = {k: pyb[k] for k in _ARM_KEYS if k in plant}
     mj = _Reader(where, plant, "mujoco")
     mj.table = "plant.mujoco"
-    if "integrator" in mj.d:
-        from smcspo.plant.mujoco_plant import INTEGRATORS  # pure constants; mujoco itself is imported on build
-        out["integrator"] = mj.choice("integrator", None, INTEGRATORS)
-    if "n_substeps" in mj.d:
-        reason = _integer_rule(1)(mj.d["n_substeps"], 0)
-        if reason is not None:
-            raise ScenarioError(f"{where}: plant.mujoco.n_substeps: {reason}, got {mj.d['n_substeps']!r}")
-        out["n_substeps"] = mj.d["n_substeps"]
+    for key in ("integrator", "n_substeps"):
+        if key in mj.d:
+            out[key] = mj.value(key)
     return out
+
 
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _finite(x) -> bool:
-    return _is_number(x) and math.isfinite(x)
-
-
-def _per_joint_rule(positive: bool = False, unit: str = ""):
-    """A rule: one finite number >= 0 (> 0 with ``positive``) or ``n`` of them."""
-    rule = "> 0" if positive else ">= 0"
-
-    def check(v, n):
-        values = v if isinstance(v, list) else [v]
-        if (isinstance(v, list) and len(v) != n) or not values or not all(
-                _finite(x) and (x > 0 if positive else x >= 0) for x in values):
-            return f"must be a finite number {rule} or {n} of them (one per joint{', ' + unit if unit else ''})"
-        return None
-    return check
-
-
-def _number_rule(rule: str, unit: str):
-    """A rule: one finite number ``> 0`` or ``>= 0``."""
-    def check(v, n):
-        if not _finite(v) or not (v > 0 if rule == "> 0" else v >= 0):
-            return f"must be a finite number {rule}" + (f" ({unit})" if unit else "")
-        return None
-    return check
-
-
-def _integer_rule(minimum: int):
-    def check(v, n):
-        if not isinstance(v, int) or isinstance(v, bool) or v < minimum:
-            return f"must be an integer >= {minimum}"
-        return None
-    return check
-
-
-def _vector3(v, n):
-    if not (isinstance(v, list) and len(v) == 3 and all(_finite(x) for x in v)):
-        return "must be 3 finite numbers (m, in the last link's frame)"
-    return None
-
-
-def _boolean(v, n):
-    return None if isinstance(v, bool) else "must be true or false"
-
-
-def _joint_damping(v, n):
-    if v in ("none", "urdf"):
-        return None
-    if isinstance(v, str):
-        return f'must be "none", "urdf", a finite number >= 0 or {n} of them (N m s/rad)'
-    return _per_joint_rule()(v, n)
-
-
-#: Every physics option of [plant], [plant.pybullet] and [plant.fmu]: key -> rule (value, n joints)
-#: -> the reason it is refused, or None. Checked here, before anything starts, not inside the plant.
-_PLANT_RULES = {
-    "armature": _per_joint_rule(unit="kg m^2"),
-    "viscous": _per_joint_rule(unit="N m s/rad"),
-    "coulomb": _per_joint_rule(unit="N m"),
-    "coulomb_velocity_scale": _number_rule("> 0", "rad/s"),
-    "payload_mass": _number_rule(">= 0", "kg"),
-    "payload_offset": _vector3,
-    "payload_t_attach": _number_rule(">= 0", "s"),
-    "enforce_limits": _boolean,
-    "link_damping": _number_rule(">= 0", ""),
-    "joint_damping": _joint_damping,
-    "num_solver_iterations": _integer_rule(1),
-    "num_substeps": _integer_rule(0),
-    "n_substeps": _integer_rule(1),
-    "friction_scale_after": _number_rule(">= 0", "x"),
-    "friction_t_change": _number_rule(">= 0", "s"),
-}
-
-
 def _check_plant_options(where: str, pyb: dict, fmu: dict, n: int, shared: set) -> None:
-    """Every physics option of [plant.pybullet] and [plant.fmu] against :data:`_PLANT_RULES` (NaN,
-    inf, a negative damping or a string fail here, before anything starts). A key given in
-    [plant] (``shared``: copied into both tables) is named ``plant.KEY``, else ``plant.TABLE.KEY``."""
+    """Every physics option of [plant.pybullet] and [plant.fmu] against its type and rule in the key
+    table (NaN, inf, a negative damping or a string fail here, before anything starts; your FMU's
+    path and variable mapping are checked by :func:`_check_fmu_file`). A key given in [plant]
+    (``shared``: copied into both tables) is named ``plant.KEY``, else ``plant.TABLE.KEY``."""
     for table, opts in (("plant.pybullet", pyb), ("plant.fmu", fmu)):
         for key, value in opts.items():
-            rule = _PLANT_RULES.get(key)
-            reason = rule(value, n) if rule is not None else None
-            if reason is not None:
-                name = f"plant.{key}" if key in shared else f"{table}.{key}"
-                raise ScenarioError(f"{where}: {name}: {reason}, got {value!r}")
+            if key != "path" and key not in _FMU_MAPPING_KEYS:
+                check(where, f"{table}.{key}", value, n, name=f"plant.{key}" if key in shared else None)
     arm = pyb.get("armature", 0.0)
     if pyb.get("link_damping", 0.0) != 0.0 and not _is_off(arm):
         arm_key = 'plant' if 'armature' in shared else 'plant.pybullet'
@@ -232,9 +153,7 @@ def _robot_key(rb: _Reader, plant_kind: str, base: Path) -> tuple[str | None, st
             raise rb.err("urdf", "give [robot] name (a registry robot) or urdf (a file), not both")
         if plant_kind == "fake":
             raise rb.err("urdf", 'a fake plant takes robot.name = "fakeN", not a URDF')
-        spec = rb.d["urdf"]
-        if not isinstance(spec, str) or not spec:
-            raise rb.err("urdf", f"must be the path of a URDF file (a string), got {spec!r}")
+        spec = rb.value("urdf")
         from smcspo.plant.robots import PYBULLET_DATA_PREFIX, get_robot, is_urdf_spec, resolve_urdf
         if not is_urdf_spec(spec):
             raise rb.err("urdf", f"must name a .urdf file (or pybullet_data:REL.urdf), got {spec!r}")
@@ -315,7 +234,7 @@ def _parse_plant(where: str, raw: dict, overrides, base: Path) -> _Arm:
     """``[robot]`` and ``[plant]`` with its sub-tables: the robot's joints and the plant's options."""
     rb = _Reader(where, raw, "robot")
     pl = _Reader(where, raw, "plant")
-    plant_kind = pl.choice("kind", "pybullet", ("pybullet", "fmu", "mujoco", "fake"))
+    plant_kind = pl.choice("kind", "pybullet")
     fmu = dict(pl.get("fmu", {}))
     pyb = dict(pl.get("pybullet", {}))
     user_fmu = plant_kind == "fmu" and "path" in fmu and any(k in fmu for k in _FMU_MAPPING_KEYS)

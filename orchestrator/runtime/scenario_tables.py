@@ -1,5 +1,6 @@
-"""How a scenario's raw TOML tables are read: :class:`_Reader` (typed access whose errors name the
-file, the key and the rule), the key check against the table schema with a close-match suggestion,
+"""How a scenario's raw TOML tables are read: :class:`_Reader` (typed access through the one
+checker of :mod:`.scenario_check`, whose errors name the file, the key and the rule), the key
+check against the table schema with a close-match suggestion,
 the ``table.key=value`` overrides of the command line (:func:`apply_override`, :class:`FlagOverride`)
 and :func:`_blame_flag`, which names the flag that set a key instead of the file.
 """
@@ -7,11 +8,11 @@ and :func:`_blame_flag`, which names the flag that set a key instead of the file
 from __future__ import annotations
 
 import difflib
-import math
 import tomllib
 from pathlib import Path
 
 from smcspo.common.errors import ScenarioError
+from smcspo.orchestrator.runtime.scenario_check import check, choice_reason
 from smcspo.orchestrator.runtime.scenario_model import REPO_ROOT
 
 
@@ -74,38 +75,27 @@ class _Reader:
     def get(self, key, default=None):
         return self.d.get(key, default)
 
-    def number(self, key, default, *, positive=False, minimum=None):
-        v = self.d.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.err(key, f"must be a finite number, got {v!r}")
-        if positive and v <= 0:
-            raise self.err(key, f"must be > 0, got {v!r}")
-        if minimum is not None and v < minimum:
-            raise self.err(key, f"must be >= {minimum}, got {v!r}")
-        return float(v)
+    def value(self, key, default=None, n=None):
+        """The value of ``key`` (``default`` when absent) checked against its type and rule in the
+        key table (:func:`orchestrator.runtime.scenario_check.check`; ``n``: the joint count)."""
+        return check(self.where, f"{self.table}.{key}", self.d.get(key, default), n)
 
-    def choice(self, key, default, choices):
-        v = self.d.get(key, default)
-        if v not in choices:
-            hint = difflib.get_close_matches(str(v), [str(c) for c in choices], n=1)
-            raise self.err(key, f"must be one of {list(choices)}, got {v!r}"
-                           + (f"; did you mean {hint[0]!r}?" if hint else ""))
-        return v
+    number = boolean = value
 
-    def boolean(self, key, default):
+    def choice(self, key, default, choices=None):
+        """``key``'s word: one of its ``enum:`` words in the key table, or of ``choices`` where
+        they depend on other keys (the registry robots of a non-fake plant)."""
+        if choices is None:
+            return self.value(key, default)
         v = self.d.get(key, default)
-        if not isinstance(v, bool):
-            raise self.err(key, f"must be true or false, got {v!r}")
+        reason = choice_reason(v, choices)
+        if reason is not None:
+            raise self.err(key, reason)
         return v
 
     def vector(self, key, n, *, scale=1.0):
-        v = self.d[key]
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            v = [v] * n
-        if not isinstance(v, list) or len(v) != n or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
-            raise self.err(key, f"must be {n} finite numbers (one per joint), got {v!r}")
-        return tuple(float(x) * scale for x in v)
+        """``key``'s per-joint value as ``n`` floats, times ``scale``."""
+        return tuple(x * scale for x in self.value(key, None, n))
 
 
 def _resolve_path(text: str, base: Path) -> Path:

@@ -62,15 +62,46 @@ reason, raised before anything starts. Command-line overrides
 (``--plant``, ``--robot``, ``--duration``, ``--dt``, ``--set table.key=value``)
 are applied to the raw tables before validation, so they are checked the same way;
 an error about a key a flag set names that flag (``--duration -3.0: time.duration:
-...``) instead of the file. The physics options of ``[plant]`` and its sub-tables are
-checked against the rule table ``_PLANT_RULES``; what only the plant's model can check
-(PyBullet's damping stable at ``dt``) :func:`check_plant_builds` checks by building it.
+...``) instead of the file.
+
+Where each kind of rule lives:
+
+- a key's own rule (its type, bounds, integer or whole numbers, allowed words, one number per
+  joint, a non-blank string): data in the key table :data:`.scenario_keys.KEYS`, checked by the
+  one checker :func:`.scenario_check.check` (through :class:`.scenario_tables._Reader` and
+  :func:`.scenario_plant._check_plant_options`) and carried by the JSON Schema and docs/scenarios.md;
+- the controller's own keys: ``controller.adaptive.ControllerConfig``; your FMU's variable mapping:
+  ``plant.fmu_plant.FmuMapping``; ``[[faults]]``: :mod:`.faults`;
+- what only the plant's model can check (PyBullet's damping stable at ``dt``, a user FMU that
+  instantiates): :func:`check_plant_builds`, by building it;
+- the cross-key rules, written by hand in the table parsers (this module and :mod:`.scenario_plant`):
+
+  - ``[robot]``: ``name`` or ``urdf``, not both; a fake plant takes ``fakeN``, not a URDF; ``name``
+    a registry robot unless the plant is fake; ``urdf`` names a ``.urdf`` file that reads;
+  - ``[plant]``: an arm property in ``[plant]`` and in ``[plant.pybullet]``/``[plant.fmu]`` (keep
+    one); ``"robot"`` needs a registry or URDF robot; ``friction_scale_after`` on PyBullet only;
+    ``plant.pybullet.link_damping`` 0 when an armature is set; your FMU (``plant.fmu.path``): the
+    file exists and its mapping names its variables, our arm FMU's keys and flags setting arm
+    properties refused;
+  - ``[time]``: ``duration`` at least one step of ``dt``;
+  - ``[initial]``: ``q0`` or ``q0_deg``, not both; ``q0`` inside the position limits (the robot's
+    or your FMU's ``lower``/``upper``); the robot's default ``q0`` only for its own joint count;
+  - ``[trajectory]``: ``cycles`` with kind ``"cycles"`` only; one of ``q_goal``, ``q_goal_deg``,
+    ``goal_offset_deg``; the goal ``"robot"`` needs a registry robot with the plant's joint count;
+  - ``[controller]``: ``implementation = "fmu"`` needs a real plant; ``fmu_path`` with
+    ``implementation = "fmu"`` only, an existing file; ``identified_table`` needs ``identified``,
+    a readable file with ``J``, ``B`` of the plant's joints; ``J`` required; ``es_update = "cycle"``
+    needs a cycle of whole steps; the default ``tau_max`` from the robot's limits or your FMU's;
+  - ``[runtime]``: ``report_every <= grant_window``;
+  - ``[launcher]``: a template using ``{host}`` needs ``[launcher.hosts]``;
+  - ``[security]``: ``dir`` an existing directory.
 
 Where the parts live: :mod:`.scenario_model` (:class:`Scenario`, the table schema ``SCHEMA``,
 where scenario files live), :mod:`.scenario_tables` (reading raw tables, overrides, the flag
-an error names), :mod:`.scenario_plant` (the ``[plant]`` rule table and your own FMU's checks),
-:mod:`.scenario_flags` (the command-line flags), :mod:`.scenario_keys` (every key's default,
-unit and meaning); this module reads each table in turn (:func:`parse_scenario`).
+an error names), :mod:`.scenario_plant` (the ``[robot]`` and ``[plant]`` tables and your own FMU's
+checks), :mod:`.scenario_flags` (the command-line flags), :mod:`.scenario_keys` (every key's type,
+rule, default, unit and meaning), :mod:`.scenario_check` (the one checker of a key's value); this
+module reads each table in turn (:func:`parse_scenario`).
 """
 
 from __future__ import annotations

@@ -15,8 +15,9 @@ are read from the dataclass. Each key's rule (bounds, whole numbers, non-empty, 
 refusal says) is data of its :class:`Key`: :func:`orchestrator.runtime.scenario_check.check` checks a
 value against it (a per-joint list's length is the robot's joint count, which the parser gives it),
 the JSON Schema and the docs carry it. The rules between keys are
-:func:`orchestrator.runtime.scenario.parse_scenario`'s, table by table; the values of the controller's own keys and of your FMU's variable mapping are checked by the
-controller and the FMU plant (:data:`CHECKED_ELSEWHERE`). Tests keep ``docs/scenarios.md`` equal to
+:func:`orchestrator.runtime.scenario.parse_scenario`'s, table by table (listed in its module's
+docstring); the values of the controller's own keys and of your FMU's variable mapping are checked
+by the controller and the FMU plant (:data:`CHECKED_ELSEWHERE`). Tests keep ``docs/scenarios.md`` equal to
 :func:`markdown` (regenerate with ``smcspo scenarios --keys > docs/scenarios.md``) and the shipped
 JSON Schema equal to :func:`json_schema` (``smcspo scenarios --schema > orchestrator/runtime/scenario.schema.json``).
 """

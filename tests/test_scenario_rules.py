@@ -24,7 +24,8 @@ BARE = '[controller]\nJ = 1.0\nB = 0.1\n'
 #: The other keys a value needs to be read at all (rules between keys).
 CONTEXT = {"trajectory.cycles": ['trajectory.kind="cycles"']}
 
-#: Accepted values that must also pass what is not a value rule (a URDF that reads).
+#: Accepted values that must also pass what is not a value rule (a URDF that reads), read in the bare
+#: file (in the default, controller.identified = "auto" would first identify that arm: seconds).
 ACCEPTED = {"robot.urdf": "pybullet_data:kuka_iiwa/model.urdf"}
 
 
@@ -118,7 +119,7 @@ def _raw(base: str, overrides: list[str]) -> dict:
 def _base_accepting(key: str, bases: list[str]) -> tuple[str, list[str]]:
     """The first base scenario (the default, else a bare file) in which ``key``'s accepted value loads."""
     errors = []
-    for base in bases:
+    for base in bases[1:] if key in ACCEPTED else bases:
         overrides = [*CONTEXT.get(key, []), f"{key}={_toml(_accepted(key))}"]
         try:
             load_scenario(base, overrides)

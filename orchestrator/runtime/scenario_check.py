@@ -36,16 +36,19 @@ def check(where: str, key: str, value, n: int | None = None, *, name: str | None
     return _normal(k, value, n)
 
 
-def choice_reason(value, choices) -> str | None:
-    """Why ``value`` is not one of ``choices`` (words: with a close-match suggestion), or None."""
+def choice_reason(value, choices, says: str = "") -> str | None:
+    """Why ``value`` is not one of ``choices`` (words: with a close-match suggestion), or None;
+    ``says`` in parentheses after the choices."""
+    paren = f" ({says})" if says else ""
     if all(isinstance(c, int) for c in choices):
         if isinstance(value, bool) or value not in choices:
-            return f"must be {' or '.join(map(str, choices))}, got {value!r}"
+            return f"must be {' or '.join(map(str, choices))}{paren}, got {value!r}"
         return None
     if value in choices:
         return None
     hint = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1)
-    return f"must be one of {list(choices)}, got {value!r}" + (f"; did you mean {hint[0]!r}?" if hint else "")
+    return (f"must be one of {list(choices)}{paren}, got {value!r}"
+            + (f"; did you mean {hint[0]!r}?" if hint else ""))
 
 
 def _finite(x) -> bool:
@@ -125,7 +128,7 @@ def _boolean(k: Key, key: str, v, n):
 
 def _enum(k: Key, key: str, v, n):
     words = k.type[len("enum:"):].split(",")
-    return choice_reason(v, [int(w) if w.isdigit() else w for w in words])
+    return choice_reason(v, [int(w) if w.isdigit() else w for w in words], k.says)
 
 
 def _string(k: Key, key: str, v, n):

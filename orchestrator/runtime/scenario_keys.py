@@ -63,8 +63,8 @@ class Key(NamedTuple):
     - ``whole``: numbers with whole values (counts; ``4096.0`` is one);
     - ``nonempty``: a string that is not blank; ``pattern``: a string in which this regular
       expression is found (``re.search``, as JSON Schema's ``pattern``);
-    - ``says``: how a refusal names the rule in words: for a number, what follows the rule in
-      parentheses (its unit, what 0 means); for a string, what it must be.
+    - ``says``: how a refusal names the rule in words: for a number or a word of ``enum:``, what
+      follows the rule in parentheses (its unit, what 0 means); for a string, what it must be.
 
     :func:`orchestrator.runtime.scenario_check.check` checks a value against type and rule;
     :func:`json_schema` and :func:`markdown` carry the same rule."""
@@ -241,7 +241,8 @@ KEYS: dict[str, Key] = {
     "runtime.pin_cpus": K("pin_cpus", "\"auto\"", "", "`auto`, `off` or [plant CPU, controller CPU]"),
     "runtime.transport": K("enum:queued,lowlatency", "\"queued\"", "",
         "Zenoh's unicast transport: `queued` (a slow extra reader never "
-                          "stalls the run) or `lowlatency` (faster; docs/protocol.md, Congestion and loss)"),
+                          "stalls the run) or `lowlatency` (faster; docs/protocol.md, Congestion and loss)",
+        says="Zenoh's unicast transport, the same for every process of the run"),
     "launcher.template": K("string", "\"{command}\"", "", "how to start a participant, e.g. \"ssh {host} {command}\"",
         pattern=r"\{command\}", says="a string containing {command}"),
     "launcher.hosts.plant": K("string", "-", "", "host of the plant for {host}",

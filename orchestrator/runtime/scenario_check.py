@@ -69,21 +69,25 @@ def _bounds(k: Key) -> str:
                         if getattr(k, f) is not None)
 
 
-def _paren(k: Key, whole_rule: bool, lead: str = "") -> str:
-    """`` (says)`` of a refusal: ``says``, or in a [plant] option's wording its unit; ``lead`` first."""
-    words = k.says or (k.unit if whole_rule and k.unit not in ("", "-") else "")
+def _option(key: str) -> bool:
+    """A physics option of ``[plant]`` or its sub-tables: its refusal states the whole rule, with its unit."""
+    return key.startswith("plant.")
+
+
+def _paren(k: Key, with_unit: bool, lead: str = "") -> str:
+    """`` (says)`` of a refusal: ``says``, else (``with_unit``) the key's unit; ``lead`` first."""
+    words = k.says or (k.unit if with_unit and k.unit not in ("", "-") else "")
     inner = ", ".join(w for w in (lead, words) if w)
     return f" ({inner})" if inner else ""
 
 
 def _number(k: Key, key: str, v, n):
-    whole_rule = key.startswith("plant.")
-    rule = _bounds(k)
     if _finite(v) and _keeps(k, v):
         return None
-    if whole_rule or not _finite(v):
-        return f"must be a finite number{' ' + rule if whole_rule and rule else ''}{_paren(k, whole_rule)}"
-    return f"must be {rule}{_paren(k, whole_rule)}"
+    rule, option = _bounds(k), _option(key)
+    if option or not _finite(v):
+        return f"must be a finite number{' ' + rule if option and rule else ''}{_paren(k, option)}"
+    return f"must be {rule}{_paren(k, False)}"
 
 
 def _integer(k: Key, key: str, v, n):
@@ -101,7 +105,7 @@ def _per_joint(k: Key, key: str, v, n):
     if fits and all(_keeps(k, x) for x in values):
         return None
     rule, number = _bounds(k), "whole number" if k.whole else "finite number"
-    if key.startswith("plant."):   # a physics option: the whole rule in one sentence
+    if _option(key):
         return f"must be a {number}{' ' + rule if rule else ''} or {n} of them{_paren(k, True, 'one per joint')}"
     if not fits:
         return f"must be {n} finite numbers (one per joint)"

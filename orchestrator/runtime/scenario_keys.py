@@ -1,7 +1,10 @@
 """Every scenario key, typed: the one description of the scenario format.
 
 :data:`KEYS` maps each dotted key (``table.key``, ``table.sub.key``) to a :class:`Key`: its type
-(a name in :data:`TYPES`, each a JSON Schema fragment), default, unit and meaning. From it come
+(a name in :data:`TYPES`, each a JSON Schema fragment), default, unit, meaning and rule. From it come
+
+- the check of each value, type and rule, with the refusal's wording
+  (:func:`orchestrator.runtime.scenario_check.check`, which the table parsers call);
 
 - :data:`SCHEMA`, the nested table -> keys map the parser checks every file against (unknown keys
   refused with a close-match suggestion, :func:`orchestrator.runtime.scenario_tables._check_keys`);

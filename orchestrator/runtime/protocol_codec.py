@@ -6,6 +6,11 @@ the per-step fast paths (:meth:`Codec.decode_sample`, :meth:`Codec.decode_comman
 :meth:`Codec.decode_grant`) accept exactly the same messages without building a message object
 and hand a failing one to :meth:`Codec.decode` for its reason. The encoders write the layout of
 :mod:`.protocol_layout`; SAMPLE and COMMAND payloads are their float64 arrays' own bytes.
+
+Where the C codec builds (:mod:`.protocol_native`), each per-step path (SAMPLE and COMMAND,
+encode and fast decode, :meth:`CommandFrame.finish`) is one call into it, with the same rules and
+bytes; the Python fast paths below are the reference and serve where it does not build
+(:attr:`Codec.native` says which serves).
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import warnings
 import numpy as np
 
 from smcspo.common.errors import ProtocolError
+from smcspo.orchestrator.runtime import protocol_native
 from smcspo.orchestrator.runtime.protocol_layout import (
     COMMAND_FIELDS, END_STRUCT, HEADER_SIZE, HEADER_STRUCT, HELLO_STRUCT, MAGIC, MAX_BATCH, MAX_JOINTS, NAME_SIZE,
     OBS_STRUCT, PROTOCOL_VERSION, SAMPLE_FIELDS, SESSION_ID_SIZE, START_STRUCT, Command, End, EndCode, Grant, Hello,
@@ -36,9 +42,12 @@ class Codec:
         Joint count ``n`` of every array.
     role : Role
         The sender role written into the headers this codec encodes.
+    native : bool, optional
+        ``False``: the Python per-step paths even where the C codec builds (the reference, for
+        tests and benchmarks); default: the C codec where it builds (:mod:`.protocol_native`).
     """
 
-    def __init__(self, run_id: str, n_joints: int, role: Role = Role.NONE):
+    def __init__(self, run_id: str, n_joints: int, role: Role = Role.NONE, native: bool = True):
         if not 1 <= int(n_joints) <= MAX_JOINTS:
             raise ProtocolError(f"n_joints = {n_joints} is out of range 1..{MAX_JOINTS}")
         self.run_id = validate_run_id(run_id)
@@ -56,6 +65,23 @@ class Codec:
         self._head_post = {k: _HEAD_POST.pack(self.n, int(self.role), self._sizes[k]) for k in MessageKind}
         self._sat = slice(HEADER_SIZE + 16 * self.n, HEADER_SIZE + 24 * self.n)
         self._sat_struct = struct.Struct(f"<{self.n}d")
+        self._init_native(native)
+
+    def _init_native(self, native: bool) -> None:
+        """The C codec's calls and the buffers its decoder fills (one per kind; the values a fast
+        decoder returns are a read-only view of it, valid until the next decode of that kind)."""
+        nat = protocol_native.load() if native else None
+        #: True when the C codec serves the per-step paths (:mod:`.protocol_native`)
+        self.native = nat is not None
+        self._nat_decode = nat.decode_into if nat is not None else None
+        self._nat_encode = nat.encode if nat is not None else None
+        self._nat_finish = nat.finish if nat is not None else None
+        self._out, self._out_view = {}, {}
+        for k in (MessageKind.SAMPLE, MessageKind.COMMAND):
+            self._out[k] = np.zeros(self._sizes[k] // 8)
+            view = self._out[k].view()
+            view.flags.writeable = False
+            self._out_view[k] = view
 
     # ------------------------------------------------------------------ encode
     def _header(self, kind: MessageKind, step: int, t: float) -> bytes:
@@ -87,6 +113,12 @@ class Codec:
         return self._header(MessageKind.START, 0, 0.0) + START_STRUCT.pack(*ids)
 
     def sample(self, step: int, t: float, q, qd, tau_applied) -> bytes:
+        if self._nat_encode is not None:
+            k = MessageKind.SAMPLE
+            msg = self._nat_encode(self._head_pre[k], step, t, self._head_post[k], self._sizes[k],
+                                   (q, qd, tau_applied))
+            if msg is not None:
+                return msg
         try:  # fast path: float64 arrays are their own wire bytes (the same bytes as below)
             if {q.dtype, qd.dtype, tau_applied.dtype} == _F8_ONLY:
                 k = MessageKind.SAMPLE
@@ -103,6 +135,11 @@ class Codec:
 
     def command(self, step: int, t: float, arrays) -> bytes:
         """Encode COMMAND ``step`` from the 15 arrays of :data:`COMMAND_FIELDS`, in order."""
+        if self._nat_encode is not None and len(arrays) == len(COMMAND_FIELDS):
+            k = MessageKind.COMMAND
+            msg = self._nat_encode(self._head_pre[k], step, t, self._head_post[k], self._sizes[k], arrays)
+            if msg is not None:
+                return msg
         try:  # fast path: float64 arrays are their own wire bytes (the same bytes as below)
             if len(arrays) == len(COMMAND_FIELDS) and {a.dtype for a in arrays} == _F8_ONLY:
                 k = MessageKind.COMMAND
@@ -155,9 +192,16 @@ class Codec:
         ``tau_applied`` (N m): a read-only view of ``buf``. The same checks as
         :meth:`decode` (a message that fails one is decoded by :meth:`decode`,
         which raises its :class:`ProtocolError`); no message object is built.
+        With the C codec ``values`` is a read-only view of this codec's SAMPLE buffer instead,
+        valid until its next ``decode_sample``.
         """
         kind = MessageKind.SAMPLE
-        if len(buf) == HEADER_SIZE + self._sizes[kind] and buf[:24] == self._head_pre[kind]:
+        if self._nat_decode is not None:
+            t = self._nat_decode(buf, expect_step, self._head_pre[kind], self.n, self._sizes[kind], -1,
+                                 self._out[kind])
+            if t is not None:
+                return expect_step, t, self._out_view[kind]
+        elif len(buf) == HEADER_SIZE + self._sizes[kind] and buf[:24] == self._head_pre[kind]:
             step, t, n, role, plen = _HEAD_TAIL.unpack_from(buf, 24)
             if (step == expect_step and n == self.n and plen == self._sizes[kind] and role in _ROLES
                     and _isfinite(t)):
@@ -173,10 +217,16 @@ class Codec:
         ``values[i n:(i + 1) n]`` is the array :data:`COMMAND_FIELDS` ``[i]`` (``tau``
         first): a read-only view of ``buf``. The same checks as :meth:`decode`
         (a message that fails one is decoded by :meth:`decode`, which raises its
-        :class:`ProtocolError`); no message object is built.
+        :class:`ProtocolError`); no message object is built. With the C codec ``values`` is a
+        read-only view of this codec's COMMAND buffer instead, valid until its next ``decode_command``.
         """
         kind = MessageKind.COMMAND
-        if len(buf) == HEADER_SIZE + self._sizes[kind] and buf[:24] == self._head_pre[kind]:
+        if self._nat_decode is not None:
+            t = self._nat_decode(buf, expect_step, self._head_pre[kind], self.n, self._sizes[kind], 2,
+                                 self._out[kind])
+            if t is not None:
+                return expect_step, t, self._out_view[kind]
+        elif len(buf) == HEADER_SIZE + self._sizes[kind] and buf[:24] == self._head_pre[kind]:
             step, t, n, role, plen = _HEAD_TAIL.unpack_from(buf, 24)
             if (step == expect_step and n == self.n and plen == self._sizes[kind] and role in _ROLES
                     and _isfinite(t)):
@@ -330,7 +380,10 @@ class CommandFrame:
         self._buf[:24] = codec._head_pre[kind]
         self._buf[40:48] = codec._head_post[kind]
         self.fields = np.frombuffer(self._buf, dtype="<f8", offset=HEADER_SIZE).reshape(len(COMMAND_FIELDS), codec.n)
+        self._nat_finish = codec._nat_finish
 
     def finish(self, step: int, t: float) -> bytes:
+        if self._nat_finish is not None:
+            return self._nat_finish(self._buf, step, t)
         _STEP_T.pack_into(self._buf, 24, step, t)
         return bytes(self._buf)

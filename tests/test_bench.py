@@ -47,6 +47,10 @@ def test_bench_json_has_every_figure_and_consistent_ratios():
     assert 0 < r["codec_sample_us"] and 0 < r["codec_command_us"]
     assert r["codec_us"] == max(r["codec_sample_us"], r["codec_command_us"])
     assert r["codec_command_from_arrays_us"] > 0 and r["codec_full_decode_us"] > 0
+    # which codec served, and the Python reference beside it
+    from smcspo.orchestrator.runtime import protocol_native
+    assert r["codec_impl"] == protocol_native.status()
+    assert r["codec_python_us"] == max(r["codec_python_sample_us"], r["codec_python_command_us"]) > 0
     compute = 1e6 / (med["plant_step_us"] + med["controller_step_us"])
     assert math.isclose(r["ratio_inprocess_to_compute_bound"], med["inprocess_steps_per_s"] / compute, rel_tol=1e-12)
     assert math.isclose(r["ratio_inprocess_fmu_to_fmpy_loop"],

@@ -14,7 +14,10 @@ participants make (:mod:`orchestrator.runtime.participants`): a SAMPLE through
 - ``codec_command_from_arrays_us``: a COMMAND whose 15 arrays are first copied into the frame
   (a controller without ``step_into``);
 - ``codec_full_decode_us``: :meth:`Codec.decode` of a COMMAND (the general path, which builds a
-  message object), for comparison.
+  message object), for comparison;
+- ``codec_impl``: ``"native"`` when the C codec (:mod:`orchestrator.runtime.protocol_native`)
+  served, else why the Python one did; ``codec_python_*``: the same figures of the Python per-step
+  paths (``Codec(native=False)``, the reference), measured in the same call.
 """
 
 from __future__ import annotations
@@ -23,15 +26,24 @@ import timeit
 
 import numpy as np
 
+from smcspo.orchestrator.runtime import protocol_native
 from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS, Codec, MessageKind, Role
 
 RUN_ID = "bench-codec"
 
 
 def measure(n_joints: int = 7, number: int = 20000, repeats: int = 5) -> dict:
-    """The ``codec_*`` figures (us per message, best of ``repeats``)."""
-    plant = Codec(RUN_ID, n_joints, Role.PLANT)
-    ctrl = Codec(RUN_ID, n_joints, Role.CONTROLLER)
+    """The ``codec_*`` figures (us per message, best of ``repeats``), and ``codec_python_*``."""
+    out = _measure(n_joints, number, repeats, native=True)
+    out["codec_impl"] = protocol_native.status()
+    py = _measure(n_joints, number, repeats, native=False)
+    out.update({k.replace("codec_", "codec_python_", 1): v for k, v in py.items() if k != "codec_n_joints"})
+    return out
+
+
+def _measure(n_joints: int, number: int, repeats: int, native: bool) -> dict:
+    plant = Codec(RUN_ID, n_joints, Role.PLANT, native=native)
+    ctrl = Codec(RUN_ID, n_joints, Role.CONTROLLER, native=native)
     rng = np.random.default_rng(0)
     q, qd, tau = (rng.standard_normal(n_joints) for _ in range(3))
     arrays = [rng.standard_normal(n_joints) for _ in COMMAND_FIELDS]

@@ -48,8 +48,9 @@ def format_report(r: dict) -> str:
         f"receive callback, CPUs {r['pingpong_cpus'] or 'not pinned'}): {_f(r['pingpong_steps_per_s'])} round trips/s",
         f"  ping-pong with SAMPLE/COMMAND encoded and decoded: {_f(r['pingpong_codec_steps_per_s'])} round trips/s "
         f"({r['ratio_pingpong_codec_to_raw']:.2f} x the raw round trip)",
-        f"  codec: {r['codec_us']:.1f} us per message (SAMPLE {r['codec_sample_us']:.1f}, COMMAND "
-        f"{r['codec_command_us']:.1f}: encode, decode and validate)",
+        f"  codec ({r.get('codec_impl', 'native')}): {r['codec_us']:.1f} us per message (SAMPLE "
+        f"{r['codec_sample_us']:.1f}, COMMAND {r['codec_command_us']:.1f}: encode, decode and validate; the Python "
+        f"reference {r.get('codec_python_us', float('nan')):.1f})",
         f"  plant step        {_f(r['plant_step_us'], '7.1f')} us",
         f"  controller step   {_f(r['controller_step_us'], '7.1f')} us",
         f"  compute bound     {r['compute_bound_steps_per_s']:8.0f} steps/s  = 1/(plant + controller)",

@@ -211,9 +211,22 @@ def zenoh_config(settings: ZenohSettings, default_listen: tuple[str, ...] = ("tc
 def _sender(sample) -> str:
     """The zid of the session that published ``sample`` ("" when it did not say: its source info).
 
-    Without TLS and access control (insecure mode) this is what the sender claims, not a proof."""
+    Without TLS and access control (insecure mode) this is what the sender claims, not a proof.
+    The text of each zid is made once (:data:`_ZID_TEXT`): 0.5 us a message instead of 1.0 here."""
     info = sample.source_info
-    return "" if info is None else str(info.source_id.zid)
+    if info is None:
+        return ""
+    zid = info.source_id.zid
+    text = _ZID_TEXT.get(zid)
+    if text is None:
+        if len(_ZID_TEXT) >= 1024:  # a run hears a handful of sessions; a flood of forged ids stays bounded
+            _ZID_TEXT.clear()
+        text = _ZID_TEXT[zid] = str(zid)
+    return text
+
+
+#: zenoh.ZenohId -> its text, for :func:`_sender`
+_ZID_TEXT: dict = {}
 
 
 class _ZenohToken(PresenceToken):

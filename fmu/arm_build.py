@@ -118,8 +118,14 @@ def _shared_lib_suffix() -> str:
 
 #: The CMake include the CMakeLists.txt of our FMUs share, in the folder above their own.
 COMMON_CMAKE = "fmu_common.cmake"
-#: The FMI 3.0 functions none of our FMUs supports, one file copied into each FMU's sources/.
-SHARED_FMI3_INC = REPO_ROOT / "fmu" / "fmi3_unsupported.inc"
+#: The C includes the FMI 3.0 interfaces of our FMUs share (the logging and refusals every one
+#: writes alike, and the functions none supports), in ``fmu/``; each FMU carries a copy in its sources/.
+SHARED_FMI3_INCLUDES = {name: REPO_ROOT / "fmu" / name for name in ("fmi3_common.inc", "fmi3_unsupported.inc")}
+
+
+def fmu_source_file(name: str, own_dir: Path) -> Path:
+    """Where the FMU source ``name`` is: one of :data:`SHARED_FMI3_INCLUDES`, else in ``own_dir``."""
+    return SHARED_FMI3_INCLUDES.get(name, own_dir / name)
 
 
 def _hash_inputs(source_dir: Path, model_description: bytes, defs: Mapping[str, str],
@@ -385,8 +391,7 @@ def build_arm_fmu(robot: str, out_dir: str | Path | None = None, *, fmi_version:
     md = gen_dir / f"modelDescription{tag}.xml"
     defs = {"ARM_GENERATED_DIR": str(gen_dir), "ARM_FMI_VERSION": fmi_version[0],
             "ARM_FMI3_SCALARS": "ON" if scalars else "OFF"}
-    extra = {f"sources/{name}": (SHARED_FMI3_INC if name == SHARED_FMI3_INC.name else
-                                 (gen_dir if name == "arm_params.h" else ARM_SOURCE_DIR) / name)
+    extra = {f"sources/{name}": fmu_source_file(name, gen_dir if name == "arm_params.h" else ARM_SOURCE_DIR)
              for name in ARM_SOURCES[fmi_version] + ARM_HEADERS[fmi_version]}
     if fmi_version == "3.0":
         extra["sources/buildDescription.xml"] = gen_dir / f"buildDescription{tag}.xml"

@@ -242,7 +242,8 @@ UNITS: dict[str, dict[str, int]] = {
 ARM_SOURCES = {"2.0": ("arm_fmi2.c", "arm_core.c", "arm_dynamics.c"),
                "3.0": ("arm_fmi3.c", "arm_core.c", "arm_dynamics.c")}
 ARM_HEADERS = {"2.0": ("arm_core.h", "arm_dynamics.h", "arm_params.h"),
-               "3.0": ("arm_core.h", "arm_dynamics.h", "arm_params.h", "fmi3_unsupported.inc")}
+               "3.0": ("arm_core.h", "arm_dynamics.h", "arm_params.h",
+                       "fmi3_common.inc", "fmi3_unsupported.inc")}
 #: Suffix of the model identifier of each FMI 3.0 variant (arrays, or scalars with ``--scalars``).
 FMI3_SUFFIX = "_fmi3"
 FMI3_SCALARS_SUFFIX = "_fmi3_scalars"

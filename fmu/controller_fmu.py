@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from smcspo.common.errors import FmuError, ParameterError
-from smcspo.fmu.arm_build import SHARED_FMI3_INC
+from smcspo.fmu.arm_build import fmu_source_file
 from smcspo.fmu.controller_model import (CONTROLLER_SOURCE_DIR, HEADER_FILES, HEADER_FILES_FMI3, MAX_JOINTS,
                                   MODEL_IDENTIFIER,
                                   MODEL_IDENTIFIER_FMI3, MODEL_IDENTIFIER_FMI3_SCALARS, SOURCE_FILES,
@@ -76,7 +76,7 @@ def build_controller_fmu(out_dir: str | Path | None = None, *, force: bool = Fal
     md = write_model_description(build_dir / "generated" / "modelDescription.xml", fmi_version, scalars=scalars)
     src = CONTROLLER_SOURCE_DIR / "sources"
     names = SOURCE_FILES + HEADER_FILES + ((SOURCE_FILES_FMI3 + HEADER_FILES_FMI3) if fmi3 else ())
-    extra = {f"sources/{name}": (SHARED_FMI3_INC if name == SHARED_FMI3_INC.name else src / name) for name in names}
+    extra = {f"sources/{name}": fmu_source_file(name, src) for name in names}
     if fmi3:
         extra["sources/buildDescription.xml"] = write_build_description(
             build_dir / "generated" / "buildDescription.xml", scalars=scalars)

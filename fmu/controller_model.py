@@ -38,7 +38,7 @@ SOURCE_FILES = ("fmi2_smcspo.c", "smcspo_core.c")
 HEADER_FILES = ("smcspo_core.h", "smcspo_vr.h")
 #: The FMI 3.0 variant adds these (a layer over the FMI 2.0 wrapper).
 SOURCE_FILES_FMI3 = ("fmi3_smcspo.c",)
-HEADER_FILES_FMI3 = ("fmi3_unsupported.inc",)
+HEADER_FILES_FMI3 = ("fmi3_common.inc", "fmi3_unsupported.inc")
 #: Value reference of the FMI 3.0 independent variable ``time`` (VR_TIME3 in fmi3_smcspo.c).
 VR_TIME3 = 9000
 

@@ -2,11 +2,11 @@
  * other variable types, clocks, event mode, derivatives): each logs and returns fmi3Error.
  * Written once from fmpy's fmi3FunctionTypes.h so every signature matches the standard; one file
  * for every FMU (fmu/arm/arm_fmi3.c, fmu/smcspo_controller/sources/fmi3_smcspo.c), copied into each
- * FMU's sources/. The includer defines FMI3_UNSUPPORTED(instance, name) (its logging function), and
- * FMI3_SUPPORTS_BOOLEAN when it implements fmi3GetBoolean/fmi3SetBoolean itself. */
+ * FMU's sources/. The includer includes fmi3_common.inc first (it defines FMI3_UNSUPPORTED(instance, name),
+ * the logging answer), and defines FMI3_SUPPORTS_BOOLEAN when it implements fmi3GetBoolean/fmi3SetBoolean itself. */
 
 #ifndef FMI3_UNSUPPORTED
-#error "define FMI3_UNSUPPORTED(instance, name) before including fmi3_unsupported.inc"
+#error "include fmi3_common.inc (or define FMI3_UNSUPPORTED(instance, name)) before fmi3_unsupported.inc"
 #endif
 
 fmi3Status fmi3EnterEventMode(fmi3Instance instance) {

@@ -21,7 +21,7 @@ else()
   message(FATAL_ERROR "ARM_FMI_VERSION must be 2 or 3, got ${ARM_FMI_VERSION}")
 endif()
 add_library(${FMI_MODEL_IDENTIFIER} SHARED ${ARM_FMI_SOURCE} arm_core.c arm_dynamics.c)
-# ../fmi3_unsupported.inc: shared with the controller FMU
+# ../fmi3_common.inc, ../fmi3_unsupported.inc: shared with the controller FMU
 target_include_directories(${FMI_MODEL_IDENTIFIER} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/..
                            ${ARM_GENERATED_DIR} ${FMI_HEADERS_DIR})
 # fmi2Functions.h / fmi3Functions.h mark the FMI functions visibility("default") (FMI2_Export / FMI3_Export).

@@ -1,6 +1,7 @@
 /* FMI-version-independent logic of the arm FMU; see arm_core.h. */
 #include <math.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "arm_core.h"
@@ -204,5 +205,42 @@ int arm_core_refresh_qdd(arm_data *d, char *err, size_t n) {
         return -1;
     }
     d->qdd_valid = 1;
+    return 0;
+}
+
+/* ---------------------------------------------------------------- FMU state snapshots */
+
+static int state_alloc(void **s, char *err, size_t n) {
+    if (!*s) {
+        *s = malloc(sizeof(arm_data));
+        if (!*s) { snprintf(err, n, "out of memory"); return -1; }
+    }
+    return 0;
+}
+
+int arm_core_state_get(const arm_data *d, void **s, char *err, size_t n) {
+    if (state_alloc(s, err, n)) return -1;
+    memcpy(*s, d, sizeof(arm_data));
+    return 0;
+}
+
+void arm_core_state_set(arm_data *d, const void *s) { memcpy(d, s, sizeof(arm_data)); }
+
+void arm_core_state_free(void **s) {
+    if (s && *s) { free(*s); *s = NULL; }
+}
+
+size_t arm_core_state_size(void) { return sizeof(arm_data); }
+
+int arm_core_state_serialize(const void *s, void *bytes, size_t size, char *err, size_t n) {
+    if (!s || size < sizeof(arm_data)) { snprintf(err, n, "buffer too small"); return -1; }
+    memcpy(bytes, s, sizeof(arm_data));
+    return 0;
+}
+
+int arm_core_state_deserialize(const void *bytes, size_t size, void **s, char *err, size_t n) {
+    if (size != sizeof(arm_data)) { snprintf(err, n, "size %zu, expected %zu", size, sizeof(arm_data)); return -1; }
+    if (state_alloc(s, err, n)) return -1;
+    memcpy(*s, bytes, sizeof(arm_data));
     return 0;
 }

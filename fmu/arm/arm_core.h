@@ -51,4 +51,13 @@ int arm_core_refresh_qdd(arm_data *d, char *err, size_t n);
 /* One communication step [t, t + H]. */
 int arm_core_do_step(arm_data *d, double t, double H, char *err, size_t n);
 
+/* FMU state snapshots (fmi2GetFMUstate / fmi3GetFMUState ...): a heap copy of arm_data, serialized
+ * as its bytes. Each int function returns 0, or -1 with a message. */
+int arm_core_state_get(const arm_data *d, void **s, char *err, size_t n);   /* allocates *s when NULL */
+void arm_core_state_set(arm_data *d, const void *s);
+void arm_core_state_free(void **s);                                         /* *s = NULL */
+size_t arm_core_state_size(void);
+int arm_core_state_serialize(const void *s, void *bytes, size_t size, char *err, size_t n);
+int arm_core_state_deserialize(const void *bytes, size_t size, void **s, char *err, size_t n);
+
 #endif

@@ -18,6 +18,7 @@ typedef struct {
     fmi2CallbackFunctions cb;
     char *name;
     int logging;
+    char err[300];  /* the message of the last arm_core call that failed */
 } arm_instance;
 
 static void log_msg(arm_instance *a, fmi2Status st, const char *cat, const char *fmt, ...) {
@@ -39,6 +40,13 @@ static fmi2Status fail(arm_instance *a, const char *fn, const char *fmt, ...) {
     va_end(ap);
     log_msg(a, fmi2Error, "logStatusError", "%s: %s", fn, buf);
     return fmi2Error;
+}
+
+/* The status of an arm_core call given a->err (ARM_ERR): fmi2OK when it returned 0, else its message
+ * logged under fn. */
+#define ARM_ERR(a) (a)->err, sizeof (a)->err
+static fmi2Status core_status(arm_instance *a, const char *fn, int rc) {
+    return rc ? fail(a, fn, "%s", a->err) : fmi2OK;
 }
 
 /* ---------------------------------------------------------------- common functions */
@@ -91,34 +99,22 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol
                                fmi2Boolean stopDef, fmi2Real tStop) {
     (void)tolDef; (void)tol; (void)stopDef; (void)tStop;
     arm_instance *a = (arm_instance *)c;
-    if (!a) return fmi2Error;
-    char err[300];
-    if (arm_core_setup(&a->d, tStart, err, sizeof err)) return fail(a, "fmi2SetupExperiment", "%s", err);
-    return fmi2OK;
+    return a ? core_status(a, "fmi2SetupExperiment", arm_core_setup(&a->d, tStart, ARM_ERR(a))) : fmi2Error;
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     arm_instance *a = (arm_instance *)c;
-    if (!a) return fmi2Error;
-    char err[300];
-    if (arm_core_enter_init(&a->d, err, sizeof err)) return fail(a, "fmi2EnterInitializationMode", "%s", err);
-    return fmi2OK;
+    return a ? core_status(a, "fmi2EnterInitializationMode", arm_core_enter_init(&a->d, ARM_ERR(a))) : fmi2Error;
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     arm_instance *a = (arm_instance *)c;
-    if (!a) return fmi2Error;
-    char err[300];
-    if (arm_core_exit_init(&a->d, err, sizeof err)) return fail(a, "fmi2ExitInitializationMode", "%s", err);
-    return fmi2OK;
+    return a ? core_status(a, "fmi2ExitInitializationMode", arm_core_exit_init(&a->d, ARM_ERR(a))) : fmi2Error;
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     arm_instance *a = (arm_instance *)c;
-    if (!a) return fmi2Error;
-    char err[300];
-    if (arm_core_terminate(&a->d, err, sizeof err)) return fail(a, "fmi2Terminate", "%s", err);
-    return fmi2OK;
+    return a ? core_status(a, "fmi2Terminate", arm_core_terminate(&a->d, ARM_ERR(a))) : fmi2Error;
 }
 
 fmi2Status fmi2Reset(fmi2Component c) {
@@ -135,8 +131,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
     if (!a) return fmi2Error;
     for (size_t k = 0; k < n; ++k) {
         if (vr[k] >= ARM_VR_QDD && vr[k] < ARM_VR_QDD + ARM_N && !a->d.qdd_valid) {
-            char err[300];
-            if (arm_core_refresh_qdd(&a->d, err, sizeof err)) return fail(a, "fmi2GetReal", "%s", err);
+            if (arm_core_refresh_qdd(&a->d, ARM_ERR(a))) return fail(a, "fmi2GetReal", "%s", a->err);
             break;
         }
     }
@@ -150,9 +145,8 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     arm_instance *a = (arm_instance *)c;
     if (!a) return fmi2Error;
-    char err[300];
     for (size_t k = 0; k < n; ++k)
-        if (arm_core_set_real(&a->d, vr[k], v[k], err, sizeof err)) return fail(a, "fmi2SetReal", "%s", err);
+        if (arm_core_set_real(&a->d, vr[k], v[k], ARM_ERR(a))) return fail(a, "fmi2SetReal", "%s", a->err);
     return fmi2OK;
 }
 
@@ -171,8 +165,7 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
     if (!a) return fmi2Error;
     for (size_t k = 0; k < n; ++k) {
         if (vr[k] != ARM_VR_N_SUBSTEPS) return fail(a, "fmi2SetInteger", "unknown Integer value reference %u", (unsigned)vr[k]);
-        char err[300];
-        if (arm_core_set_substeps(&a->d, v[k], err, sizeof err)) return fail(a, "fmi2SetInteger", "%s", err);
+        if (arm_core_set_substeps(&a->d, v[k], ARM_ERR(a))) return fail(a, "fmi2SetInteger", "%s", a->err);
     }
     return fmi2OK;
 }
@@ -194,48 +187,37 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     return n ? fail((arm_instance *)c, "fmi2SetString", "the FMU has no String variables") : fmi2OK;
 }
 
-/* FMU state: a heap copy of arm_data. */
+/* FMU state: arm_core_state_* (a heap copy of arm_data). */
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) {
     arm_instance *a = (arm_instance *)c;
     if (!a || !s) return fmi2Error;
-    if (!*s) {
-        *s = malloc(sizeof(arm_data));
-        if (!*s) return fail(a, "fmi2GetFMUstate", "out of memory");
-    }
-    memcpy(*s, &a->d, sizeof(arm_data));
-    return fmi2OK;
+    return core_status(a, "fmi2GetFMUstate", arm_core_state_get(&a->d, s, ARM_ERR(a)));
 }
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) {
     arm_instance *a = (arm_instance *)c;
     if (!a || !s) return fmi2Error;
-    memcpy(&a->d, s, sizeof(arm_data));
+    arm_core_state_set(&a->d, s);
     return fmi2OK;
 }
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) {
     (void)c;
-    if (s && *s) { free(*s); *s = NULL; }
+    arm_core_state_free(s);
     return fmi2OK;
 }
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *size) {
     (void)c; (void)s;
-    *size = sizeof(arm_data);
+    *size = arm_core_state_size();
     return fmi2OK;
 }
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte bytes[], size_t size) {
-    arm_instance *a = (arm_instance *)c;
-    if (!s || size < sizeof(arm_data)) return fail(a, "fmi2SerializeFMUstate", "buffer too small");
-    memcpy(bytes, s, sizeof(arm_data));
-    return fmi2OK;
+    char err[300]; /* c may be NULL here */
+    if (!arm_core_state_serialize(s, bytes, size, err, sizeof err)) return fmi2OK;
+    return fail((arm_instance *)c, "fmi2SerializeFMUstate", "%s", err);
 }
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *s) {
-    arm_instance *a = (arm_instance *)c;
-    if (size != sizeof(arm_data)) return fail(a, "fmi2DeSerializeFMUstate", "size %zu, expected %zu", size, sizeof(arm_data));
-    if (!*s) {
-        *s = malloc(sizeof(arm_data));
-        if (!*s) return fail(a, "fmi2DeSerializeFMUstate", "out of memory");
-    }
-    memcpy(*s, bytes, sizeof(arm_data));
-    return fmi2OK;
+    char err[300]; /* c may be NULL here */
+    if (!arm_core_state_deserialize(bytes, size, s, err, sizeof err)) return fmi2OK;
+    return fail((arm_instance *)c, "fmi2DeSerializeFMUstate", "%s", err);
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
@@ -260,10 +242,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real H, fmi2Boolean noSetPrior) {
     (void)noSetPrior;
     arm_instance *a = (arm_instance *)c;
-    if (!a) return fmi2Error;
-    char err[300];
-    if (arm_core_do_step(&a->d, t, H, err, sizeof err)) return fail(a, "fmi2DoStep", "%s", err);
-    return fmi2OK;
+    return a ? core_status(a, "fmi2DoStep", arm_core_do_step(&a->d, t, H, ARM_ERR(a))) : fmi2Error;
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {

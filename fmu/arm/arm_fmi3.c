@@ -18,25 +18,22 @@
 
 #define ARM_VR_TIME (ARM_VR_N_SUBSTEPS + 1)
 
+#define FMI3_FMU_NAME ARM_MODEL_IDENTIFIER
+#define FMI3_FMU_TYPES "Float64/Int32"
+#include "fmi3_common.inc"
+
 typedef struct {
+    fmi3_logger lg; /* first: an instance is its logger for fmi3_fail */
     arm_data d;
-    fmi3InstanceEnvironment env;
-    fmi3LogMessageCallback log;
     int logging;
+    char err[300]; /* the message of the last arm_core call that failed */
 } arm3_instance;
 
-static fmi3Status arm3_fail(fmi3Instance inst, const char *fn, const char *fmt, ...) {
-    arm3_instance *a = (arm3_instance *)inst;
-    if (a && a->log) {
-        char buf[512];
-        int k = snprintf(buf, sizeof buf, "%s: ", fn);
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(buf + k, sizeof buf - (size_t)k, fmt, ap);
-        va_end(ap);
-        a->log(a->env, fmi3Error, "logStatusError", buf);
-    }
-    return fmi3Error;
+/* The status of an arm_core call given a->err (ARM_ERR): fmi3OK when it returned 0, else its message
+ * logged under fn. */
+#define ARM_ERR(a) (a)->err, sizeof (a)->err
+static fmi3Status core_status(arm3_instance *a, const char *fn, int rc) {
+    return rc ? fmi3_fail(a, fn, "%s", a->err) : fmi3OK;
 }
 
 /* Elements of the Float64 variable with value reference vr (an array's first element), or 0 if none.
@@ -61,7 +58,7 @@ static int arm3_count(fmi3Instance inst, const char *fn, const fmi3ValueReferenc
     for (k = 0; k < nvr; ++k) {
         size_t e = arm3_extent(vr[k]);
         if (!e) {
-            arm3_fail(inst, fn, "unknown Float64 value reference %u%s", (unsigned)vr[k],
+            fmi3_fail(inst, fn, "unknown Float64 value reference %u%s", (unsigned)vr[k],
 #ifdef ARM_FMI3_SCALARS
                       "");
 #else
@@ -72,18 +69,12 @@ static int arm3_count(fmi3Instance inst, const char *fn, const fmi3ValueReferenc
         m += e;
     }
     if (m != nv) {
-        arm3_fail(inst, fn, "nValues = %zu, but the value references name %zu values (joint arrays have %d)",
+        fmi3_fail(inst, fn, "nValues = %zu, but the value references name %zu values (joint arrays have %d)",
                   nv, m, ARM_N);
         return -1;
     }
     return 0;
 }
-
-static fmi3Status arm3_unsupported(fmi3Instance inst, const char *fn) {
-    return arm3_fail(inst, fn, "not supported by %s (co-simulation, Float64/Int32 only)", ARM_MODEL_IDENTIFIER);
-}
-
-const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance inst, fmi3Boolean on, size_t n, const fmi3String cats[]) {
     (void)n; (void)cats;
@@ -98,49 +89,22 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
                                          size_t nreq, fmi3InstanceEnvironment env,
                                          fmi3LogMessageCallback log, fmi3IntermediateUpdateCallback upd) {
     (void)name; (void)resources; (void)visible; (void)earlyReturnAllowed; (void)req; (void)nreq; (void)upd;
-    arm3_instance tmp = {0};
-    tmp.env = env;
-    tmp.log = log;
+    fmi3_logger tmp = {env, log};
     if (!token || strcmp(token, ARM_GUID) != 0) {
-        arm3_fail(&tmp, "fmi3InstantiateCoSimulation", "instantiationToken %s does not match %s (rebuild the FMU)",
+        fmi3_fail(&tmp, "fmi3InstantiateCoSimulation", "instantiationToken %s does not match %s (rebuild the FMU)",
                   token ? token : "(null)", ARM_GUID);
         return NULL;
     }
     if (eventModeUsed) {
-        arm3_fail(&tmp, "fmi3InstantiateCoSimulation", "event mode is not supported (hasEventMode=false)");
+        fmi3_fail(&tmp, "fmi3InstantiateCoSimulation", "event mode is not supported (hasEventMode=false)");
         return NULL;
     }
     arm3_instance *a = (arm3_instance *)calloc(1, sizeof *a);
     if (!a) return NULL;
-    a->env = env;
-    a->log = log;
+    a->lg = tmp;
     a->logging = logging ? 1 : 0;
     arm_core_defaults(&a->d);
     return a;
-}
-
-fmi3Instance fmi3InstantiateModelExchange(fmi3String name, fmi3String token, fmi3String resources,
-                                          fmi3Boolean visible, fmi3Boolean logging,
-                                          fmi3InstanceEnvironment env, fmi3LogMessageCallback log) {
-    (void)name; (void)token; (void)resources; (void)visible; (void)logging;
-    arm3_instance tmp = {0};
-    tmp.env = env;
-    tmp.log = log;
-    arm3_fail(&tmp, "fmi3InstantiateModelExchange", "%s supports co-simulation only", ARM_MODEL_IDENTIFIER);
-    return NULL;
-}
-
-fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token, fmi3String resources,
-                                               fmi3Boolean visible, fmi3Boolean logging,
-                                               fmi3InstanceEnvironment env, fmi3LogMessageCallback log,
-                                               fmi3ClockUpdateCallback clock, fmi3LockPreemptionCallback lock,
-                                               fmi3UnlockPreemptionCallback unlock) {
-    (void)name; (void)token; (void)resources; (void)visible; (void)logging; (void)clock; (void)lock; (void)unlock;
-    arm3_instance tmp = {0};
-    tmp.env = env;
-    tmp.log = log;
-    arm3_fail(&tmp, "fmi3InstantiateScheduledExecution", "%s supports co-simulation only", ARM_MODEL_IDENTIFIER);
-    return NULL;
 }
 
 void fmi3FreeInstance(fmi3Instance inst) { free(inst); }
@@ -150,32 +114,24 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance inst, fmi3Boolean tolDef, fm
     (void)tolDef; (void)tol; (void)stopDef; (void)tStop;
     arm3_instance *a = (arm3_instance *)inst;
     if (!a) return fmi3Error;
-    char err[300];
-    if (arm_core_setup(&a->d, tStart, err, sizeof err) || arm_core_enter_init(&a->d, err, sizeof err))
-        return arm3_fail(inst, "fmi3EnterInitializationMode", "%s", err);
-    return fmi3OK;
+    return core_status(a, "fmi3EnterInitializationMode",
+                       arm_core_setup(&a->d, tStart, ARM_ERR(a)) || arm_core_enter_init(&a->d, ARM_ERR(a)));
 }
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance inst) {
     arm3_instance *a = (arm3_instance *)inst;
-    if (!a) return fmi3Error;
-    char err[300];
-    if (arm_core_exit_init(&a->d, err, sizeof err)) return arm3_fail(inst, "fmi3ExitInitializationMode", "%s", err);
-    return fmi3OK;
+    return a ? core_status(a, "fmi3ExitInitializationMode", arm_core_exit_init(&a->d, ARM_ERR(a))) : fmi3Error;
 }
 
 fmi3Status fmi3EnterStepMode(fmi3Instance inst) {
     arm3_instance *a = (arm3_instance *)inst;
     if (!a) return fmi3Error;
-    return a->d.mode == ARM_ST_STEP ? fmi3OK : arm3_fail(inst, "fmi3EnterStepMode", "not initialized");
+    return a->d.mode == ARM_ST_STEP ? fmi3OK : fmi3_fail(inst, "fmi3EnterStepMode", "not initialized");
 }
 
 fmi3Status fmi3Terminate(fmi3Instance inst) {
     arm3_instance *a = (arm3_instance *)inst;
-    if (!a) return fmi3Error;
-    char err[300];
-    if (arm_core_terminate(&a->d, err, sizeof err)) return arm3_fail(inst, "fmi3Terminate", "%s", err);
-    return fmi3OK;
+    return a ? core_status(a, "fmi3Terminate", arm_core_terminate(&a->d, ARM_ERR(a))) : fmi3Error;
 }
 
 fmi3Status fmi3Reset(fmi3Instance inst) {
@@ -191,8 +147,7 @@ fmi3Status fmi3GetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size
     if (arm3_count(inst, "fmi3GetFloat64", vr, nvr, nv)) return fmi3Error;
     for (size_t k = 0; k < nvr; ++k) {
         if (vr[k] >= ARM_VR_QDD && vr[k] < ARM_VR_QDD + ARM_N && !a->d.qdd_valid) {
-            char err[300];
-            if (arm_core_refresh_qdd(&a->d, err, sizeof err)) return arm3_fail(inst, "fmi3GetFloat64", "%s", err);
+            if (arm_core_refresh_qdd(&a->d, ARM_ERR(a))) return fmi3_fail(inst, "fmi3GetFloat64", "%s", a->err);
             break;
         }
     }
@@ -208,13 +163,12 @@ fmi3Status fmi3SetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size
     arm3_instance *a = (arm3_instance *)inst;
     if (!a) return fmi3Error;
     if (arm3_count(inst, "fmi3SetFloat64", vr, nvr, nv)) return fmi3Error;
-    char err[300];
     size_t m = 0;
     for (size_t k = 0; k < nvr; ++k) {
-        if (vr[k] == ARM_VR_TIME) return arm3_fail(inst, "fmi3SetFloat64", "time cannot be set");
+        if (vr[k] == ARM_VR_TIME) return fmi3_fail(inst, "fmi3SetFloat64", "time cannot be set");
         for (size_t e = 0; e < arm3_extent(vr[k]); ++e, ++m)
-            if (arm_core_set_real(&a->d, vr[k] + (unsigned)e, v[m], err, sizeof err))
-                return arm3_fail(inst, "fmi3SetFloat64", "%s", err);
+            if (arm_core_set_real(&a->d, vr[k] + (unsigned)e, v[m], ARM_ERR(a)))
+                return fmi3_fail(inst, "fmi3SetFloat64", "%s", a->err);
     }
     return fmi3OK;
 }
@@ -223,7 +177,7 @@ fmi3Status fmi3GetInt32(fmi3Instance inst, const fmi3ValueReference vr[], size_t
     arm3_instance *a = (arm3_instance *)inst;
     if (!a) return fmi3Error;
     for (size_t k = 0; k < nvr && k < nv; ++k) {
-        if (vr[k] != ARM_VR_N_SUBSTEPS) return arm3_fail(inst, "fmi3GetInt32", "unknown Int32 value reference %u", (unsigned)vr[k]);
+        if (vr[k] != ARM_VR_N_SUBSTEPS) return fmi3_fail(inst, "fmi3GetInt32", "unknown Int32 value reference %u", (unsigned)vr[k]);
         v[k] = a->d.n_substeps;
     }
     return fmi3OK;
@@ -233,9 +187,8 @@ fmi3Status fmi3SetInt32(fmi3Instance inst, const fmi3ValueReference vr[], size_t
     arm3_instance *a = (arm3_instance *)inst;
     if (!a) return fmi3Error;
     for (size_t k = 0; k < nvr && k < nv; ++k) {
-        if (vr[k] != ARM_VR_N_SUBSTEPS) return arm3_fail(inst, "fmi3SetInt32", "unknown Int32 value reference %u", (unsigned)vr[k]);
-        char err[300];
-        if (arm_core_set_substeps(&a->d, v[k], err, sizeof err)) return arm3_fail(inst, "fmi3SetInt32", "%s", err);
+        if (vr[k] != ARM_VR_N_SUBSTEPS) return fmi3_fail(inst, "fmi3SetInt32", "unknown Int32 value reference %u", (unsigned)vr[k]);
+        if (arm_core_set_substeps(&a->d, v[k], ARM_ERR(a))) return fmi3_fail(inst, "fmi3SetInt32", "%s", a->err);
     }
     return fmi3OK;
 }
@@ -246,56 +199,43 @@ fmi3Status fmi3DoStep(fmi3Instance inst, fmi3Float64 t, fmi3Float64 H, fmi3Boole
     (void)noSetPrior;
     arm3_instance *a = (arm3_instance *)inst;
     if (!a) return fmi3Error;
-    char err[300];
-    int rc = arm_core_do_step(&a->d, t, H, err, sizeof err);
-    if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
-    if (terminateSimulation) *terminateSimulation = fmi3False;
-    if (earlyReturn) *earlyReturn = fmi3False;
+    int rc = arm_core_do_step(&a->d, t, H, ARM_ERR(a));
+    fmi3_plain_step_flags(eventHandlingNeeded, terminateSimulation, earlyReturn);
     if (lastSuccessfulTime) *lastSuccessfulTime = a->d.time;
-    return rc ? arm3_fail(inst, "fmi3DoStep", "%s", err) : fmi3OK;
+    return core_status(a, "fmi3DoStep", rc);
 }
 
-/* FMU state: a heap copy of arm_data. */
+/* FMU state: arm_core_state_* (a heap copy of arm_data). */
 fmi3Status fmi3GetFMUState(fmi3Instance inst, fmi3FMUState *s) {
     arm3_instance *a = (arm3_instance *)inst;
     if (!a || !s) return fmi3Error;
-    if (!*s) {
-        *s = malloc(sizeof(arm_data));
-        if (!*s) return arm3_fail(inst, "fmi3GetFMUState", "out of memory");
-    }
-    memcpy(*s, &a->d, sizeof(arm_data));
-    return fmi3OK;
+    return core_status(a, "fmi3GetFMUState", arm_core_state_get(&a->d, s, ARM_ERR(a)));
 }
 fmi3Status fmi3SetFMUState(fmi3Instance inst, fmi3FMUState s) {
     arm3_instance *a = (arm3_instance *)inst;
     if (!a || !s) return fmi3Error;
-    memcpy(&a->d, s, sizeof(arm_data));
+    arm_core_state_set(&a->d, s);
     return fmi3OK;
 }
 fmi3Status fmi3FreeFMUState(fmi3Instance inst, fmi3FMUState *s) {
     (void)inst;
-    if (s && *s) { free(*s); *s = NULL; }
+    arm_core_state_free(s);
     return fmi3OK;
 }
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance inst, fmi3FMUState s, size_t *size) {
     (void)inst; (void)s;
-    *size = sizeof(arm_data);
+    *size = arm_core_state_size();
     return fmi3OK;
 }
 fmi3Status fmi3SerializeFMUState(fmi3Instance inst, fmi3FMUState s, fmi3Byte bytes[], size_t size) {
-    if (!s || size < sizeof(arm_data)) return arm3_fail(inst, "fmi3SerializeFMUState", "buffer too small");
-    memcpy(bytes, s, sizeof(arm_data));
-    return fmi3OK;
+    char err[300]; /* inst may be NULL here */
+    if (!arm_core_state_serialize(s, bytes, size, err, sizeof err)) return fmi3OK;
+    return fmi3_fail(inst, "fmi3SerializeFMUState", "%s", err);
 }
 fmi3Status fmi3DeserializeFMUState(fmi3Instance inst, const fmi3Byte bytes[], size_t size, fmi3FMUState *s) {
-    if (size != sizeof(arm_data)) return arm3_fail(inst, "fmi3DeserializeFMUState", "size %zu, expected %zu", size, sizeof(arm_data));
-    if (!*s) {
-        *s = malloc(sizeof(arm_data));
-        if (!*s) return arm3_fail(inst, "fmi3DeserializeFMUState", "out of memory");
-    }
-    memcpy(*s, bytes, sizeof(arm_data));
-    return fmi3OK;
+    char err[300]; /* inst may be NULL here */
+    if (!arm_core_state_deserialize(bytes, size, s, err, sizeof err)) return fmi3OK;
+    return fmi3_fail(inst, "fmi3DeserializeFMUState", "%s", err);
 }
 
-#define FMI3_UNSUPPORTED arm3_unsupported
 #include "fmi3_unsupported.inc"

@@ -22,7 +22,7 @@ else()
   message(FATAL_ERROR "SMCSPO_FMI_VERSION must be 2 or 3, got ${SMCSPO_FMI_VERSION}")
 endif()
 add_library(${FMI_MODEL_IDENTIFIER} SHARED ${SMCSPO_FMI_SOURCES} sources/smcspo_core.c)
-# ../fmi3_unsupported.inc: shared with the arm FMU
+# ../fmi3_common.inc, ../fmi3_unsupported.inc: shared with the arm FMU
 target_include_directories(${FMI_MODEL_IDENTIFIER} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/sources ${CMAKE_CURRENT_SOURCE_DIR}/..
                            ${FMI_HEADERS_DIR})
 # Same rounding as the Python controller: IEEE double, no contraction into FMA,

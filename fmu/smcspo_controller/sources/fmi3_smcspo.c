@@ -25,29 +25,14 @@
 #define VR_TIME3 9000
 #define MAX_EXPAND 512 /* FMI 2.0 value references of one call */
 
+#define FMI3_FMU_NAME "the controller FMU"
+#define FMI3_FMU_TYPES "Float64/Int32/Boolean"
+#include "fmi3_common.inc"
+
 typedef struct {
+    fmi3_logger lg; /* first: an instance is its logger for fmi3_fail */
     fmi2Component c2;
-    fmi3InstanceEnvironment env;
-    fmi3LogMessageCallback log;
 } smc3_instance;
-
-static fmi3Status smc3_fail(fmi3Instance inst, const char *fn, const char *fmt, ...) {
-    smc3_instance *a = (smc3_instance *)inst;
-    if (a && a->log) {
-        char buf[512];
-        int k = snprintf(buf, sizeof buf, "%s: ", fn);
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(buf + k, sizeof buf - (size_t)k, fmt, ap);
-        va_end(ap);
-        a->log(a->env, fmi3Error, "logStatusError", buf);
-    }
-    return fmi3Error;
-}
-
-static fmi3Status smc3_unsupported(fmi3Instance inst, const char *fn) {
-    return smc3_fail(inst, fn, "not supported by the controller FMU (co-simulation, Float64/Int32/Boolean only)");
-}
 
 /* The FMI 2.0 layer's messages name its own calls and terms; the FMI 3.0 master sees the FMI 3.0
  * ones (longest names first, so that fmi2GetRealStatus is not read as fmi2GetReal + "Status"). */
@@ -107,12 +92,12 @@ static void bridge_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Sta
     char buf[1024], out[1280];
     va_list ap;
     (void)name;
-    if (!a || !a->log) return;
+    if (!a || !a->lg.log) return;
     va_start(ap, message);
     vsnprintf(buf, sizeof buf, message, ap);
     va_end(ap);
     rename_fmi2(buf, out, sizeof out);
-    a->log(a->env, (fmi3Status)status, category, out);
+    a->lg.log(a->lg.env, (fmi3Status)status, category, out);
 }
 
 static fmi3Status st3(fmi2Status s) { return (fmi3Status)s; }
@@ -133,22 +118,20 @@ static long expand(fmi3Instance inst, const char *fn, const fmi3ValueReference v
     for (k = 0; k < nvr; k++) {
         if (is_array(vr[k])) {
             int j;
-            if (m + SMCSPO_MAX_JOINTS > MAX_EXPAND) { smc3_fail(inst, fn, "too many values in one call"); return -1; }
+            if (m + SMCSPO_MAX_JOINTS > MAX_EXPAND) { fmi3_fail(inst, fn, "too many values in one call"); return -1; }
             for (j = 1; j <= SMCSPO_MAX_JOINTS; j++) out[m++] = vr[k] + (fmi3ValueReference)j;
         } else {
-            if (m + 1 > MAX_EXPAND) { smc3_fail(inst, fn, "too many values in one call"); return -1; }
+            if (m + 1 > MAX_EXPAND) { fmi3_fail(inst, fn, "too many values in one call"); return -1; }
             out[m++] = vr[k];
         }
     }
     if (m != nv) {
-        smc3_fail(inst, fn, "nValues = %zu, but the value references name %zu values (arrays have %d elements)",
+        fmi3_fail(inst, fn, "nValues = %zu, but the value references name %zu values (arrays have %d elements)",
                   nv, m, SMCSPO_MAX_JOINTS);
         return -1;
     }
     return (long)m;
 }
-
-const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance inst, fmi3Boolean on, size_t n, const fmi3String cats[]) {
     smc3_instance *a = (smc3_instance *)inst;
@@ -166,10 +149,10 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
     (void)earlyReturnAllowed; (void)req; (void)nreq; (void)upd;
     a = (smc3_instance *)calloc(1, sizeof *a);
     if (!a) return NULL;
-    a->env = env;
-    a->log = log;
+    a->lg.env = env;
+    a->lg.log = log;
     if (eventModeUsed) {
-        smc3_fail(a, "fmi3InstantiateCoSimulation", "event mode is not supported (hasEventMode = false)");
+        fmi3_fail(a, "fmi3InstantiateCoSimulation", "event mode is not supported (hasEventMode = false)");
         free(a);
         return NULL;
     }
@@ -185,32 +168,6 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
         return NULL;
     }
     return a;
-}
-
-fmi3Instance fmi3InstantiateModelExchange(fmi3String name, fmi3String token, fmi3String resources,
-                                          fmi3Boolean visible, fmi3Boolean logging,
-                                          fmi3InstanceEnvironment env, fmi3LogMessageCallback log) {
-    smc3_instance tmp;
-    (void)name; (void)token; (void)resources; (void)visible; (void)logging;
-    tmp.c2 = NULL;
-    tmp.env = env;
-    tmp.log = log;
-    smc3_fail(&tmp, "fmi3InstantiateModelExchange", "the controller FMU supports co-simulation only");
-    return NULL;
-}
-
-fmi3Instance fmi3InstantiateScheduledExecution(fmi3String name, fmi3String token, fmi3String resources,
-                                               fmi3Boolean visible, fmi3Boolean logging,
-                                               fmi3InstanceEnvironment env, fmi3LogMessageCallback log,
-                                               fmi3ClockUpdateCallback clock, fmi3LockPreemptionCallback lock,
-                                               fmi3UnlockPreemptionCallback unlock) {
-    smc3_instance tmp;
-    (void)name; (void)token; (void)resources; (void)visible; (void)logging; (void)clock; (void)lock; (void)unlock;
-    tmp.c2 = NULL;
-    tmp.env = env;
-    tmp.log = log;
-    smc3_fail(&tmp, "fmi3InstantiateScheduledExecution", "the controller FMU supports co-simulation only");
-    return NULL;
 }
 
 void fmi3FreeInstance(fmi3Instance inst) {
@@ -236,7 +193,7 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance inst) {
 }
 
 fmi3Status fmi3EnterStepMode(fmi3Instance inst) {
-    return smc3_fail(inst, "fmi3EnterStepMode", "no event mode: step mode starts at fmi3ExitInitializationMode");
+    return fmi3_fail(inst, "fmi3EnterStepMode", "no event mode: step mode starts at fmi3ExitInitializationMode");
 }
 
 fmi3Status fmi3Terminate(fmi3Instance inst) {
@@ -259,11 +216,11 @@ fmi3Status fmi3GetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size
     long n2;
     fmi2Status s;
     if (!a) return fmi3Error;
-    if (nvr > MAX_EXPAND) return smc3_fail(inst, "fmi3GetFloat64", "too many values in one call");
+    if (nvr > MAX_EXPAND) return fmi3_fail(inst, "fmi3GetFloat64", "too many values in one call");
     for (k = 0; k < nvr; k++)
         if (vr[k] != VR_TIME3) rest[nrest++] = vr[k];
     if (nv < nvr - nrest)
-        return smc3_fail(inst, "fmi3GetFloat64", "nValues = %zu, but the value references name more values", nv);
+        return fmi3_fail(inst, "fmi3GetFloat64", "nValues = %zu, but the value references name more values", nv);
     if (nrest < nvr) {
         s = fmi2GetRealStatus(a->c2, fmi2LastSuccessfulTime, &t);
         if (s != fmi2OK) return st3(s);
@@ -290,7 +247,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance inst, const fmi3ValueReference vr[], size
     if (!a) return fmi3Error;
     for (k = 0; k < nvr; k++)
         if (vr[k] == VR_TIME3)
-            return smc3_fail(inst, "fmi3SetFloat64", "time (value reference %d) is the independent variable; "
+            return fmi3_fail(inst, "fmi3SetFloat64", "time (value reference %d) is the independent variable; "
                              "it cannot be set", VR_TIME3);
     if ((m = expand(inst, "fmi3SetFloat64", vr, nvr, nv, vr2)) < 0) return fmi3Error;
     return st3(fmi2SetReal(a->c2, vr2, (size_t)m, v));
@@ -346,9 +303,7 @@ fmi3Status fmi3DoStep(fmi3Instance inst, fmi3Float64 t, fmi3Float64 H, fmi3Boole
     fmi2Status s;
     if (!a) return fmi3Error;
     s = fmi2DoStep(a->c2, t, H, noSetPrior ? fmi2True : fmi2False);
-    if (eventHandlingNeeded) *eventHandlingNeeded = false;
-    if (terminateSimulation) *terminateSimulation = false;
-    if (earlyReturn) *earlyReturn = false;
+    fmi3_plain_step_flags(eventHandlingNeeded, terminateSimulation, earlyReturn);
     if (lastSuccessfulTime) fmi2GetRealStatus(a->c2, fmi2LastSuccessfulTime, lastSuccessfulTime);
     return st3(s);
 }
@@ -378,6 +333,5 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance inst, const fmi3Byte bytes[], si
     return a ? st3(fmi2DeSerializeFMUstate(a->c2, (const fmi2Byte *)bytes, size, (fmi2FMUstate *)s)) : fmi3Error;
 }
 
-#define FMI3_UNSUPPORTED smc3_unsupported
 #define FMI3_SUPPORTS_BOOLEAN
 #include "fmi3_unsupported.inc"

@@ -64,7 +64,8 @@ from typing import Sequence
 import numpy as np
 
 from smcspo.common.errors import PlantError
-from smcspo.plant.arm_options import gravity_vector, per_joint_option, resolve_payload, sample_time
+from smcspo.plant.arm_options import (check_friction_step, checked_reset_state, gravity_vector, joint_friction_torque,
+                                      per_joint_option, resolve_payload, sample_time)
 from smcspo.plant.base import Plant, PlantSample
 from smcspo.plant.robots import RobotInfo, get_robot
 
@@ -282,18 +283,14 @@ class MuJoCoPlant(Plant):
             return
         M = self.mass_matrix(np.asarray(self.robot.q_initial, dtype=float)) + np.diag(self.armature)
         h = self.dt / self.n_substeps
-        factor = h * (self.coulomb / self._vs) * np.diag(np.linalg.inv(M))
-        if np.any(factor > 2.0):
-            bad = {self.joint_names[i]: round(float(factor[i]), 3) for i in np.flatnonzero(factor > 2.0)}
-            raise PlantError(
-                f"options.coulomb is unstable under the explicit friction step at dt / n_substeps = {h} s: "
-                f"h * coulomb / coulomb_velocity_scale * ((M + A)^-1)_jj = {bad} (> 2); lower the friction, "
-                "raise coulomb_velocity_scale, the armature or [plant.mujoco] n_substeps")
+        check_friction_step(M, h * (self.coulomb / self._vs), self.joint_names, what="options.coulomb is",
+                            step=f"dt / n_substeps = {h}", formula="h * coulomb / coulomb_velocity_scale",
+                            remedy="lower the friction, raise coulomb_velocity_scale, the armature or "
+                                   "[plant.mujoco] n_substeps")
 
     def friction_torque(self, qd) -> np.ndarray:
         """``viscous qd + coulomb tanh(qd / coulomb_velocity_scale)``, N m, (n,): what the joints lose."""
-        qd = np.asarray(qd, dtype=float)
-        return self.viscous * qd + self.coulomb * np.tanh(qd / self._vs)
+        return joint_friction_torque(qd, self.viscous, self.coulomb, self._vs)
 
     # ------------------------------------------------------------------ #
     # the Plant interface
@@ -306,13 +303,7 @@ class MuJoCoPlant(Plant):
         """
         if self._model is None:
             raise PlantError(f"{self.robot.name} MuJoCo plant is closed")
-        q0 = self.check_vector("q0", q0, "rad")
-        qd0 = np.zeros(self.n_joints) if qd0 is None else self.check_vector("qd0", qd0, "rad/s")
-        out = (q0 < self._lower) | (q0 > self._upper)
-        if np.any(out):
-            names = [self.joint_names[i] for i in np.flatnonzero(out)]
-            raise PlantError(f"q0 is outside the position limits of joints {names}: "
-                             f"q0 = {q0.tolist()} rad, limits {self._lower.tolist()} .. {self._upper.tolist()}")
+        q0, qd0 = checked_reset_state(self, q0, qd0, self._lower, self._upper)
         d = self._data
         self._call("mj_resetData", self._model, d)
         d.qpos[:] = q0

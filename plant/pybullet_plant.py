@@ -72,7 +72,8 @@ from typing import Sequence
 import numpy as np
 
 from smcspo.common.errors import PlantError
-from smcspo.plant.arm_options import gravity_vector, per_joint_option, resolve_payload, sample_time
+from smcspo.plant.arm_options import (check_friction_step, checked_reset_state, gravity_vector, joint_friction_torque,
+                                      per_joint_option, resolve_payload, sample_time)
 from smcspo.plant.base import Plant, PlantSample
 from smcspo.plant.pybullet_model import PyBulletModelAccess
 from smcspo.plant.robots import RobotInfo, get_robot
@@ -389,18 +390,13 @@ class PyBulletPlant(PyBulletModelAccess, Plant):
         s = max(1.0, self._friction_change[0]) if self._friction_change is not None else 1.0
         v0, c0 = self._friction0
         slope = s * (v0 + c0 / float(self.options.coulomb_velocity_scale))
-        factor = self.dt * slope * np.diag(np.linalg.inv(M))
-        if np.any(factor > 2.0):
-            bad = {self.joint_names[i]: round(float(factor[i]), 3) for i in np.flatnonzero(factor > 2.0)}
-            raise PlantError(
-                f"options.viscous/coulomb are unstable under the explicit friction step at dt = {self.dt} s: "
-                f"dt * (viscous + coulomb / coulomb_velocity_scale) * ((M + A)^-1)_jj = {bad} (> 2); "
-                "lower the friction, raise coulomb_velocity_scale or the armature, or lower dt")
+        check_friction_step(M, self.dt * slope, self.joint_names, what="options.viscous/coulomb are",
+                            step=f"dt = {self.dt}", formula="dt * (viscous + coulomb / coulomb_velocity_scale)",
+                            remedy="lower the friction, raise coulomb_velocity_scale or the armature, or lower dt")
 
     def friction_torque(self, qd) -> np.ndarray:
         """``viscous qd + coulomb tanh(qd / coulomb_velocity_scale)``, N m, (n,): what the joints lose."""
-        qd = np.asarray(qd, dtype=float)
-        return self.viscous * qd + self.coulomb * np.tanh(qd / float(self.options.coulomb_velocity_scale))
+        return joint_friction_torque(qd, self.viscous, self.coulomb, float(self.options.coulomb_velocity_scale))
 
     def _resolve_joint_damping(self, spec: JointDamping) -> np.ndarray:
         n = self.n_joints
@@ -426,13 +422,7 @@ class PyBulletPlant(PyBulletModelAccess, Plant):
         Raises :class:`PlantError` for a wrong shape, a non-finite value or a
         position outside the joint limits.
         """
-        q0 = self.check_vector("q0", q0, "rad")
-        qd0 = np.zeros(self.n_joints) if qd0 is None else self.check_vector("qd0", qd0, "rad/s")
-        out = (q0 < self._lower) | (q0 > self._upper)
-        if np.any(out):
-            names = [self.joint_names[i] for i in np.flatnonzero(out)]
-            raise PlantError(f"q0 is outside the position limits of joints {names}: "
-                             f"q0 = {q0.tolist()} rad, limits {self._lower.tolist()} .. {self._upper.tolist()}")
+        q0, qd0 = checked_reset_state(self, q0, qd0, self._lower, self._upper)
         for i, q, qd in zip(self._idx, q0.tolist(), qd0.tolist()):
             self._call("resetJointState", self._body, i, targetValue=q, targetVelocity=qd)
         self._disable_velocity_motors()

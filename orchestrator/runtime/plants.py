@@ -22,32 +22,27 @@ def make_plant(kind: str, robot: str, dt: float = 0.002, geared: bool = False) -
     Heavy imports (pybullet, fmpy, mujoco) happen here. ``"fmu"`` is our arm FMU
     (:func:`fmu.arm_plant.arm_fmu_plant`), built from source if missing.
     """
+    if kind not in PLANT_KINDS:
+        raise ScenarioError(f"plant kind must be one of {', '.join(PLANT_KINDS)}, got {kind!r}")
+    gear = _geared_options(robot) if geared else {}
     if kind == "pybullet":
         from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 
-        if geared:
-            from smcspo.plant.robots import get_robot
-            info = get_robot(robot)
-            return PyBulletPlant(robot, dt=dt, options=PyBulletOptions(
-                armature=info.armature.tolist(), viscous=info.viscous.tolist()))
-        return PyBulletPlant(robot, dt=dt)
+        return PyBulletPlant(robot, dt=dt, options=PyBulletOptions(**gear)) if gear else PyBulletPlant(robot, dt=dt)
     if kind == "fmu":
         try:
             from smcspo.fmu.arm_plant import arm_fmu_plant
         except ImportError as exc:
             raise ScenarioError(f"plant kind 'fmu': the FMU plant is not available ({exc})") from None
-        if geared:
-            from smcspo.plant.robots import get_robot
-            info = get_robot(robot)
-            return arm_fmu_plant(robot, dt=dt, armature=info.armature.tolist(), viscous=info.viscous.tolist())
-        return arm_fmu_plant(robot, dt=dt)
-    if kind == "mujoco":
-        from smcspo.plant.mujoco_plant import MuJoCoOptions, MuJoCoPlant
+        return arm_fmu_plant(robot, dt=dt, **gear)
+    from smcspo.plant.mujoco_plant import MuJoCoOptions, MuJoCoPlant
 
-        if geared:
-            from smcspo.plant.robots import get_robot
-            info = get_robot(robot)
-            return MuJoCoPlant(robot, dt=dt, options=MuJoCoOptions(
-                armature=info.armature.tolist(), viscous=info.viscous.tolist()))
-        return MuJoCoPlant(robot, dt=dt)
-    raise ScenarioError(f"plant kind must be one of {', '.join(PLANT_KINDS)}, got {kind!r}")
+    return MuJoCoPlant(robot, dt=dt, options=MuJoCoOptions(**gear)) if gear else MuJoCoPlant(robot, dt=dt)
+
+
+def _geared_options(robot: str) -> dict[str, list[float]]:
+    """The plant options of ``robot``'s geared model: its armature and viscous friction (:mod:`plant.robots`)."""
+    from smcspo.plant.robots import get_robot
+
+    info = get_robot(robot)
+    return {"armature": info.armature.tolist(), "viscous": info.viscous.tolist()}

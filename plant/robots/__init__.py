@@ -232,6 +232,13 @@ def _registry_robot(name: str) -> RobotInfo:
     chain = serial_chain(path)
     if len(q_initial) != chain.n:
         raise PlantError(f"robot {name!r}: q_initial has {len(q_initial)} values, URDF has {chain.n} joints")
+    return _robot_info(chain, name=name, path=path, description=description, sha=sha, key=name,
+                       q_initial=q_initial, q_goal=q_goal, armature=armature, viscous=viscous)
+
+
+def _robot_info(chain, *, name: str, path: Path, description: str, sha: str, key: str,
+                q_initial: np.ndarray, q_goal: np.ndarray, armature: np.ndarray, viscous: np.ndarray) -> RobotInfo:
+    """The :class:`RobotInfo` of ``chain`` (a registry robot or a URDF arm), every array read-only."""
     for arr in (chain.lower, chain.upper, chain.velocity_limit, chain.effort_limit,
                 chain.damping, q_initial, q_goal, armature, viscous):
         arr.setflags(write=False)
@@ -244,7 +251,7 @@ def _registry_robot(name: str) -> RobotInfo:
         velocity_limit=chain.velocity_limit, effort_limit=chain.effort_limit,
         joint_damping=chain.damping,
         q_home=q_home, q_initial=q_initial, q_goal=q_goal,
-        armature=armature, viscous=viscous, urdf_sha256=sha, key=name, _chain=chain,
+        armature=armature, viscous=viscous, urdf_sha256=sha, key=key, _chain=chain,
     )
 
 
@@ -364,17 +371,7 @@ def _urdf_robot(path_text: str, sha: str) -> RobotInfo:
                              "the plants clip torques to it and the controller saturates at it")
     q_initial, q_goal = default_poses(chain.lower, chain.upper)
     armature = geared_armature(chain, q_initial, q_goal)
-    viscous = chain.damping.copy()
-    for arr in (chain.lower, chain.upper, chain.velocity_limit, chain.effort_limit,
-                chain.damping, q_initial, q_goal, armature, viscous):
-        arr.setflags(write=False)
-    q_home = np.zeros(chain.n)
-    q_home.setflags(write=False)
-    return RobotInfo(
-        name=str(path), urdf_path=path,
-        description=f"{chain.name} {chain.n}-DOF from {path.name} (sha256 {sha[:12]})",
-        joint_names=chain.joint_names, lower=chain.lower, upper=chain.upper,
-        velocity_limit=chain.velocity_limit, effort_limit=chain.effort_limit,
-        joint_damping=chain.damping, q_home=q_home, q_initial=q_initial, q_goal=q_goal,
-        armature=armature, viscous=viscous, urdf_sha256=sha, key=_key(chain.name, sha), _chain=chain,
-    )
+    return _robot_info(chain, name=str(path), path=path,
+                       description=f"{chain.name} {chain.n}-DOF from {path.name} (sha256 {sha[:12]})",
+                       sha=sha, key=_key(chain.name, sha), q_initial=q_initial, q_goal=q_goal,
+                       armature=armature, viscous=chain.damping.copy())

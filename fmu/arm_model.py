@@ -35,6 +35,7 @@ import numpy as np
 from smcspo.common.errors import FmuError
 
 from smcspo.fmu.arm_chain import ArmChain, ChainJoint, load_chain  # noqa: F401 (re-exported)
+from smcspo.fmu.model_xml import fmi2_model_structure_xml, units_to_variables_xml
 
 
 # --------------------------------------------------------------------------- value references
@@ -59,37 +60,24 @@ class ArmLayout:
     def vr(self, block: str, i: int = 0) -> int:
         return self.BLOCKS.index(block) * self.n + i
 
-    @property
-    def vr_coulomb_vscale(self) -> int:
-        return len(self.BLOCKS) * self.n
+    #: The variables after the blocks, by their offset from the end of the blocks (gravity and
+    #: payload_offset take 3 value references each; n_reals = the count of Real value references).
+    AFTER_BLOCKS = {"coulomb_vscale": 0, "gravity": 1, "payload_mass": 4, "payload_offset": 5,
+                    "payload_t_attach": 8, "enforce_limits": 9, "n_reals": 10}
 
-    @property
-    def vr_gravity(self) -> int:
-        return len(self.BLOCKS) * self.n + 1
+    def after_blocks(self, name: str) -> int:
+        """Value reference of ``name`` in :data:`AFTER_BLOCKS` (the first one of a 3-vector)."""
+        return len(self.BLOCKS) * self.n + self.AFTER_BLOCKS[name]
 
-    @property
-    def vr_payload_mass(self) -> int:
-        return len(self.BLOCKS) * self.n + 4
-
-    @property
-    def vr_payload_offset(self) -> int:
-        return len(self.BLOCKS) * self.n + 5
-
-    @property
-    def vr_payload_t_attach(self) -> int:
-        return len(self.BLOCKS) * self.n + 8
-
-    @property
-    def vr_enforce_limits(self) -> int:
-        return len(self.BLOCKS) * self.n + 9
-
-    @property
-    def n_reals(self) -> int:
-        return len(self.BLOCKS) * self.n + 10
-
-    @property
-    def vr_n_substeps(self) -> int:
-        return self.n_reals
+    vr_coulomb_vscale = property(lambda self: self.after_blocks("coulomb_vscale"))
+    vr_gravity = property(lambda self: self.after_blocks("gravity"))
+    vr_payload_mass = property(lambda self: self.after_blocks("payload_mass"))
+    vr_payload_offset = property(lambda self: self.after_blocks("payload_offset"))
+    vr_payload_t_attach = property(lambda self: self.after_blocks("payload_t_attach"))
+    vr_enforce_limits = property(lambda self: self.after_blocks("enforce_limits"))
+    n_reals = property(lambda self: self.after_blocks("n_reals"))
+    #: The Integer n_substeps follows the Reals.
+    vr_n_substeps = n_reals
 
 
 #: Defaults of the scalar parameters.
@@ -258,12 +246,6 @@ def scalar_name(name: str) -> str:
     return name.replace("[", "_").replace("]", "")
 
 
-def units_xml() -> str:
-    """The ``<Unit>`` elements (each with its ``<BaseUnit>``), same text in FMI 2.0 and 3.0."""
-    return "\n".join(f'    <Unit name="{u}"><BaseUnit {" ".join(f"{k}={chr(34)}{e}{chr(34)}" for k, e in x.items())}/>'
-                     f"</Unit>" for u, x in UNITS.items())
-
-
 def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: str = "2.0", *,
                           scalars: bool = False) -> str:
     """Text of the co-simulation ``modelDescription.xml`` (FMI ``"2.0"`` or ``"3.0"``) for ``chain``.
@@ -286,10 +268,9 @@ def model_description_xml(chain: ArmChain, model_identifier: str, fmi_version: s
     model_desc = (f"Rigid-body serial-chain dynamics of {_esc(chain.robot_name)} ({n} joints: {joints}) from "
                   f"{chain.urdf_path.name}; RNEA bias + CRBA mass matrix + Cholesky, viscous/Coulomb friction and "
                   f"armature, classical RK4 with n_substeps per doStep")
-    units = units_xml()
     if fmi_version == "2.0":
-        return _fmi2_xml(variables, model_identifier, guid, model_desc, units)
-    return _fmi3_xml(chain, variables, model_identifier, guid, model_desc, units, scalars)
+        return _fmi2_xml(variables, model_identifier, guid, model_desc)
+    return _fmi3_xml(chain, variables, model_identifier, guid, model_desc, scalars)
 
 
 def _deps_of(x: _Var, tau_vrs: list[int]) -> list[int]:
@@ -314,7 +295,7 @@ def _init_deps_of(x: _Var) -> list[str] | None:
     return None
 
 
-def _fmi2_xml(variables: list[_Var], model_identifier: str, guid: str, model_desc: str, units: str) -> str:
+def _fmi2_xml(variables: list[_Var], model_identifier: str, guid: str, model_desc: str) -> str:
     """The FMI 2.0 ``modelDescription.xml``: every per-joint value a scalar variable ``q[j]``."""
     tau_vrs = [x.vr for x in variables if x.causality == "input"]
     outputs = [x for x in variables if x.causality == "output"]
@@ -356,27 +337,14 @@ def _fmi2_xml(variables: list[_Var], model_identifier: str, guid: str, model_des
 {chr(10).join(f'      <File name="{f}"/>' for f in ARM_SOURCES["2.0"])}
     </SourceFiles>
   </CoSimulation>
-  <UnitDefinitions>
-{units}
-  </UnitDefinitions>
-  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.002"/>
-  <ModelVariables>
-{chr(10).join(lines)}
-  </ModelVariables>
-  <ModelStructure>
-    <Outputs>
-{out}
-    </Outputs>
-    <InitialUnknowns>
-{init}
-    </InitialUnknowns>
-  </ModelStructure>
+{units_to_variables_xml(UNITS, 1, lines)}
+{fmi2_model_structure_xml(out, init)}
 </fmiModelDescription>
 """
 
 
 def _fmi3_xml(chain: ArmChain, variables: list[_Var], model_identifier: str, guid: str, model_desc: str,
-              units: str, scalars: bool) -> str:
+              scalars: bool) -> str:
     """The FMI 3.0 ``modelDescription.xml``: arrays, or with ``scalars`` every element a scalar."""
     n = chain.n
     lines = []
@@ -404,13 +372,7 @@ def _fmi3_xml(chain: ArmChain, variables: list[_Var], model_identifier: str, gui
     canSerializeFMUState="true"
     hasEventMode="false"
     providesIntermediateUpdate="false"/>
-  <UnitDefinitions>
-{units}
-  </UnitDefinitions>
-  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.002"/>
-  <ModelVariables>
-{chr(10).join(lines)}
-  </ModelVariables>
+{units_to_variables_xml(UNITS, 1, lines)}
   <ModelStructure>
 {out}
 {init}

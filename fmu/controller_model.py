@@ -19,6 +19,7 @@ from pathlib import Path
 from xml.sax.saxutils import escape
 
 from smcspo.common.errors import FmuError
+from smcspo.fmu.model_xml import unit_lines
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 #: The C sources of the controller FMU.
@@ -323,6 +324,30 @@ def _start_literal(v: Var, defs: dict[str, str]) -> str | None:
     return s
 
 
+#: What the model description of every variant says of the controller (FMI 2.0 and 3.0; XML-escaped).
+_DESCRIPTION = ("SMCSPO (sliding mode control with sliding perturbation observer) joint-space controller "
+                "whose gain lambda_d is tuned online by extremum seeking; sampled-data, period dt; "
+                f"up to {MAX_JOINTS} joints (n_joints)")
+_AUTHOR = '  author="smcspo-cosim" version="1.0" generationTool="smcspo-cosim fmu/controller_model.py"'
+
+
+def _definitions_xml(defs: dict[str, str], real_type: str) -> list[str]:
+    """The unit and type definitions, log categories and default experiment every variant's model
+    description has, as lines; ``real_type`` spells one Real type of :data:`REAL_TYPES` (a format with
+    ``name``, ``quantity``, ``unit``) in the FMI version's syntax."""
+    lines = ["  <UnitDefinitions>", *unit_lines(UNITS), "  </UnitDefinitions>", "  <TypeDefinitions>"]
+    for name, (quantity, unit) in REAL_TYPES.items():
+        lines.append(real_type.format(name=name, quantity=quantity, unit=escape(unit)))
+    return lines + [
+        "  </TypeDefinitions>",
+        "  <LogCategories>",
+        '    <Category name="logStatusError" description="errors: bad parameters, wrong step size or call order"/>',
+        '    <Category name="logAll" description="everything"/>',
+        "  </LogCategories>",
+        f'  <DefaultExperiment startTime="0" stepSize="{defs["SMCSPO_START_DT"]}"/>',
+    ]
+
+
 def model_description_xml(defs: dict[str, str] | None = None) -> str:
     """The FMI 2.0 co-simulation ``modelDescription.xml`` of the controller FMU."""
     defs = defs or read_vr_header()
@@ -330,10 +355,8 @@ def model_description_xml(defs: dict[str, str] | None = None) -> str:
         '<?xml version="1.0" encoding="UTF-8"?>',
         '<fmiModelDescription fmiVersion="2.0" modelName="smcspo_controller"',
         f'  guid="{guid(defs)}"',
-        '  description="SMCSPO (sliding mode control with sliding perturbation observer) joint-space controller '
-        'whose gain lambda_d is tuned online by extremum seeking; sampled-data, period dt; '
-        f'up to {MAX_JOINTS} joints (n_joints)."',
-        '  author="smcspo-cosim" version="1.0" generationTool="smcspo-cosim fmu/controller_model.py"',
+        f'  description="{_DESCRIPTION}."',
+        _AUTHOR,
         '  variableNamingConvention="structured" numberOfEventIndicators="0">',
         f'  <CoSimulation modelIdentifier="{MODEL_IDENTIFIER}" needsExecutionTool="false"',
         '    canHandleVariableCommunicationStepSize="false" canInterpolateInputs="false"',
@@ -344,21 +367,8 @@ def model_description_xml(defs: dict[str, str] | None = None) -> str:
         *[f'      <File name="{f}"/>' for f in SOURCE_FILES],
         "    </SourceFiles>",
         "  </CoSimulation>",
-        "  <UnitDefinitions>",
-    ]
-    for name, exps in UNITS.items():
-        attrs = " ".join(f'{k}="{e}"' for k, e in exps.items())
-        lines.append(f'    <Unit name="{escape(name)}"><BaseUnit {attrs}/></Unit>')
-    lines += ["  </UnitDefinitions>", "  <TypeDefinitions>"]
-    for name, (quantity, unit) in REAL_TYPES.items():
-        lines.append(f'    <SimpleType name="{name}"><Real quantity="{quantity}" unit="{escape(unit)}"/></SimpleType>')
-    lines += [
-        "  </TypeDefinitions>",
-        "  <LogCategories>",
-        '    <Category name="logStatusError" description="errors: bad parameters, wrong step size or call order"/>',
-        '    <Category name="logAll" description="everything"/>',
-        "  </LogCategories>",
-        f'  <DefaultExperiment startTime="0" stepSize="{defs["SMCSPO_START_DT"]}"/>',
+        *_definitions_xml(defs, '    <SimpleType name="{name}"><Real quantity="{quantity}" unit="{unit}"/>'
+                                '</SimpleType>'),
         "  <ModelVariables>",
     ]
     by_name = {v.name: v for v in VARIABLES}
@@ -453,30 +463,14 @@ def model_description_xml_fmi3(defs: dict[str, str] | None = None, *, scalars: b
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<fmiModelDescription fmiVersion="3.0" modelName="{ident}"',
         f'  instantiationToken="{guid(defs)}"',
-        '  description="SMCSPO (sliding mode control with sliding perturbation observer) joint-space controller '
-        'whose gain lambda_d is tuned online by extremum seeking; sampled-data, period dt; '
-        f'up to {MAX_JOINTS} joints (n_joints); {shape}."',
-        '  author="smcspo-cosim" version="1.0" generationTool="smcspo-cosim fmu/controller_model.py"',
+        f'  description="{_DESCRIPTION}; {shape}."',
+        _AUTHOR,
         '  variableNamingConvention="structured">',
         f'  <CoSimulation modelIdentifier="{ident}" needsExecutionTool="false"',
         '    canHandleVariableCommunicationStepSize="false" canGetAndSetFMUState="true" canSerializeFMUState="true"',
         '    providesDirectionalDerivative="false" providesAdjointDerivatives="false" hasEventMode="false"',
         '    providesIntermediateUpdate="false" canReturnEarlyAfterIntermediateUpdate="false"/>',
-        "  <UnitDefinitions>",
-    ]
-    for name, exps in UNITS.items():
-        attrs = " ".join(f'{k}="{e}"' for k, e in exps.items())
-        lines.append(f'    <Unit name="{escape(name)}"><BaseUnit {attrs}/></Unit>')
-    lines += ["  </UnitDefinitions>", "  <TypeDefinitions>"]
-    for name, (quantity, unit) in REAL_TYPES.items():
-        lines.append(f'    <Float64Type name="{name}" quantity="{quantity}" unit="{escape(unit)}"/>')
-    lines += [
-        "  </TypeDefinitions>",
-        "  <LogCategories>",
-        '    <Category name="logStatusError" description="errors: bad parameters, wrong step size or call order"/>',
-        '    <Category name="logAll" description="everything"/>',
-        "  </LogCategories>",
-        f'  <DefaultExperiment startTime="0" stepSize="{defs["SMCSPO_START_DT"]}"/>',
+        *_definitions_xml(defs, '    <Float64Type name="{name}" quantity="{quantity}" unit="{unit}"/>'),
         "  <ModelVariables>",
         f'    <Float64 name="time" valueReference="{VR_TIME3}" causality="independent" variability="continuous" '
         'description="simulation time" declaredType="Time"/>',

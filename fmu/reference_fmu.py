@@ -14,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from smcspo.common.buildcache import REPO_ROOT
+from smcspo.fmu.model_xml import fmi2_model_structure_xml, units_to_variables_xml
 
 #: The C sources of the reference FMU.
 REFERENCE_SOURCE_DIR = REPO_ROOT / "fmu" / "reference"
@@ -22,6 +23,9 @@ MAX_JOINTS = 7
 #: Must equal REF_GUID in reference.c.
 GUID = "{9b1f6a40-3c2e-4d57-8e0a-5f2b7c1d0e07}"
 VR = {"t_hold": 1, "t_move": 2, "q_start": 100, "q_goal": 200, "q_ref": 300, "qd_ref": 400, "qdd_ref": 500}
+
+#: The units of its variables: {name: {base unit: exponent}}.
+UNITS = {"s": {"s": 1}, "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1}, "rad/s2": {"rad": 1, "s": -2}}
 
 _DESCRIPTIONS = {
     "q_start": ("parameter", "rad", "start position of joint {j}, held until t_hold"),
@@ -69,24 +73,8 @@ def model_description_xml() -> str:
       <File name="reference.c"/>
     </SourceFiles>
   </CoSimulation>
-  <UnitDefinitions>
-    <Unit name="s"><BaseUnit s="1"/></Unit>
-    <Unit name="rad"><BaseUnit rad="1"/></Unit>
-    <Unit name="rad/s"><BaseUnit rad="1" s="-1"/></Unit>
-    <Unit name="rad/s2"><BaseUnit rad="1" s="-2"/></Unit>
-  </UnitDefinitions>
-  <DefaultExperiment startTime="0" stopTime="7" stepSize="0.002"/>
-  <ModelVariables>
-{chr(10).join(rows)}
-  </ModelVariables>
-  <ModelStructure>
-    <Outputs>
-{unknowns}
-    </Outputs>
-    <InitialUnknowns>
-{initial}
-    </InitialUnknowns>
-  </ModelStructure>
+{units_to_variables_xml(UNITS, 7, rows)}
+{fmi2_model_structure_xml(unknowns, initial)}
 </fmiModelDescription>
 """
 

@@ -367,23 +367,7 @@ class FmuInstance:
     def get_real(self, vrs: Sequence[int], n_values: int | None = None) -> np.ndarray:
         """Real / Float64 values of ``vrs`` as a float64 array (``n_values``: all their elements, FMI 3.0 arrays)."""
         vr, val, view = self._array("real", vrs, n_values)
-        s = self._slave
-        c_get = self._c_get
-        nv, nvr = len(val), len(vr)
-        if c_get is not None:
-            status = c_get(s.component, vr, nvr, val, nv) if self._fmi3 else c_get(s.component, vr, nvr, val)
-            if status > 1:
-                name = "fmi3GetFloat64" if self._fmi3 else "fmi2GetReal"
-                raise self._fail(name, self._status_error(name, status), self._names(vrs, REAL_TYPES))
-            return view.copy()
-        try:
-            if self._fmi3:
-                s.fmi3GetFloat64(s.component, vr, nvr, val, nv)
-            else:
-                s.fmi2GetReal(s.component, vr, nvr, val)
-        except Exception as exc:
-            raise self._fail("fmi3GetFloat64" if self._fmi3 else "fmi2GetReal", exc,
-                             self._names(vrs, REAL_TYPES)) from exc
+        self._transfer("fmi3GetFloat64", "fmi2GetReal", vr, val, vrs, REAL_TYPES, c_fn=self._c_get)
         return view.copy()
 
     def set_real(self, vrs: Sequence[int], values, n_values: int | None = None) -> None:
@@ -394,23 +378,7 @@ class FmuInstance:
             raise FmuError(f"{self.info.label}: set_real got {values.size} values for {len(val)} "
                            f"({self._names(vrs, REAL_TYPES)})")
         view[:] = values
-        s = self._slave
-        c_set = self._c_set
-        nv, nvr = len(val), len(vr)
-        if c_set is not None:
-            status = c_set(s.component, vr, nvr, val, nv) if self._fmi3 else c_set(s.component, vr, nvr, val)
-            if status > 1:
-                name = "fmi3SetFloat64" if self._fmi3 else "fmi2SetReal"
-                raise self._fail(name, self._status_error(name, status), self._names(vrs, REAL_TYPES)) from None
-            return
-        try:
-            if self._fmi3:
-                s.fmi3SetFloat64(s.component, vr, nvr, val, nv)
-            else:
-                s.fmi2SetReal(s.component, vr, nvr, val)
-        except Exception as exc:
-            raise self._fail("fmi3SetFloat64" if self._fmi3 else "fmi2SetReal", exc,
-                             self._names(vrs, REAL_TYPES)) from exc
+        self._transfer("fmi3SetFloat64", "fmi2SetReal", vr, val, vrs, REAL_TYPES, c_fn=self._c_set)
 
     def io(self, set_vrs: Sequence[int], get_vrs: Sequence[int]) -> "FmuStepIO":
         """A per-step binding: set Real ``set_vrs``, ``doStep``, get Real ``get_vrs`` in one call
@@ -419,39 +387,41 @@ class FmuInstance:
 
     def get_integer(self, vrs: Sequence[int], n_values: int | None = None) -> np.ndarray:
         vr, val, _ = self._array("int", vrs, n_values)
-        s = self._slave
-        try:
-            if self._fmi3:
-                s.fmi3GetInt32(s.component, vr, len(vr), val, len(val))
-            else:
-                s.fmi2GetInteger(s.component, vr, len(vr), val)
-        except Exception as exc:
-            raise self._fail("get integer", exc, self._names(vrs, INTEGER_TYPES)) from exc
+        self._transfer("fmi3GetInt32", "fmi2GetInteger", vr, val, vrs, INTEGER_TYPES, what="get integer")
         return np.array(list(val), dtype=np.int64)
 
     def set_integer(self, vrs: Sequence[int], values, n_values: int | None = None) -> None:
         vr, val, _ = self._array("int", vrs, n_values)
         val[:] = [int(v) for v in np.ravel(values)]
-        s = self._slave
-        try:
-            if self._fmi3:
-                s.fmi3SetInt32(s.component, vr, len(vr), val, len(val))
-            else:
-                s.fmi2SetInteger(s.component, vr, len(vr), val)
-        except Exception as exc:
-            raise self._fail("set integer", exc, self._names(vrs, INTEGER_TYPES)) from exc
+        self._transfer("fmi3SetInt32", "fmi2SetInteger", vr, val, vrs, INTEGER_TYPES, what="set integer")
 
     def set_boolean(self, vrs: Sequence[int], values, n_values: int | None = None) -> None:
         vr, val, _ = self._array("bool", vrs, n_values)
         val[:] = [bool(v) for v in np.ravel(values)]
+        self._transfer("fmi3SetBoolean", "fmi2SetBoolean", vr, val, vrs, BOOLEAN_TYPES, what="set boolean")
+
+    def _transfer(self, fmi3_name: str, fmi2_name: str, vr, val, vrs: Sequence[int], types,
+                  what: str | None = None, c_fn=None) -> None:
+        """Get or set ``val`` for ``vr`` through fmpy's ``fmi3_name`` (FMI 3.0, with the value count) or
+        ``fmi2_name``, or through ``c_fn``, the same function of the binary called directly (ctypes,
+        returns the status); a failure is an :class:`FmuError` saying ``what`` (default: the function
+        called) and naming the variables ``vrs`` of ``types``."""
         s = self._slave
+        if c_fn is not None:
+            status = (c_fn(s.component, vr, len(vr), val, len(val)) if self._fmi3 else
+                      c_fn(s.component, vr, len(vr), val))
+            if status > 1:
+                name = fmi3_name if self._fmi3 else fmi2_name
+                raise self._fail(name, self._status_error(name, status), self._names(vrs, types)) from None
+            return
         try:
             if self._fmi3:
-                s.fmi3SetBoolean(s.component, vr, len(vr), val, len(val))
+                getattr(s, fmi3_name)(s.component, vr, len(vr), val, len(val))
             else:
-                s.fmi2SetBoolean(s.component, vr, len(vr), val)
+                getattr(s, fmi2_name)(s.component, vr, len(vr), val)
         except Exception as exc:
-            raise self._fail("set boolean", exc, self._names(vrs, BOOLEAN_TYPES)) from exc
+            name = fmi3_name if self._fmi3 else fmi2_name
+            raise self._fail(what or name, exc, self._names(vrs, types)) from exc
 
     def set_values(self, variables: Sequence[FmuVariable], values) -> None:
         """Set parameters or inputs of any supported type, by declared type: one call per type

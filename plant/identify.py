@@ -64,6 +64,7 @@ from typing import Callable
 import numpy as np
 
 from smcspo.common.errors import ParameterError, PlantError
+from smcspo.common.toml_text import toml_literal
 from smcspo.plant.base import Plant
 
 
@@ -369,25 +370,6 @@ METHOD = ("multi-sine torque on one joint at a time, the others held by a stiff 
           "[dqd, dq, int(q - q0), dt] -> tau dt")
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
 #: Closed-loop settings found stable on every joint of both robots on PyBullet
 #: (benchmarks/closed_loop_probe.py, 1 s hold + 5 s cubic move q_initial -> q_goal).
 RECOMMENDED_KAPPA = 0.7
@@ -431,37 +413,37 @@ def to_toml(result: IdentifyResult, robot: str, plant: str, pose_name: str = "q_
         "# J in kg m^2, B in N m s/rad, per joint in plant order. Generated file.",
         "",
         "[controller]",
-        f"J = {_toml_value(result.J)}",
-        f"B = {_toml_value(B)}",
+        f"J = {toml_literal(result.J)}",
+        f"B = {toml_literal(B)}",
         "",
         "[identification]",
-        f"robot = {_toml_value(robot)}",
-        f"plant = {_toml_value(plant)}",
-        f"joint_names = {_toml_value(list(result.joint_names))}",
-        f"pose = {_toml_value(pose_name)}",
-        f"q0_rad = {_toml_value(result.q0)}",
-        f"dt = {_toml_value(result.dt)}",
-        f"method = {_toml_value(METHOD)}",
-        f"B_fit = {_toml_value(result.B)}",
-        f"stiffness_Nm_per_rad = {_toml_value(result.stiffness)}",
-        f"offset_Nm = {_toml_value(result.offset)}",
-        f"J_probe = {_toml_value(result.J_probe)}",
-        f"residual_rms_Nm = {_toml_value(result.residual_rms)}",
-        f"tau_rms_Nm = {_toml_value(result.tau_rms)}",
-        f"r2 = {_toml_value(result.r2)}",
-        f"q_dev_max_rad = {_toml_value(result.q_dev_max)}",
-        f"tau_peak_Nm = {_toml_value(result.tau_peak)}",
+        f"robot = {toml_literal(robot)}",
+        f"plant = {toml_literal(plant)}",
+        f"joint_names = {toml_literal(list(result.joint_names))}",
+        f"pose = {toml_literal(pose_name)}",
+        f"q0_rad = {toml_literal(result.q0)}",
+        f"dt = {toml_literal(result.dt)}",
+        f"method = {toml_literal(METHOD)}",
+        f"B_fit = {toml_literal(result.B)}",
+        f"stiffness_Nm_per_rad = {toml_literal(result.stiffness)}",
+        f"offset_Nm = {toml_literal(result.offset)}",
+        f"J_probe = {toml_literal(result.J_probe)}",
+        f"residual_rms_Nm = {toml_literal(result.residual_rms)}",
+        f"tau_rms_Nm = {toml_literal(result.tau_rms)}",
+        f"r2 = {toml_literal(result.r2)}",
+        f"q_dev_max_rad = {toml_literal(result.q_dev_max)}",
+        f"tau_peak_Nm = {toml_literal(result.tau_peak)}",
         "",
         "[identification.config]",
     ]
     for k, v in asdict(result.config).items():
-        lines.append(f"{k} = {_toml_value(v)}")
+        lines.append(f"{k} = {toml_literal(v)}")
     for title, table in (("identification.plant_options", plant_options),
                          ("identification.model_check", model_check), ("recommended", recommended)):
         if table:
             lines += ["", f"[{title}]"]
             for k, v in table.items():
-                lines.append(f"{k} = {_toml_value(v)}")
+                lines.append(f"{k} = {toml_literal(v)}")
     return "\n".join(lines) + "\n"
 
 

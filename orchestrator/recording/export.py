@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -42,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from smcspo.common.errors import RecordingError
+from smcspo.common.toml_text import toml_literal as common_toml_literal
 
 #: Table formats :func:`write_table` writes, by file suffix.
 FORMATS = ("parquet", "csv")
@@ -216,25 +216,12 @@ def cell_text(v: Any) -> str:
 
 
 def toml_literal(v: Any) -> str:
-    """``v`` (number, bool, string, list, table) as a TOML value: what ``--set KEY=VALUE`` reads back."""
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        x = float(v)
-        if math.isnan(x):
-            return "nan"
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        return repr(x)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, Mapping):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_literal(x)}" for k, x in v.items()) + "}"
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(toml_literal(x) for x in v) + "]"
-    raise RecordingError(f"cannot write {v!r} ({type(v).__name__}) as a TOML value")
+    """``v`` (number, bool, string, list, table) as a TOML value: what ``--set KEY=VALUE`` reads back
+    (:func:`common.toml_text.toml_literal`; :class:`RecordingError` for a value TOML cannot hold)."""
+    try:
+        return common_toml_literal(v)
+    except TypeError as exc:
+        raise RecordingError(str(exc)) from None
 
 
 def _write_csv(columns: Sequence[Column], path: Path) -> None:

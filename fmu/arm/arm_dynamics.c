@@ -244,15 +244,8 @@ int arm_forward_dynamics(const arm_model_params *p, const double *q, const doubl
 int arm_forward_dynamics_flat(const double *viscous, const double *coulomb, const double *armature,
                               double coulomb_vscale, const double *gravity, const double *q,
                               const double *qd, const double *tau, double *qdd) {
-    arm_model_params p;
-    memcpy(p.viscous, viscous, sizeof p.viscous);
-    memcpy(p.coulomb, coulomb, sizeof p.coulomb);
-    memcpy(p.armature, armature, sizeof p.armature);
-    p.coulomb_vscale = coulomb_vscale;
-    memcpy(p.gravity, gravity, sizeof p.gravity);
-    p.payload_mass = 0.0;
-    memcpy(p.payload_offset, NO_OFFSET, sizeof p.payload_offset);
-    return arm_forward_dynamics(&p, q, qd, tau, qdd);
+    return arm_forward_dynamics_payload_flat(viscous, coulomb, armature, coulomb_vscale, gravity, 0.0, NO_OFFSET,
+                                             q, qd, tau, qdd);
 }
 
 int arm_forward_dynamics_payload_flat(const double *viscous, const double *coulomb, const double *armature,

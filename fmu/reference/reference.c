@@ -84,6 +84,23 @@ static void evaluate(ref_instance *r) {
     }
 }
 
+/* Start values of the parameters (the modelDescription's), instantiated, outputs at them. */
+static void set_start_values(ref_instance *r) {
+    r->t_hold = 1.0;
+    r->t_move = 5.0;
+    r->mode = ST_INSTANTIATED;
+    evaluate(r);
+}
+
+/* 0 when r is in mode m; else logs "fn: rule (the instance is <its mode>)" and returns -1. */
+static int check_mode(ref_instance *r, const char *fn, ref_mode m, const char *rule) {
+    if (r->mode == m) return 0;
+    fail(r, fn, "%s (the instance is %s)", rule, mode_name(r->mode));
+    return -1;
+}
+#define ONLY_INSTANTIATED "only allowed in the instantiated state"
+#define ONLY_STEP "only allowed in step mode"
+
 static double *real_ref(ref_instance *r, fmi2ValueReference vr, int *is_param) {
     *is_param = 1;
     if (vr == VR_T_HOLD) return &r->t_hold;
@@ -125,10 +142,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     r = (ref_instance *)calloc(1, sizeof *r);
     if (!r) return NULL;
     *r = tmp;
-    r->t_hold = 1.0;
-    r->t_move = 5.0;
-    r->mode = ST_INSTANTIATED;
-    evaluate(r);
+    set_start_values(r);
     return r;
 }
 
@@ -138,31 +152,27 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol
                                fmi2Boolean stopDef, fmi2Real tStop) {
     ref_instance *r = (ref_instance *)c;
     (void)tolDef; (void)tol; (void)stopDef; (void)tStop;
-    if (!r) return fmi2Error;
-    if (r->mode != ST_INSTANTIATED)
-        return fail(r, "fmi2SetupExperiment", "only allowed in the instantiated state (the instance is %s)",
-                    mode_name(r->mode));
+    if (!r || check_mode(r, "fmi2SetupExperiment", ST_INSTANTIATED, ONLY_INSTANTIATED)) return fmi2Error;
     r->t_start = r->time = tStart;
     evaluate(r);
     return fmi2OK;
 }
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+/* A life-cycle call that only changes the mode: from mode `from` (else the error "fn: rule ...") to `to`. */
+static fmi2Status move_mode(fmi2Component c, const char *fn, ref_mode from, const char *rule, ref_mode to) {
     ref_instance *r = (ref_instance *)c;
-    if (!r) return fmi2Error;
-    if (r->mode != ST_INSTANTIATED)
-        return fail(r, "fmi2EnterInitializationMode", "only allowed in the instantiated state (the instance is %s)",
-                    mode_name(r->mode));
-    r->mode = ST_INIT;
+    if (!r || check_mode(r, fn, from, rule)) return fmi2Error;
+    r->mode = to;
     return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    return move_mode(c, "fmi2EnterInitializationMode", ST_INSTANTIATED, ONLY_INSTANTIATED, ST_INIT);
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     ref_instance *r = (ref_instance *)c;
-    if (!r) return fmi2Error;
-    if (r->mode != ST_INIT)
-        return fail(r, "fmi2ExitInitializationMode", "not in initialization mode (the instance is %s)",
-                    mode_name(r->mode));
+    if (!r || check_mode(r, "fmi2ExitInitializationMode", ST_INIT, "not in initialization mode")) return fmi2Error;
     if (!(isfinite(r->t_hold) && r->t_hold >= 0.0 && isfinite(r->t_move) && r->t_move > 0.0)) {
         r->mode = ST_ERROR;
         return fail(r, "fmi2ExitInitializationMode", "t_hold = %g s must be >= 0 and t_move = %g s > 0",
@@ -173,14 +183,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     return fmi2OK;
 }
 
-fmi2Status fmi2Terminate(fmi2Component c) {
-    ref_instance *r = (ref_instance *)c;
-    if (!r) return fmi2Error;
-    if (r->mode != ST_STEP)
-        return fail(r, "fmi2Terminate", "only allowed in step mode (the instance is %s)", mode_name(r->mode));
-    r->mode = ST_TERMINATED;
-    return fmi2OK;
-}
+fmi2Status fmi2Terminate(fmi2Component c) { return move_mode(c, "fmi2Terminate", ST_STEP, ONLY_STEP, ST_TERMINATED); }
 
 fmi2Status fmi2Reset(fmi2Component c) {
     ref_instance *r = (ref_instance *)c;
@@ -192,10 +195,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
     memset(r, 0, sizeof *r);
     r->cb = cb;
     memcpy(r->name, name, sizeof name);
-    r->t_hold = 1.0;
-    r->t_move = 5.0;
-    r->mode = ST_INSTANTIATED;
-    evaluate(r);
+    set_start_values(r);
     return fmi2OK;
 }
 
@@ -268,9 +268,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real H, fmi2Boolean noSetPrior) {
     ref_instance *r = (ref_instance *)c;
     (void)noSetPrior;
-    if (!r) return fmi2Error;
-    if (r->mode != ST_STEP)
-        return fail(r, "fmi2DoStep", "only allowed in step mode (the instance is %s)", mode_name(r->mode));
+    if (!r || check_mode(r, "fmi2DoStep", ST_STEP, ONLY_STEP)) return fmi2Error;
     if (!(H > 0.0)) return fail(r, "fmi2DoStep", "communication step size %g must be > 0", H);
     if (r->k == 0) r->h = H;
     if (fabs(H - r->h) > 1e-9 * r->h)

@@ -11,6 +11,7 @@ killed at the end of its test (conftest.spawn). No timing is asserted: the bound
 there so that a hung run fails instead of hanging the suite.
 """
 
+import contextlib
 import json
 import os
 import random
@@ -178,22 +179,31 @@ def wait_gone(pids, timeout=30.0) -> None:
         time.sleep(0.05)
 
 
+@contextlib.contextmanager
+def granted_at_a_random_step(spawn, tmp_path, name: str, *, seed: str | None = None, first: int = 100,
+                             participants: bool = True):
+    """Start the run ``name`` and a :class:`Tap` on it, and wait for the GRANT of a step drawn from
+    ``[first, N_STEPS - 300]`` (seeded by ``seed``, default ``name``). Yields ``(run, pids, tap, at, g)``:
+    the plant's and the controller's pids (when ``participants``), the tap, the step drawn and the
+    grant seen; the tap is closed afterwards."""
+    at = random.Random(f"{SEED}-{seed or name}").randint(first, N_STEPS - 300)
+    run = Run(spawn, tmp_path, name)
+    pids = run.participants() if participants else {}
+    tap = Tap(run)
+    try:
+        yield run, pids, tap, at, tap.wait_grant(at)
+    finally:
+        tap.close()
+
+
 # --------------------------------------------------------------------------- kill -9
 
 
 @pytest.mark.parametrize("victim", ["plant", "controller"])
 def test_kill9_of_a_participant_names_it_at_its_step(spawn, tmp_path, reference, victim):
-    rng = random.Random(f"{SEED}-kill-{victim}")
-    at = rng.randint(100, N_STEPS - 300)
-    run = Run(spawn, tmp_path, f"kill-{victim}")
-    pids = run.participants()
-    tap = Tap(run)
-    try:
-        g = tap.wait_grant(at)
+    with granted_at_a_random_step(spawn, tmp_path, f"kill-{victim}") as (run, pids, _, at, g):
         os.kill(pids[victim], signal.SIGKILL)
         code, s, err = run.finish()
-    finally:
-        tap.close()
     assert code == 1, err[-2000:]
     m = re.search(rf"{victim} died at step (\d+) \(its liveliness token vanished\)", s["error"])
     assert m, (at, s["error"])
@@ -210,17 +220,9 @@ def test_kill9_of_the_orchestrator_leaves_a_complete_recording(spawn, tmp_path, 
     """A real-time run records through a recorder process (orchestrator.recording.process_sink): when
     the orchestrator is killed the recorder reads the end of its pipe and closes the file itself, with
     every step it was given and an error status, so nothing needs `smcspo recover`."""
-    rng = random.Random(f"{SEED}-kill-orchestrator")
-    at = rng.randint(300, N_STEPS - 300)
-    run = Run(spawn, tmp_path, "kill-orchestrator")
-    pids = run.participants()
-    tap = Tap(run)
-    try:
-        g = tap.wait_grant(at)
+    with granted_at_a_random_step(spawn, tmp_path, "kill-orchestrator", first=300) as (run, pids, _, _, g):
         run.proc.send_signal(signal.SIGKILL)
         run.proc.communicate(timeout=30)
-    finally:
-        tap.close()
     wait_gone(pids.values())  # both participants notice and exit: no orphans
     deadline = time.monotonic() + 60
     while True:  # the orphaned recorder process finishes the file on its own
@@ -247,20 +249,14 @@ def test_kill9_of_the_orchestrator_leaves_a_complete_recording(spawn, tmp_path, 
 
 @pytest.mark.parametrize("victim", ["plant", "controller"])
 def test_a_frozen_participant_is_named_at_the_first_step_it_did_not_complete(spawn, tmp_path, reference, victim):
-    rng = random.Random(f"{SEED}-stop-{victim}")
-    at = rng.randint(100, N_STEPS - 300)
-    run = Run(spawn, tmp_path, f"stop-{victim}")
-    pids = run.participants()
-    tap = Tap(run)
-    try:
-        g = tap.wait_grant(at)
-        os.kill(pids[victim], signal.SIGSTOP)
-        tap.wait_control()  # the orchestrator's ABORT: thaw it so that it sees the ABORT and exits
-        os.kill(pids[victim], signal.SIGCONT)
-        code, s, err = run.finish()
-    finally:
-        tap.close()
-        os.kill(pids[victim], signal.SIGCONT) if not gone(pids[victim]) else None
+    with granted_at_a_random_step(spawn, tmp_path, f"stop-{victim}") as (run, pids, tap, at, g):
+        try:
+            os.kill(pids[victim], signal.SIGSTOP)
+            tap.wait_control()  # the orchestrator's ABORT: thaw it so that it sees the ABORT and exits
+            os.kill(pids[victim], signal.SIGCONT)
+            code, s, err = run.finish()
+        finally:
+            os.kill(pids[victim], signal.SIGCONT) if not gone(pids[victim]) else None
     assert code == 1, err[-2000:]
     m = re.search(rf"{victim} missed the {DEADLINE} s deadline at step (\d+)", s["error"])
     assert m, (victim, at, s["error"])
@@ -280,16 +276,12 @@ def test_a_frozen_participant_is_named_at_the_first_step_it_did_not_complete(spa
 def test_a_briefly_frozen_orchestrator_does_not_end_the_run(spawn, tmp_path, reference):
     """SIGSTOP of the orchestrator for longer than the step deadline (shorter than the participants'
     silence timeout): after SIGCONT it blames nobody and the run completes with the same trajectory."""
-    run = Run(spawn, tmp_path, "stop-orchestrator")
-    tap = Tap(run)
-    try:
-        tap.wait_grant(random.Random(f"{SEED}-stop-orch").randint(100, N_STEPS - 300))
+    with granted_at_a_random_step(spawn, tmp_path, "stop-orchestrator", seed="stop-orch",
+                                  participants=False) as (run, *_):
         run.proc.send_signal(signal.SIGSTOP)
         time.sleep(2 * DEADLINE)
         run.proc.send_signal(signal.SIGCONT)
         code, s, err = run.finish()
-    finally:
-        tap.close()
     assert code == 0, err[-2000:]
     assert s["status"] == "completed" and s["trajectory_sha256"] == reference.trajectory_sha256()
     assert_prefix_of_reference(run.rec, N_STEPS, reference)

@@ -82,6 +82,14 @@ def write_spec(path: Path, text: str) -> Path:
     return path
 
 
+def fake_spec(path: Path, duration: float, robots, *, more_set=(), more_grid: str = "") -> Path:
+    """A sweep spec of the fake scenario over the robots ``fake<N>`` (N in ``robots``), each point
+    ``time.duration = duration`` s and the ``more_set`` overrides; ``more_grid``: further grid lines."""
+    sets = json.dumps([f"time.duration={duration}", *more_set])
+    names = json.dumps([f"fake{n}" for n in robots])
+    return write_spec(path, f'[sweep]\nscenario = "fake"\nset = {sets}\n[grid]\n"robot.name" = {names}\n{more_grid}')
+
+
 def sweep_json(capsys, args) -> tuple[int, dict]:
     capsys.readouterr()
     rc = main(["sweep", *args, "--json"])
@@ -161,14 +169,8 @@ def test_bad_engine_options_exit_2(tmp_path, capsys):
 
 
 def test_failed_and_aborted_points_are_rows(tmp_path, capsys):
-    spec = write_spec(tmp_path / "s.toml", """
-[sweep]
-scenario = "fake"
-set = ["time.duration=0.05"]
-[grid]
-"robot.name" = ["fake2", "fake3"]
-"runtime.step_deadline_s" = [5.0, 1e-6]   # 1 us: the first step misses its deadline, the run aborts
-""")
+    # step deadline 1 us: the first step misses its deadline, the run aborts
+    spec = fake_spec(tmp_path / "s.toml", 0.05, (2, 3), more_grid='"runtime.step_deadline_s" = [5.0, 1e-6]')
     prep = sweep.prepare(str(spec), str(tmp_path / "o"), None)
     # point 2's plant cannot be built (what a checked scenario can still do at run time, e.g. a broken FMU)
     prep.scenarios[2] = dataclasses.replace(prep.scenarios[2], plant_kind="nonexistent")
@@ -246,13 +248,7 @@ seed = 3
 
 
 def test_resume_runs_only_what_is_not_done(cluster, tmp_path, capsys):
-    spec = write_spec(tmp_path / "spec.toml", """
-[sweep]
-scenario = "fake"
-set = ["time.duration=0.1"]
-[grid]
-"robot.name" = ["fake2", "fake3", "fake4", "fake5", "fake6"]
-""")
+    spec = fake_spec(tmp_path / "spec.toml", 0.1, range(2, 7))
     out = tmp_path / "out"
     rc, first = sweep_json(capsys, [str(spec), "--scheduler", cluster.address, "--out", str(out)])
     assert rc == 0 and first["ran"] == 5
@@ -284,13 +280,8 @@ def test_a_killed_worker_loses_no_point(tmp_path, capsys):
     sweeper = None
     try:
         names = [f"fake{n}" for n in range(2, 8)]
-        spec = write_spec(tmp_path / "spec.toml", f"""
-[sweep]
-scenario = "fake"
-set = ["time.duration=0.6", "runtime.realtime=true"]   # paced: 0.6 s of wall time per point
-[grid]
-"robot.name" = {json.dumps(names)}
-""")
+        # paced: 0.6 s of wall time per point
+        spec = fake_spec(tmp_path / "spec.toml", 0.6, range(2, 8), more_set=["runtime.realtime=true"])
         out = tmp_path / "out"
         sweeper = subprocess.Popen(SMCSPO + ["sweep", str(spec), "--scheduler", c.address, "--out", str(out),
                                              "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -327,13 +318,7 @@ set = ["time.duration=0.6", "runtime.realtime=true"]   # paced: 0.6 s of wall ti
 
 
 def test_local_cluster_workers_option(tmp_path, capsys):
-    spec = write_spec(tmp_path / "spec.toml", """
-[sweep]
-scenario = "fake"
-set = ["time.duration=0.05"]
-[grid]
-"robot.name" = ["fake2", "fake3", "fake4"]
-""")
+    spec = fake_spec(tmp_path / "spec.toml", 0.05, (2, 3, 4))
     rc, summary = sweep_json(capsys, [str(spec), "--workers", "2", "--out", str(tmp_path / "a")])
     assert rc == 0 and summary["completed"] == 3 and "2 worker" in summary["engine"]
     rc, serial = sweep_json(capsys, [str(spec), "--workers", "0", "--out", str(tmp_path / "b")])
@@ -346,13 +331,7 @@ set = ["time.duration=0.05"]
 
 def test_distributed_points_run_through_zenoh(tmp_path, capsys):
     """--distributed: each point is `smcspo run` (plant and controller processes over Zenoh); same numbers."""
-    spec = write_spec(tmp_path / "spec.toml", """
-[sweep]
-scenario = "fake"
-set = ["time.duration=0.1"]
-[grid]
-"robot.name" = ["fake2", "fake3"]
-""")
+    spec = fake_spec(tmp_path / "spec.toml", 0.1, (2, 3))
     rc, zen = sweep_json(capsys, [str(spec), "--workers", "0", "--distributed", "--out", str(tmp_path / "z")])
     assert rc == 0 and zen["completed"] == 2
     rc, here = sweep_json(capsys, [str(spec), "--workers", "0", "--out", str(tmp_path / "i")])
@@ -414,14 +393,7 @@ def test_report_axes_name_their_units_and_mark_the_other_swept_key(tmp_path, mon
     (the robot here) looked the same."""
     import matplotlib.figure
 
-    spec = write_spec(tmp_path / "s.toml", """
-[sweep]
-scenario = "fake"
-set = ["time.duration=0.02"]
-[grid]
-"robot.name" = ["fake2", "fake3"]
-"runtime.step_deadline_s" = [5.0, 10.0]
-""")
+    spec = fake_spec(tmp_path / "s.toml", 0.02, (2, 3), more_grid='"runtime.step_deadline_s" = [5.0, 10.0]')
     prep = sweep.prepare(str(spec), str(tmp_path / "o"), None)
     with Engine.serial() as eng:
         sweep.run_sweep(prep, eng)

@@ -275,20 +275,20 @@ def test_both_master_orders_give_the_same_torques(controller_fmu):
     assert_allclose(runs[0], ref, rtol=RTOL, atol=RTOL * np.abs(ref).max())
 
 
-def test_rejects_a_step_size_other_than_dt(controller_fmu):
-    info, inst = _instance(controller_fmu, {"n_joints": 1, "dt": 0.002})
+@pytest.mark.parametrize("params, steps, match", [
+    # a step size other than dt
+    ({"n_joints": 1, "dt": 0.002}, [(0.0, 0.001)], r"communication step size 0\.001 s differs .*dt = 0\.002"),
+    # a skipped step
+    ({"n_joints": 1}, [(0.0, 0.002), (0.006, 0.002)], r"t = 0\.006.* not the next sample time 0\.002"),
+], ids=["step_size_other_than_dt", "skipped_step"])
+def test_rejects_a_step_off_the_sample_grid(controller_fmu, params, steps, match):
+    info, inst = _instance(controller_fmu, params)
     inst.exit_initialization()
-    with pytest.raises(FmuError, match=r"communication step size 0\.001 s differs .*dt = 0\.002"):
-        inst.do_step(0.0, 0.001)
-    inst.free()
-
-
-def test_rejects_a_skipped_step(controller_fmu):
-    info, inst = _instance(controller_fmu, {"n_joints": 1})
-    inst.exit_initialization()
-    inst.do_step(0.0, 0.002)
-    with pytest.raises(FmuError, match=r"t = 0\.006.* not the next sample time 0\.002"):
-        inst.do_step(0.006, 0.002)
+    *good, bad = steps
+    for t, h in good:
+        inst.do_step(t, h)
+    with pytest.raises(FmuError, match=match):
+        inst.do_step(*bad)
     inst.free()
 
 

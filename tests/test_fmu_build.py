@@ -22,6 +22,8 @@ from smcspo.common.errors import FmuError
 from smcspo.fmu import arm_build as fmu_build
 from smcspo.fmu.arm_build import build_arm_fmu, build_fmu, fmi_headers_dir
 
+from plant_helpers import one_input_model_description
+
 ROBOTS = ("kuka_iiwa", "indy7")
 
 
@@ -55,16 +57,7 @@ add_library(${FMI_MODEL_IDENTIFIER} SHARED tiny.c)
 target_include_directories(${FMI_MODEL_IDENTIFIER} PRIVATE ${FMI_HEADERS_DIR})
 set_target_properties(${FMI_MODEL_IDENTIFIER} PROPERTIES PREFIX "")
 """
-TINY_MD = """<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName="tiny" guid="{00000000-0000-0000-0000-000000000001}">
-  <CoSimulation modelIdentifier="tiny"/>
-  <ModelVariables>
-    <ScalarVariable name="u" valueReference="1" causality="input" variability="continuous">
-      <Real start="0"/></ScalarVariable>
-  </ModelVariables>
-  <ModelStructure/>
-</fmiModelDescription>
-"""
+TINY_MD = one_input_model_description("tiny", "{00000000-0000-0000-0000-000000000001}", "CoSimulation", "u", 1)
 
 
 def _tiny_source(tmp_path, c_text=TINY_C):

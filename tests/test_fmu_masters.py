@@ -205,17 +205,22 @@ def test_the_ssp_package_runs_unchanged_in_libcosim(scenario, ssp_file, runtime_
 
 def test_the_ssp_package_runs_unchanged_in_ecos(scenario, ssp_file, runtime_run):
     EcosSimulation, _ = _ecospy()
+    _check(_ecos_q(EcosSimulation, ssp_file, scenario, "plant::q[{}]"), runtime_run, scenario, "ecos (SSP)")
+
+
+def _ecos_q(EcosSimulation, ssp, scenario, name: str) -> np.ndarray:
+    """The plant's q (rad, (n_steps, n)) through the run of the SSP package ``ssp`` in ecos; ``name``
+    formats the 1-based joint number into the variable's name."""
     from smcspo.fmu.ssp import PARAMETER_SET
 
-    n = scenario.n_joints
-    with EcosSimulation(ssp_path=str(ssp_file), step_size=scenario.dt) as sim:
+    with EcosSimulation(ssp_path=str(ssp), step_size=scenario.dt) as sim:
         sim.init(parameter_set=PARAMETER_SET)  # ecos applies a parameter set only when named
         q = []
         for _ in range(scenario.n_steps):
-            q.append([sim.get_real(f"plant::q[{j + 1}]") for j in range(n)])
+            q.append([sim.get_real(name.format(j + 1)) for j in range(scenario.n_joints)])
             sim.step()
         sim.terminate()
-    _check(np.array(q), runtime_run, scenario, "ecos (SSP)")
+    return np.array(q)
 
 
 def test_run_ssp_is_our_runtime_with_delay_1(ssp_file, runtime_run, capsys):
@@ -299,19 +304,11 @@ def test_the_fmi3_scalars_ssp_runs_unchanged_in_ecos(scenario, runtime_run, tmp_
     """``smcspo ssp export --variant fmi3-scalars``: the FMI 3.0 plant and controller with scalar
     variables (``q_1`` ...), which ecos addresses (it cannot address FMI 3.0 array elements)."""
     EcosSimulation, _ = _ecospy()
-    from smcspo.fmu.ssp import PARAMETER_SET, write_ssp
+    from smcspo.fmu.ssp import write_ssp
     from smcspo.orchestrator.commands.ssp import loop_from_scenario
 
     ssp = write_ssp(tmp_path / "paper-sim-fmi3.ssp", loop_from_scenario(scenario, "fmi3-scalars"))
-    n = scenario.n_joints
-    with EcosSimulation(ssp_path=str(ssp), step_size=scenario.dt) as sim:
-        sim.init(parameter_set=PARAMETER_SET)
-        q = []
-        for _ in range(scenario.n_steps):
-            q.append([sim.get_real(f"plant::q_{j + 1}") for j in range(n)])
-            sim.step()
-        sim.terminate()
-    _check(np.array(q), runtime_run, scenario, "ecos (SSP, FMI 3.0 scalars)")
+    _check(_ecos_q(EcosSimulation, ssp, scenario, "plant::q_{}"), runtime_run, scenario, "ecos (SSP, FMI 3.0 scalars)")
 
 
 class _Fmu2:

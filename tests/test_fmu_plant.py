@@ -18,6 +18,8 @@ from smcspo.fmu.arm_build import build_arm_fmu
 from smcspo.plant.fmu_plant import FmuMapping, FmuPlant, FmuValidationWarning
 from smcspo.plant.robots import get_robot
 
+from plant_helpers import one_input_model_description
+
 
 @pytest.fixture(scope="session")
 def kuka_fmu():
@@ -168,16 +170,7 @@ def test_not_a_zip_and_no_model_description(tmp_path):
         FmuPlant(tmp_path / "missing.fmu", _generic_mapping(1))
 
 
-ME_ONLY = """<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName="me" guid="{0}" numberOfEventIndicators="0">
-  <ModelExchange modelIdentifier="me"/>
-  <ModelVariables>
-    <ScalarVariable name="tau" valueReference="0" causality="input" variability="continuous">
-      <Real start="0"/></ScalarVariable>
-  </ModelVariables>
-  <ModelStructure/>
-</fmiModelDescription>
-"""
+ME_ONLY = one_input_model_description("me", "{0}", "ModelExchange", "tau", 0, ' numberOfEventIndicators="0"')
 
 
 def test_model_exchange_only_fmu_is_rejected(tmp_path):

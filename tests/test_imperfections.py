@@ -18,6 +18,8 @@ from smcspo.orchestrator.runtime.faults import FaultyPlant, fault_summary, parse
 from smcspo.orchestrator.runtime.fakes import FakePlant
 from smcspo.plant.imperfections import Imperfections, ImperfectPlant
 
+from plant_helpers import drive
+
 DT = 0.002
 
 
@@ -27,15 +29,7 @@ def _fake(**kw):
 
 def _drive(plant, taus, q0=0.0, qd0=0.0):
     """Samples (q, qd, tau_applied) of ``plant`` under ``taus`` from (q0, qd0): arrays (K+1, n)."""
-    n = plant.n_joints
-    s = plant.reset(np.full(n, q0), np.full(n, qd0))
-    Q, V, T = [s.q], [s.qd], [s.tau_applied]
-    for tau in taus:
-        s = plant.step(np.broadcast_to(tau, (n,)).astype(float))
-        Q.append(s.q)
-        V.append(s.qd)
-        T.append(s.tau_applied)
-    return np.array(Q), np.array(V), np.array(T)
+    return drive(plant, q0, taus, qd0)
 
 
 # --------------------------------------------------------------------------- imperfections
@@ -482,7 +476,7 @@ def test_enforced_limits_cap_the_speed_and_stop_the_joint_at_its_position_limit(
     tau = np.zeros(7)
     tau[6] = 20.0                                     # N m: 1000 rad/s^2 on the wrist
     with plant:
-        q, qd, _ = _drive7(plant, np.array(info.q_initial), np.tile(tau, (300, 1)))
+        q, qd, _ = drive(plant, np.array(info.q_initial), np.tile(tau, (300, 1)))
     v, hi = info.velocity_limit[6], info.upper[6]
     assert np.abs(qd).max() <= v
     capped = np.flatnonzero(qd[:, 6] == v)
@@ -501,16 +495,6 @@ def test_limits_are_off_by_default_on_the_fmu():
     tau[6] = 20.0
     A = np.array([1.0, 1.0, 0.5, 0.5, 0.2, 0.2, 0.02])
     with arm_fmu_plant("kuka_iiwa", dt=DT, gravity=0.0, armature=A) as plant:
-        q, qd, _ = _drive7(plant, np.array(info.q_initial), np.tile(tau, (300, 1)))
+        q, qd, _ = drive(plant, np.array(info.q_initial), np.tile(tau, (300, 1)))
     assert qd[:, 6].max() > info.velocity_limit[6] and q[:, 6].max() > info.upper[6]
 
-
-def _drive7(plant, q0, taus):
-    s = plant.reset(q0, np.zeros(q0.size))
-    Q, V, T = [s.q], [s.qd], [s.tau_applied]
-    for tau in taus:
-        s = plant.step(tau)
-        Q.append(s.q)
-        V.append(s.qd)
-        T.append(s.tau_applied)
-    return np.array(Q), np.array(V), np.array(T)

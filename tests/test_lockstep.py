@@ -5,6 +5,7 @@ the failure paths (deadline, a participant's own error, a participant that
 dies, start-up), with no PyBullet and no network.
 """
 
+import contextlib
 import hashlib
 import threading
 import time
@@ -161,15 +162,23 @@ def release_on_abort(bus, release, run_id="lockstep"):
     threading.Thread(target=watch, daemon=True).start()
 
 
-def test_silent_controller_misses_the_deadline_named_with_its_step():
+@contextlib.contextmanager
+def released_on_abort():
+    """``(bus, release)``: an in-process bus on whose ABORT ``release`` is set (what a hung fake
+    participant waits on, :func:`release_on_abort`); set anyway when the block ends."""
     release = threading.Event()
     bus = InProcessBus()
     release_on_abort(bus, release)
     try:
-        res, sink, _, _ = run(50, controller=FakeController(NJ, hang_at_step=10, release=release),
-                              step_deadline_s=0.3, bus=bus)
+        yield bus, release
     finally:
         release.set()
+
+
+def test_silent_controller_misses_the_deadline_named_with_its_step():
+    with released_on_abort() as (bus, release):
+        res, sink, _, _ = run(50, controller=FakeController(NJ, hang_at_step=10, release=release),
+                              step_deadline_s=0.3, bus=bus)
     assert not res.ok
     assert isinstance(res.error, ParticipantError)
     assert "controller" in str(res.error) and "step 10" in str(res.error)
@@ -183,22 +192,17 @@ def test_hung_plant_is_named_at_the_first_step_it_did_not_complete():
     """A plant stuck inside its physics step after COMMAND 10 (producing sample 11): step 10 is
     complete and reported (it is recorded before the plant steps), sample 11 never comes: the
     plant is named at step 11, not the controller (which answered every sample it got)."""
-    release = threading.Event()
-    bus = InProcessBus()
-    release_on_abort(bus, release)
-    plant = FakePlant(NJ)
-    inner = plant.step
+    with released_on_abort() as (bus, release):
+        plant = FakePlant(NJ)
+        inner = plant.step
 
-    def step(tau):
-        if len(plant.taus) == 10:  # the 11th step: from sample 10 with tau_10 to sample 11
-            release.wait(10.0)
-        return inner(tau)
+        def step(tau):
+            if len(plant.taus) == 10:  # the 11th step: from sample 10 with tau_10 to sample 11
+                release.wait(10.0)
+            return inner(tau)
 
-    plant.step = step
-    try:
+        plant.step = step
         res, sink, _, _ = run(50, plant=plant, step_deadline_s=0.5, bus=bus)
-    finally:
-        release.set()
     assert not res.ok
     assert res.end_code == EndCode.DEADLINE and res.blamed == Role.PLANT, res.error
     assert "plant missed the 0.5 s deadline at step 11" in str(res.error)
@@ -303,14 +307,9 @@ def test_report_every_must_fit_the_grant_window():
 
 
 def test_batched_silent_controller_is_named_with_its_step():
-    release = threading.Event()
-    bus = InProcessBus()
-    release_on_abort(bus, release)
-    try:
+    with released_on_abort() as (bus, release):
         res, sink, _, _ = run(50, controller=FakeController(NJ, hang_at_step=10, release=release),
                               step_deadline_s=0.4, grant_window=16, report_every=8, bus=bus)
-    finally:
-        release.set()
     assert res.end_code == EndCode.DEADLINE and res.blamed == Role.CONTROLLER, res.error
     assert "controller missed" in str(res.error) and "step 10" in str(res.error)
     # steps 8 and 9 were in the open batch: the plant's idle report delivered them

@@ -9,6 +9,8 @@ from smcspo.plant.base import Plant, PlantSample
 from smcspo.plant.pybullet_plant import PyBulletOptions, PyBulletPlant
 from smcspo.plant.robots import KNOWN_ROBOTS, get_robot
 
+from plant_helpers import drive
+
 DT = 0.002
 
 
@@ -27,14 +29,9 @@ def torque_sequence(plant, n_steps, seed, scale=0.2):
 
 
 def run(plant, taus):
-    s = plant.reset(plant.robot.q_initial, np.zeros(plant.n_joints))
-    q, qd, ta = [s.q], [s.qd], []
-    for tau in taus:
-        s = plant.step(tau)
-        q.append(s.q)
-        qd.append(s.qd)
-        ta.append(s.tau_applied)
-    return np.array(q), np.array(qd), np.array(ta)
+    """Drive ``plant`` from its robot's q_initial: q, qd ``(m + 1, n)``, the applied torques ``(m, n)``."""
+    q, qd, ta = drive(plant, plant.robot.q_initial, taus)
+    return q, qd, ta[1:]
 
 
 # --------------------------------------------------------------------------- contract

@@ -86,6 +86,15 @@ int arm_core_set_real(arm_data *d, unsigned vr, double value, char *err, size_t 
     return 0;
 }
 
+/* 0 when d is in mode m; else -1 with "rule (the instance is <its mode><hint>)" in err. */
+static int check_mode(const arm_data *d, arm_mode m, const char *rule, const char *hint, char *err, size_t n) {
+    if (d->mode == m) return 0;
+    snprintf(err, n, "%s (the instance is %s%s)", rule, arm_core_mode_name(d->mode), hint);
+    return -1;
+}
+#define ONLY_INSTANTIATED "only allowed in the instantiated state"
+#define ONLY_STEP "only allowed in step mode, after initialization"
+
 int arm_core_set_substeps(arm_data *d, int value, char *err, size_t n) {
     if (d->mode != ARM_ST_INSTANTIATED && d->mode != ARM_ST_INIT) {
         snprintf(err, n, "n_substeps is fixed after initialization (the instance is %s)", arm_core_mode_name(d->mode));
@@ -96,31 +105,20 @@ int arm_core_set_substeps(arm_data *d, int value, char *err, size_t n) {
 }
 
 int arm_core_setup(arm_data *d, double t_start, char *err, size_t n) {
-    if (d->mode != ARM_ST_INSTANTIATED) {
-        snprintf(err, n, "only allowed in the instantiated state (the instance is %s)", arm_core_mode_name(d->mode));
-        return -1;
-    }
+    if (check_mode(d, ARM_ST_INSTANTIATED, ONLY_INSTANTIATED, "", err, n)) return -1;
     d->time = t_start;
     return 0;
 }
 
 int arm_core_enter_init(arm_data *d, char *err, size_t n) {
-    if (d->mode != ARM_ST_INSTANTIATED) {
-        snprintf(err, n, "only allowed in the instantiated state (the instance is %s; reset it first)",
-                 arm_core_mode_name(d->mode));
-        return -1;
-    }
+    if (check_mode(d, ARM_ST_INSTANTIATED, ONLY_INSTANTIATED, "; reset it first", err, n)) return -1;
     d->mode = ARM_ST_INIT;
     init_outputs(d);
     return 0;
 }
 
 int arm_core_terminate(arm_data *d, char *err, size_t n) {
-    if (d->mode != ARM_ST_STEP) {
-        snprintf(err, n, "only allowed in step mode, after initialization (the instance is %s)",
-                 arm_core_mode_name(d->mode));
-        return -1;
-    }
+    if (check_mode(d, ARM_ST_STEP, ONLY_STEP, "", err, n)) return -1;
     d->mode = ARM_ST_TERMINATED;
     return 0;
 }
@@ -141,10 +139,7 @@ static int check_params(const arm_data *d, char *err, size_t n) {
 }
 
 int arm_core_exit_init(arm_data *d, char *err, size_t n) {
-    if (d->mode != ARM_ST_INIT) {
-        snprintf(err, n, "not in initialization mode (the instance is %s)", arm_core_mode_name(d->mode));
-        return -1;
-    }
+    if (check_mode(d, ARM_ST_INIT, "not in initialization mode", "", err, n)) return -1;
     if (check_params(d, err, n)) return -1;
     init_outputs(d);
     arm_model_params p;
@@ -159,11 +154,7 @@ int arm_core_exit_init(arm_data *d, char *err, size_t n) {
 }
 
 int arm_core_do_step(arm_data *d, double t, double H, char *err, size_t n) {
-    if (d->mode != ARM_ST_STEP) {
-        snprintf(err, n, "only allowed in step mode, after initialization (the instance is %s)",
-                 arm_core_mode_name(d->mode));
-        return -1;
-    }
+    if (check_mode(d, ARM_ST_STEP, ONLY_STEP, "", err, n)) return -1;
     if (!(H > 0.0)) { snprintf(err, n, "communication step size %g must be > 0", H); return -1; }
     if (fabs(t - d->time) > 1e-9 * (1.0 + fabs(t))) {
         snprintf(err, n, "currentCommunicationPoint %.17g differs from the FMU time %.17g", t, d->time);

@@ -245,3 +245,22 @@ def test_a_version_2_participant_is_told_in_a_message_it_can_read():
     abort[4:6] = (3).to_bytes(2, "little")
     m = Codec(RUN, NJ).decode(bytes(abort), MessageKind.ABORT)
     assert m.code == EndCode.MISMATCH and "install the same smcspo version" in m.reason
+
+
+def test_the_controller_takes_start_from_the_grant_key_and_drops_the_plants_grants_unwoken():
+    """The controller listens to the grant key for START only: the orchestrator's GRANTs (the
+    plant's) are dropped by the receiving thread's handler, so they never wake its loop; START,
+    and a GRANT from anyone else (rejected by the loop), still reach the loop's inbox."""
+    from smcspo.orchestrator.runtime.participants import ControllerParticipant, ParticipantConfig
+
+    tr = InProcessBus().endpoint()
+    cfg = ParticipantConfig("grant-key", bytes(32), ("a", "b"), 0.002, orchestrator_id="orch-zid")
+    part = ControllerParticipant(tr, cfg, controller=FakeController(2), trajectory=FakeTrajectory(2))
+    orch = Codec("grant-key", 2, Role.ORCHESTRATOR)
+    key = part.keys.grant
+    part._grant_key_input(key, orch.grant(3, 0.006), "orch-zid")
+    assert tr.recv(0.0) is None  # dropped, nothing queued
+    start = orch.start("plant-zid", "ctrl-zid")
+    for payload, sender in ((start, "orch-zid"), (orch.grant(4, 0.008), "someone-else")):
+        part._grant_key_input(key, payload, sender)
+        assert tr.recv(0.0) == Delivery(key, payload, sender)

@@ -215,7 +215,9 @@ class Participant:
             tr.subscribe(key, self._handle_input, with_sender=True)
         tr.subscribe(self.keys.control)
         if self.keys.grant not in self.input_keys():
-            tr.subscribe(self.keys.grant)  # for START: which sessions the run admitted
+            # for START: which sessions the run admitted (the plant's GRANTs on that key are dropped
+            # on the receiving thread: they would wake this loop every batch, beside the steps)
+            tr.subscribe(self.keys.grant, self._grant_key_input, with_sender=True)
         tr.watch_presence(self.keys.alive_all)
         token = tr.declare_presence(self.keys.alive(self.role))
         try:
@@ -339,6 +341,13 @@ class Participant:
                     return EXIT_ERROR
                 else:
                     present.discard(ev.key)
+
+    def _grant_key_input(self, key: str, payload: bytes, sender: str = "") -> None:
+        """The grant key's messages for a participant that is not the plant: the orchestrator's
+        GRANTs are dropped here, everything else goes to the loop (:meth:`_on_grant_key`)."""
+        if payload[6:8] == _GRANT_KIND and sender and sender == self._orchestrator:
+            return
+        self.transport.enqueue(Delivery(key, payload, sender))
 
     def _on_grant_key(self, ev) -> bool:
         """The controller's input on the grant key: START (the admitted sessions; a SAMPLE held

@@ -123,6 +123,11 @@ class Transport(abc.ABC):
         """Put a :class:`Wake` event in the inbox (thread-safe)."""
         self._inbox.put(Wake())
 
+    def enqueue(self, delivery: Delivery) -> None:
+        """Put ``delivery`` in the inbox (thread-safe): what a subscription without a handler does,
+        for a handler that passes on only some of its messages."""
+        self._inbox.put(delivery)
+
     def recv(self, timeout: float | None) -> Event | None:
         """Next inbox event, waiting at most ``timeout`` s (None: forever); None on timeout.
 

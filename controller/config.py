@@ -1,20 +1,27 @@
 """The adaptive controller's configuration: :class:`ControllerConfig` (the SMCSPO gains and
 boundary layers, extremum seeking, the cost, the start-up schedule and the kernel), every field
 checked when it is made, and the per-joint broadcasting of its values.
+
+Each field's rule is data, in :data:`RULES` (its kind, unit, bounds, allowed words), checked by one
+function, :func:`check_field`; the scenario layer reads the same table for the ``[controller]`` keys
+(their JSON Schema, docs/scenarios.md). The rules between fields are written by hand in
+:meth:`ControllerConfig.__post_init__` and :class:`controller.es.ExtremumSeeker` (listed in
+:class:`ControllerConfig`'s docstring).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
 from smcspo.common.errors import ParameterError
-from smcspo.controller.costs import COST_NAMES, DEFAULT_WEIGHTS, unit_scale
-from smcspo.controller.es import ExtremumSeeker, omega_rad_per_sample
+from smcspo.controller.costs import COST_NAMES, DEFAULT_WEIGHTS
+from smcspo.controller.es import ES_UPDATES, ExtremumSeeker, omega_rad_per_sample
 
 #: Values of ``ControllerConfig.kernel``.
 KERNELS = ("auto", "native", "modular", "fused")
@@ -50,6 +57,168 @@ def _finite_scalar(name: str, value) -> float:
     return v
 
 
+class Rule(NamedTuple):
+    """The rule of one field of :class:`ControllerConfig`, as data.
+
+    - ``kind``: ``"per_joint"`` (a number for every joint or one per joint: ``n`` floats),
+      ``"number"`` (a finite float), ``"integer"``, ``"boolean"``, ``"enum"`` (one of ``words``),
+      ``"vector3"`` (three finite numbers), ``"sum_or_joint"`` (the word of ``words`` or an integer,
+      a joint index: below the joint count);
+    - ``gt``, ``ge``, ``lt``, ``le``: the value ``>``, ``>=``, ``<``, ``<=`` that bound (each number
+      of a per-joint value keeps them);
+    - ``finite``: False lets a per-joint value be ``inf`` (``tau_max``: no limit);
+    - ``unit``, and ``says``: what a refusal adds in parentheses (default: the unit).
+    """
+
+    kind: str
+    unit: str = ""
+    gt: float | None = None
+    ge: float | None = None
+    lt: float | None = None
+    le: float | None = None
+    words: tuple = ()
+    finite: bool = True
+    says: str = ""
+
+
+#: Field of :class:`ControllerConfig` -> its :class:`Rule`, in the dataclass's order
+#: (``n_joints``: when given; None takes the joint count from the per-joint fields).
+RULES: dict[str, Rule] = {
+    "J": Rule("per_joint", "kg m^2", gt=0),
+    "B": Rule("per_joint", "N m s/rad"),
+    "eps_o": Rule("per_joint", "rad", gt=0),
+    "eps_c": Rule("per_joint", "rad/s", gt=0),
+    "tau_max": Rule("per_joint", "N m", gt=0, finite=False, says="N m; inf = no limit"),
+    "lambda_d_ini": Rule("per_joint", "1/s", gt=0),
+    "es_enabled": Rule("boolean"),
+    "es_mode": Rule("enum", words=("per_joint", "shared")),
+    "shared_cost": Rule("sum_or_joint", ge=0, words=("sum",)),
+    "h": Rule("number", "-", ge=0, lt=1, says="high-pass (z-1)/(z+h)"),
+    "omega": Rule("number", "omega_unit", gt=0, says='rad/sample, or Hz with omega_unit = "hz"'),
+    "omega_unit": Rule("enum", words=("rad_per_sample", "hz")),
+    "alpha": Rule("number", "1/s", ge=0, says="1/s, the dither amplitude"),
+    "gamma": Rule("number", "1/(s^2 [J])", ge=0, says="the adaptation gain"),
+    "lambda_min": Rule("per_joint", "1/s"),
+    "lambda_max": Rule("per_joint", "1/s"),
+    "cost": Rule("enum", words=COST_NAMES),
+    "weights": Rule("vector3", "-", says="w1, w2, w3"),
+    "window_samples": Rule("integer", "samples", ge=1),
+    "cost_unit": Rule("enum", words=("rad", "deg")),
+    "lambda_start": Rule("number", "1/s", ge=0, says="1/s; 0 = no start-up schedule"),
+    "t_start": Rule("number", "s", gt=0, says="s, the length of the start-up schedule"),
+    "fade_start": Rule("number", "s"),
+    "fade_end": Rule("number", "s", ge=0, says="s; 0 = no fade"),
+    "es_update": Rule("enum", words=ES_UPDATES),
+    "cycle_samples": Rule("integer", "samples", ge=0),
+    "cycle_offset": Rule("integer", "samples", ge=0),
+    "cycle_target": Rule("number", "cost units", ge=0, says="cost units; 0 = no freeze"),
+    "cycle_settle": Rule("number", "", ge=0, lt=1,
+                         says="the pair's |C_+ - C_-|/(C_+ + C_-) below which ES freezes; 0 = never"),
+    "cycle_rearm": Rule("number", "", ge=0, says="the rise of the cycle cost above the frozen cost, as a "
+                                                 "fraction, that re-arms ES; 0 = never"),
+    "dt": Rule("number", "s", gt=0),
+    "n_joints": Rule("integer", ge=1),
+    "kernel": Rule("enum", words=KERNELS),
+}
+
+
+def bounds_text(rule) -> str:
+    """The bounds of a rule in words: ``> 0``, ``>= 1``, ``in [0, 1)``; ``""``: none (also for a
+    :class:`orchestrator.runtime.scenario_keys.Key`, which has the same four bounds)."""
+    low = ("[", rule.ge) if rule.ge is not None else ("(", rule.gt) if rule.gt is not None else None
+    high = (rule.le, "]") if rule.le is not None else (rule.lt, ")") if rule.lt is not None else None
+    if low and high:
+        return f"in {low[0]}{low[1]}, {high[0]}{high[1]}"
+    return " and ".join(f"{op} {getattr(rule, f)}" for f, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+                        if getattr(rule, f) is not None)
+
+
+def keeps(rule, x) -> bool:
+    """A number ``x`` keeps the bounds of ``rule`` (a :class:`Rule` or a scenario key)."""
+    return ((rule.gt is None or x > rule.gt) and (rule.ge is None or x >= rule.ge)
+            and (rule.lt is None or x < rule.lt) and (rule.le is None or x <= rule.le))
+
+
+def _paren(rule: Rule) -> str:
+    words = rule.says or (rule.unit if rule.unit not in ("", "-") else "")
+    return f" ({words})" if words else ""
+
+
+def _words(words) -> str:
+    return " or ".join(map(repr, words)) if len(words) <= 2 else f"one of {tuple(words)}"
+
+
+def _check_per_joint(name: str, rule: Rule, value, n: int) -> np.ndarray:
+    arr = _per_joint(name, value, n)
+    if (rule.finite and not np.isfinite(arr).all()) or not all(keeps(rule, x) for x in arr):
+        must = " and ".join(w for w in ("finite" if rule.finite else "", bounds_text(rule)) if w)
+        raise ParameterError(f"{name} must be {must} for every joint{_paren(rule)}, got {arr.tolist()}")
+    return arr
+
+
+def _check_number(name: str, rule: Rule, value, n: int) -> float:
+    v = _finite_scalar(name, value)
+    if not keeps(rule, v):
+        raise ParameterError(f"{name} must be {bounds_text(rule)}{_paren(rule)}, got {v!r}")
+    return v
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _check_integer(name: str, rule: Rule, value, n: int) -> int:
+    if not (_is_integer(value) and keeps(rule, value)):
+        raise ParameterError(f"{name} must be an integer {bounds_text(rule)}{_paren(rule)}, got {value!r}")
+    return int(value)
+
+
+def _check_boolean(name: str, rule: Rule, value, n: int) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{name} must be true or false, got {value!r}")
+    return bool(value)
+
+
+def _check_enum(name: str, rule: Rule, value, n: int) -> str:
+    if isinstance(value, str) and value in rule.words:
+        return value
+    hint = difflib.get_close_matches(value, rule.words, n=1) if isinstance(value, str) else []
+    raise ParameterError(f"{name} must be {_words(rule.words)}, got {value!r}"
+                         + (f"; did you mean {hint[0]!r}?" if hint else ""))
+
+
+def _check_vector3(name: str, rule: Rule, value, n: int) -> tuple:
+    try:
+        v = tuple(float(x) for x in value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name} must be three numbers{_paren(rule)}, got {value!r}") from exc
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise ParameterError(f"{name} must be three finite numbers{_paren(rule)}, got {value!r}")
+    return v
+
+
+def _check_sum_or_joint(name: str, rule: Rule, value, n: int):
+    if isinstance(value, str) and value in rule.words:
+        return value
+    if not (_is_integer(value) and keeps(rule, value) and value < n):
+        raise ParameterError(f"{name} must be {_words(rule.words)} or a joint index in 0..{n - 1}, got {value!r}")
+    return int(value)
+
+
+_CHECKS = {"per_joint": _check_per_joint, "number": _check_number, "integer": _check_integer,
+           "boolean": _check_boolean, "enum": _check_enum, "vector3": _check_vector3,
+           "sum_or_joint": _check_sum_or_joint}
+
+
+def check_field(name: str, value, n: int):
+    """``value`` of the field ``name`` checked against its rule in :data:`RULES` and returned
+    normalized (a per-joint value as an array of ``n`` floats, a number a float, an integer an int,
+    the three weights a tuple); a :class:`~common.errors.ParameterError` names the field, the rule
+    and the value."""
+    rule = RULES[name]
+    return _CHECKS[rule.kind](name, rule, value, n)
+
+
 @dataclass
 class ControllerConfig:
     """Parameters of :class:`AdaptiveController`; validated on construction.
@@ -59,6 +228,17 @@ class ControllerConfig:
     construction they are float arrays of shape ``(n,)``. ``n`` is ``n_joints``
     if given, else the length of the first per-joint field given as a
     sequence, else 1.
+
+    Each field keeps its rule of :data:`RULES` (checked by :func:`check_field`, the bounds also
+    stated below); the joint count ``n`` bounds what it checks: a per-joint list has ``n`` values,
+    ``shared_cost`` is a joint index below ``n``. The rules between fields are written by hand:
+
+    - ``es_mode = "shared"``: ``lambda_d_ini``, ``lambda_min``, ``lambda_max`` the same for every joint;
+    - checked by :class:`controller.es.ExtremumSeeker` (:meth:`seeker`): ``lambda_min > alpha``,
+      ``lambda_max > lambda_min``, ``lambda_d_ini`` in ``[lambda_min, lambda_max]`` with ES on,
+      ``omega < pi`` rad/sample (in Hz: ``2 pi omega dt < pi``), the dither fade
+      ``0 <= fade_start < fade_end`` unless ``fade_end = 0``, and ``es_update = "cycle"`` needing
+      ``cycle_samples >= 2`` and no fade.
 
     Attributes
     ----------
@@ -149,74 +329,23 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         n = self.n_joints
         if n is not None:
-            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-                raise ParameterError(f"n_joints must be an integer >= 1, got {n!r}")
+            n = check_field("n_joints", n, 1)
         else:
-            for name in PER_JOINT_FIELDS:
-                if np.ndim(getattr(self, name)) >= 1:
-                    n = len(getattr(self, name))
-                    break
-            else:
-                n = 1
+            n = next((len(getattr(self, name)) for name in PER_JOINT_FIELDS if np.ndim(getattr(self, name)) >= 1), 1)
         if n < 1:
             raise ParameterError("the per-joint parameters must not be empty")
-        self.n_joints = n = int(n)
-        for name in PER_JOINT_FIELDS:
-            setattr(self, name, _per_joint(name, getattr(self, name), n))
-        for name in ("J", "eps_o", "eps_c", "lambda_d_ini"):
-            arr = getattr(self, name)
-            if not (np.isfinite(arr).all() and (arr > 0).all()):
-                raise ParameterError(f"{name} must be finite and > 0 for every joint, got {arr.tolist()}")
-        if not np.isfinite(self.B).all():
-            raise ParameterError(f"B must be finite, got {self.B.tolist()}")
-        if not (self.tau_max > 0).all():
-            raise ParameterError(f"tau_max must be > 0 (inf for no limit), got {self.tau_max.tolist()}")
-        for name in ("h", "omega", "alpha", "gamma", "dt", "lambda_start", "t_start", "fade_start", "fade_end",
-                     "cycle_target", "cycle_settle", "cycle_rearm"):
-            setattr(self, name, _finite_scalar(name, getattr(self, name)))
-        if self.lambda_start < 0:
-            raise ParameterError(f"lambda_start must be >= 0 1/s (0 = no start-up schedule), got {self.lambda_start!r}")
-        if self.t_start <= 0:
-            raise ParameterError(f"t_start must be > 0 s (length of the start-up schedule), got {self.t_start!r}")
-        if self.dt <= 0:
-            raise ParameterError(f"dt must be > 0 s, got {self.dt!r}")
-        if not isinstance(self.es_enabled, (bool, np.bool_)):
-            raise ParameterError(f"es_enabled must be true or false, got {self.es_enabled!r}")
-        self.es_enabled = bool(self.es_enabled)
-        if self.es_mode not in ("per_joint", "shared"):
-            raise ParameterError(f"es_mode must be 'per_joint' or 'shared', got {self.es_mode!r}")
-        sc = self.shared_cost
-        if sc != "sum":
-            if isinstance(sc, bool) or not isinstance(sc, (int, np.integer)) or not 0 <= sc < n:
-                raise ParameterError(f"shared_cost must be 'sum' or a joint index in 0..{n - 1}, got {sc!r}")
-            self.shared_cost = int(sc)
-        if self.kernel not in KERNELS:
-            raise ParameterError(f"kernel must be one of {KERNELS}, got {self.kernel!r}")
-        if self.omega_unit not in ("rad_per_sample", "hz"):
-            raise ParameterError(f"omega_unit must be 'rad_per_sample' or 'hz', got {self.omega_unit!r}")
-        if self.cost not in COST_NAMES:
-            raise ParameterError(f"cost must be one of {COST_NAMES}, got {self.cost!r}")
-        unit_scale(self.cost_unit)
-        try:
-            w = tuple(float(x) for x in self.weights)
-        except (TypeError, ValueError) as exc:
-            raise ParameterError(f"weights must be three numbers (w1, w2, w3), got {self.weights!r}") from exc
-        if len(w) != 3 or not all(math.isfinite(x) for x in w):
-            raise ParameterError(f"weights must be three finite numbers (w1, w2, w3), got {self.weights!r}")
-        self.weights = w
-        ws = self.window_samples
-        if isinstance(ws, bool) or not isinstance(ws, (int, np.integer)) or ws < 1:
-            raise ParameterError(f"window_samples must be an integer >= 1, got {ws!r}")
-        self.window_samples = int(ws)
+        self.n_joints = n
+        for name in RULES:
+            if name != "n_joints":
+                setattr(self, name, check_field(name, getattr(self, name), n))
+        # the rules between fields (the seeker checks those of its settings)
         if self.es_mode == "shared":
             for name in ("lambda_d_ini", "lambda_min", "lambda_max"):
                 arr = getattr(self, name)
                 if not (arr == arr[0]).all():
                     raise ParameterError(f"{name} must be the same for every joint in es_mode='shared', "
                                          f"got {arr.tolist()}")
-        # ES settings are checked by the seeker itself (one place for the rules).
         self.seeker()
-        self.cycle_samples, self.cycle_offset = int(self.cycle_samples), int(self.cycle_offset)
 
     def seeker(self) -> ExtremumSeeker:
         """The :class:`~controller.es.ExtremumSeeker` of these settings (it checks them)."""

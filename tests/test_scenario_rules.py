@@ -1,7 +1,8 @@
 """Every key's value rule, generated from the key table: a value breaking it is refused by the run
 (through a ``--set`` override, the message naming the flag, the key and the checker's reason) and by
 the exported JSON Schema; a value inside it is accepted by both. So the checker and the schema cannot
-drift apart, and a rule is written once, in :data:`KEYS`."""
+drift apart, and a rule is written once, in :data:`KEYS` (for the controller's own keys, in the
+controller's table ``controller.config.RULES``, which ``KEYS`` reads)."""
 
 import copy
 import json
@@ -11,7 +12,8 @@ import tomllib
 import jsonschema
 import pytest
 
-from smcspo.common.errors import ScenarioError
+from smcspo.common.errors import ParameterError, ScenarioError
+from smcspo.controller.config import RULES, ControllerConfig
 from smcspo.orchestrator.runtime.scenario import SCENARIO_DIR, apply_override, load_scenario
 from smcspo.orchestrator.runtime.scenario_check import check
 from smcspo.orchestrator.runtime.scenario_keys import KEYS, checked_elsewhere, json_schema
@@ -26,7 +28,12 @@ CONTEXT = {"trajectory.cycles": ['trajectory.kind="cycles"']}
 
 #: Accepted values that must also pass what is not a value rule (a URDF that reads), read in the bare
 #: file (in the default, controller.identified = "auto" would first identify that arm: seconds).
-ACCEPTED = {"robot.urdf": "pybullet_data:kuka_iiwa/model.urdf"}
+ACCEPTED = {"robot.urdf": "pybullet_data:kuka_iiwa/model.urdf",
+            # the projection interval's rules are between keys: lambda_min > alpha, lambda_max > lambda_min
+            "controller.lambda_min": 5.0, "controller.lambda_max": 100.0}
+
+#: The [controller] keys whose rule is the controller's (every field of ControllerConfig but dt, n_joints).
+CONTROLLER_FIELDS = [f"controller.{name}" for name in RULES if name not in ("dt", "n_joints")]
 
 
 def _bounded(k) -> bool:
@@ -36,18 +43,20 @@ def _bounded(k) -> bool:
 def _breaking(key: str) -> list:
     """Values that break ``key``'s type or rule, made from its entry in the table."""
     k, out = KEYS[key], []
-    integer = k.type == "integer" or k.whole
+    integer = k.type in ("integer", "sum_or_joint") or k.whole
     if k.gt is not None:
         out.append(k.gt)
     if k.ge is not None:
         out.append(k.ge - 1 if integer else k.ge - 0.5)
+    if k.lt is not None:
+        out.append(k.lt)
     if k.le is not None:
         out.append(k.le + 1)
     if integer:
         out.append((k.ge or 0) + 0.5)
     if k.type in ("per_joint", "arm", "joint_damping"):
         out += [[x] * N for x in out] + ["x"]
-    elif k.type in ("number", "integer"):
+    elif k.type in ("number", "integer", "sum_or_joint"):
         out.append("x")
     elif k.type == "boolean":
         out += ["yes", 1]
@@ -68,7 +77,7 @@ def _accepted(key: str):
     k = KEYS[key]
     if key in ACCEPTED:
         return ACCEPTED[key]
-    integer = k.type == "integer" or k.whole
+    integer = k.type in ("integer", "sum_or_joint") or k.whole
     if k.type.startswith("enum:"):
         word = k.type[len("enum:"):].split(",")[0]
         return int(word) if word.isdigit() else word
@@ -134,8 +143,31 @@ def test_every_checked_key_with_a_rule_is_covered():
     for key in ("time.dt", "runtime.grant_window", "imperfections.encoder_counts_per_rev", "plant.fmu.n_substeps",
                 "plant.mujoco.n_substeps", "trajectory.cycles", "security.dir", "launcher.hosts.plant"):
         assert key in RULED, key
-    assert not any(k.startswith("controller.") and k not in ("controller.implementation",
-                                                             "controller.identified_table") for k in RULED)
+    assert set(CONTROLLER_FIELDS) <= set(RULED)
+    assert len(CONTROLLER_FIELDS) == 31
+
+
+def test_the_controller_keys_take_their_rule_from_the_controller():
+    """KEYS' entry of a controller field is made from the field's rule: the same type, unit and bounds."""
+    for key in CONTROLLER_FIELDS:
+        k, r = KEYS[key], RULES[key.split(".", 1)[1]]
+        assert (k.gt, k.ge, k.lt, k.le, k.unit) == (r.gt, r.ge, r.lt, r.le, r.unit), key
+        assert k.type == (f"enum:{','.join(r.words)}" if r.kind == "enum" else r.kind), key
+    schema = json_schema()["properties"]["controller"]["properties"]
+    assert schema["h"] == {"type": "number", "minimum": 0, "exclusiveMaximum": 1,
+                           "description": schema["h"]["description"]}
+    assert schema["eps_o"]["anyOf"][0] == {"type": "number", "exclusiveMinimum": 0}
+    assert schema["kernel"]["enum"] == ["auto", "native", "modular", "fused"]
+
+
+def test_a_controller_rule_changed_in_its_table_changes_the_controller_and_the_run(monkeypatch):
+    """ControllerConfig and the scenario layer read the rule from controller.config.RULES."""
+    assert load_scenario("default", ["controller.t_start=0.5"]).controller_config().t_start == 0.5
+    monkeypatch.setitem(RULES, "t_start", RULES["t_start"]._replace(gt=0.8))
+    with pytest.raises(ParameterError, match=r"^t_start must be > 0\.8 \(s, the length"):
+        ControllerConfig(J=1.0, t_start=0.5)
+    with pytest.raises(ScenarioError, match=r"^--set controller\.t_start=0\.5: \[controller\]: t_start must be > 0\.8"):
+        load_scenario("default", ["controller.t_start=0.5"])
 
 
 @pytest.mark.parametrize("key", RULED)

@@ -70,7 +70,10 @@ Where each kind of rule lives:
   joint, a non-blank string): data in the key table :data:`.scenario_keys.KEYS`, checked by the
   one checker :func:`.scenario_check.check` (through :class:`.scenario_tables._Reader` and
   :func:`.scenario_plant._check_plant_options`) and carried by the JSON Schema and docs/scenarios.md;
-- the controller's own keys: ``controller.adaptive.ControllerConfig``; your FMU's variable mapping:
+- the rule of a controller key that is a field of ``ControllerConfig``: data in the controller's own
+  table ``controller.config.RULES`` (which ``KEYS`` reads), checked by ``ControllerConfig`` when
+  :func:`_parse_controller` builds it (``WHERE: [controller]: KEY must be ...``); the rules between
+  its fields are listed in ``ControllerConfig``'s docstring; your FMU's variable mapping:
   ``plant.fmu_plant.FmuMapping``; ``[[faults]]``: :mod:`.faults`;
 - what only the plant's model can check (PyBullet's damping stable at ``dt``, a user FMU that
   instantiates): :func:`check_plant_builds`, by building it;

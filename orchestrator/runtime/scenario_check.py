@@ -13,6 +13,11 @@ a finite number >= 0 or 7 of them (one per joint, N m), got [1, 2]``): it is che
 each plant's options, whichever key set it. The other tables say which part failed (``must be a
 finite number, got 'x'``, ``must be > 0, got -1``, ``must be 7 finite numbers (one per joint)``).
 The rules between keys stay with the table parsers (:mod:`orchestrator.runtime.scenario`).
+
+A ``[controller]`` key that is a field of :class:`controller.config.ControllerConfig` is the
+controller's: its rule is in :data:`controller.config.RULES` and :func:`check` hands its value to
+:func:`controller.config.check_field`, the check ``ControllerConfig`` makes, so the refusal is the one
+the run gives (``WHERE: [controller]: KEY must be ...``).
 """
 
 from __future__ import annotations
@@ -21,7 +26,9 @@ import difflib
 import math
 import re
 
-from smcspo.common.errors import ScenarioError
+from smcspo.common.errors import ParameterError, ScenarioError
+from smcspo.controller.config import RULES as CONTROLLER_RULES
+from smcspo.controller.config import bounds_text, check_field, keeps
 from smcspo.orchestrator.runtime.scenario_keys import KEYS, Key
 
 
@@ -29,6 +36,12 @@ def check(where: str, key: str, value, n: int | None = None, *, name: str | None
     """``value`` of the dotted ``key`` checked against its type and rule in :data:`KEYS` and
     returned normalized; ``n`` is the joint count of a per-joint type; ``name`` the key an error
     names (default ``key``: a [plant] key copied into a plant's options is named as given)."""
+    table, _, field = key.partition(".")
+    if table == "controller" and field in CONTROLLER_RULES:
+        try:
+            return check_field(field, value, n or 1)
+        except ParameterError as exc:
+            raise ScenarioError(f"{where}: [controller]: {exc}") from exc
     k = KEYS[key]
     reason = _REASONS.get(k.type.split(":")[0], _no_rule)(k, key, value, n)
     if reason is not None:
@@ -57,16 +70,15 @@ def _finite(x) -> bool:
 
 def _keeps(k: Key, x) -> bool:
     """A finite number ``x`` keeps the bounds (and wholeness) of ``k``."""
-    return ((k.gt is None or x > k.gt) and (k.ge is None or x >= k.ge) and (k.le is None or x <= k.le)
-            and (not k.whole or x == int(x)))
+    return keeps(k, x) and (not k.whole or x == int(x))
 
 
 def _bounds(k: Key) -> str:
-    """The bounds of ``k`` in words: ``> 0``, ``>= 1``, ``in 1..1024`` (integers), ``""``: none."""
+    """The bounds of ``k`` in words: ``> 0``, ``>= 1``, ``in 1..1024`` (integers), ``in [0, 1)``,
+    ``""``: none."""
     if k.type == "integer" and k.ge is not None and k.le is not None:
         return f"in {k.ge}..{k.le}"
-    return " and ".join(f"{op} {getattr(k, f)}" for f, op in (("gt", ">"), ("ge", ">="), ("le", "<="))
-                        if getattr(k, f) is not None)
+    return bounds_text(k)
 
 
 def _option(key: str) -> bool:

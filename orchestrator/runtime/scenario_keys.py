@@ -13,14 +13,17 @@
   ``orchestrator/runtime/scenario.schema.json``) that an editor's TOML support uses for completion
   and checks.
 
-The defaults of ``[controller]`` keys that are fields of :class:`controller.adaptive.ControllerConfig`
-are read from the dataclass. Each key's rule (bounds, whole numbers, non-empty, a pattern, the words a
-refusal says) is data of its :class:`Key`: :func:`orchestrator.runtime.scenario_check.check` checks a
-value against it (a per-joint list's length is the robot's joint count, which the parser gives it),
-the JSON Schema and the docs carry it. The rules between keys are
-:func:`orchestrator.runtime.scenario.parse_scenario`'s, table by table (listed in its module's
-docstring); the values of the controller's own keys and of your FMU's variable mapping are checked
-by the controller and the FMU plant (:data:`CHECKED_ELSEWHERE`). Tests keep ``docs/scenarios.md`` equal to
+Each key's rule (bounds, whole numbers, non-empty, a pattern, the words a refusal says) is data of
+its :class:`Key`: :func:`orchestrator.runtime.scenario_check.check` checks a value against it (a
+per-joint list's length is the robot's joint count, which the parser gives it), the JSON Schema and
+the docs carry it. The ``[controller]`` keys that are fields of
+:class:`controller.config.ControllerConfig` (made by :func:`C`) take their type, unit and rule from
+the controller's own table, :data:`controller.config.RULES`, and their defaults from the dataclass;
+the controller checks them (:func:`controller.config.check_field`, which ``check`` calls for them).
+The rules between keys are :func:`orchestrator.runtime.scenario.parse_scenario`'s, table by table
+(listed in its module's docstring), and the controller's (``ControllerConfig``'s docstring); the
+values of your FMU's variable mapping and the faults are checked by the FMU plant and the faults
+parser (:data:`CHECKED_ELSEWHERE`). Tests keep ``docs/scenarios.md`` equal to
 :func:`markdown` (regenerate with ``smcspo scenarios --keys > docs/scenarios.md``) and the shipped
 JSON Schema equal to :func:`json_schema` (``smcspo scenarios --schema > orchestrator/runtime/scenario.schema.json``).
 """
@@ -31,6 +34,9 @@ import dataclasses
 import json
 import math
 from typing import Any, NamedTuple
+
+from smcspo.controller.config import RULES as CONTROLLER_RULES
+from smcspo.controller.config import bounds_text
 
 _FROM_CONFIG = object()   # default: the ControllerConfig field's
 
@@ -49,7 +55,7 @@ TYPES: dict[str, dict] = {
     "joint_damping": {"anyOf": [{"enum": ["none", "urdf"]}, _PER_JOINT]},
     "names": {"anyOf": [{"type": "string"}, {"type": "array", "items": {"type": "string"}}]},
     "table": {"type": "object"},
-    "integer_or_string": {"type": ["integer", "string"]},
+    "sum_or_joint": {"anyOf": [{"const": "sum"}, {"type": "integer"}]},   # "sum", or a joint index
     "pin_cpus": {"anyOf": [{"enum": ["auto", "off"]},
                            {"type": "array", "items": {"type": "integer", "minimum": 0},
                             "minItems": 2, "maxItems": 2}]},
@@ -62,7 +68,7 @@ class Key(NamedTuple):
     and the rule its value keeps beyond its type, as data (each number of a per-joint value keeps it
     too; the joint count of ``per_joint`` and ``arm`` is the robot's):
 
-    - ``gt``, ``ge``, ``le``: the value ``>``, ``>=``, ``<=`` that bound;
+    - ``gt``, ``ge``, ``lt``, ``le``: the value ``>``, ``>=``, ``<``, ``<=`` that bound;
     - ``whole``: numbers with whole values (counts; ``4096.0`` is one);
     - ``nonempty``: a string that is not blank; ``pattern``: a string in which this regular
       expression is found (``re.search``, as JSON Schema's ``pattern``);
@@ -78,6 +84,7 @@ class Key(NamedTuple):
     meaning: str
     gt: float | None = None
     ge: float | None = None
+    lt: float | None = None
     le: float | None = None
     whole: bool = False
     nonempty: bool = False
@@ -86,6 +93,14 @@ class Key(NamedTuple):
 
 
 K = Key
+
+
+def C(field: str, default: object, meaning: str) -> Key:
+    """The key ``controller.FIELD`` of a field of :class:`controller.config.ControllerConfig`: its type,
+    unit and rule are the field's, from :data:`controller.config.RULES` (the controller checks them)."""
+    r = CONTROLLER_RULES[field]
+    kind = f"enum:{','.join(r.words)}" if r.kind == "enum" else r.kind
+    return Key(kind, default, r.unit, meaning, gt=r.gt, ge=r.ge, lt=r.lt, le=r.le)
 
 
 KEYS: dict[str, Key] = {
@@ -192,48 +207,49 @@ KEYS: dict[str, Key] = {
         "file with [controller] J, B (`smcspo identify`); \"auto\": the committed one"),
     "controller.identified_table": K("enum:controller,recommended", "\"controller\"", "",
         "table of that file: `controller` (the fit) or `recommended`"),
-    "controller.J": K("per_joint", "required", "kg m^2", "decoupled inertia per joint, model (4)"),
-    "controller.B": K("per_joint", _FROM_CONFIG, "N m s/rad", "decoupled damping per joint"),
-    "controller.eps_o": K("per_joint", _FROM_CONFIG, "rad", "observer boundary layer of xtilde1, (15)"),
-    "controller.eps_c": K("per_joint", _FROM_CONFIG, "rad/s", "control boundary layer of s_hat, (19)"),
-    "controller.tau_max": K("per_joint", "the plant's effort limits", "N m", "torque limit per joint"),
-    "controller.lambda_d_ini": K("per_joint", _FROM_CONFIG, "1/s", "initial gain lambda_hat(0), rule (23)"),
-    "controller.es_enabled": K("boolean", _FROM_CONFIG, "", "extremum seeking (24)-(26) on"),
-    "controller.es_mode": K("string", _FROM_CONFIG, "", "`per_joint` (a gain per joint) or `shared` (one gain)"),
-    "controller.shared_cost": K("integer_or_string", _FROM_CONFIG, "",
+    "controller.J": C("J", "required", "decoupled inertia per joint, model (4)"),
+    "controller.B": C("B", _FROM_CONFIG, "decoupled damping per joint"),
+    "controller.eps_o": C("eps_o", _FROM_CONFIG, "observer boundary layer of xtilde1, (15)"),
+    "controller.eps_c": C("eps_c", _FROM_CONFIG, "control boundary layer of s_hat, (19)"),
+    "controller.tau_max": C("tau_max", "the plant's effort limits", "torque limit per joint (`inf`: none)"),
+    "controller.lambda_d_ini": C("lambda_d_ini", _FROM_CONFIG, "initial gain lambda_hat(0), rule (23)"),
+    "controller.es_enabled": C("es_enabled", _FROM_CONFIG, "extremum seeking (24)-(26) on"),
+    "controller.es_mode": C("es_mode", _FROM_CONFIG, "`per_joint` (a gain per joint) or `shared` (one gain)"),
+    "controller.shared_cost": C("shared_cost", _FROM_CONFIG,
         "shared mode: `sum` of the joints' costs or a joint index (0-based)"),
-    "controller.h": K("number", _FROM_CONFIG, "-", "ES high-pass (z-1)/(z+h), (24)"),
-    "controller.omega": K("number", _FROM_CONFIG, "omega_unit", "ES dither frequency"),
-    "controller.omega_unit": K("string", _FROM_CONFIG, "", "`rad_per_sample` or `hz`"),
-    "controller.alpha": K("number", _FROM_CONFIG, "1/s", "ES dither amplitude, (26)"),
-    "controller.gamma": K("number", _FROM_CONFIG, "1/(s^2 [J])", "ES adaptation gain, (25)"),
-    "controller.lambda_min": K("per_joint", _FROM_CONFIG, "1/s", "ES projection: lower bound of lambda_hat"),
-    "controller.lambda_max": K("per_joint", _FROM_CONFIG, "1/s", "ES projection: upper bound of lambda_hat"),
-    "controller.cost": K("string", _FROM_CONFIG, "", "ES cost: `es` (46), `ie`, `ise` or `tise` (47)"),
-    "controller.weights": K("per_joint", _FROM_CONFIG, "-", "(w1, w2, w3) of (46)"),
-    "controller.window_samples": K("integer", _FROM_CONFIG, "samples", "cost window N"),
-    "controller.cost_unit": K("string", _FROM_CONFIG, "", "errors in the cost in `rad` or `deg`"),
-    "controller.lambda_start": K("number", _FROM_CONFIG, "1/s",
+    "controller.h": C("h", _FROM_CONFIG, "ES high-pass (z-1)/(z+h), (24)"),
+    "controller.omega": C("omega", _FROM_CONFIG, "ES dither frequency (below pi rad/sample)"),
+    "controller.omega_unit": C("omega_unit", _FROM_CONFIG, "`rad_per_sample` or `hz`"),
+    "controller.alpha": C("alpha", _FROM_CONFIG, "ES dither amplitude, (26)"),
+    "controller.gamma": C("gamma", _FROM_CONFIG, "ES adaptation gain, (25)"),
+    "controller.lambda_min": C("lambda_min", _FROM_CONFIG, "ES projection: lower bound of lambda_hat (> alpha)"),
+    "controller.lambda_max": C("lambda_max", _FROM_CONFIG,
+        "ES projection: upper bound of lambda_hat (> lambda_min)"),
+    "controller.cost": C("cost", _FROM_CONFIG, "ES cost: `es` (46), `ie`, `ise` or `tise` (47)"),
+    "controller.weights": C("weights", _FROM_CONFIG, "(w1, w2, w3) of (46)"),
+    "controller.window_samples": C("window_samples", _FROM_CONFIG, "cost window N"),
+    "controller.cost_unit": C("cost_unit", _FROM_CONFIG, "errors in the cost in `rad` or `deg`"),
+    "controller.lambda_start": C("lambda_start", _FROM_CONFIG,
         "start-up gain schedule (0 = off): lambda_d >= lambda_start (1 - t/t_start)"),
-    "controller.t_start": K("number", _FROM_CONFIG, "s", "length of the start-up gain schedule"),
-    "controller.fade_start": K("number", _FROM_CONFIG, "s", "dither fade: full dither until fade_start"),
-    "controller.fade_end": K("number", _FROM_CONFIG, "s",
-        "dither fade: none from fade_end on, ES frozen (0 = no fade)"),
-    "controller.es_update": K("string", _FROM_CONFIG, "",
+    "controller.t_start": C("t_start", _FROM_CONFIG, "length of the start-up gain schedule"),
+    "controller.fade_start": C("fade_start", _FROM_CONFIG,
+        "dither fade: full dither until fade_start (0 <= fade_start < fade_end)"),
+    "controller.fade_end": C("fade_end", _FROM_CONFIG, "dither fade: none from fade_end on, ES frozen (0 = no fade)"),
+    "controller.es_update": C("es_update", _FROM_CONFIG,
         "`sample` (the paper's ES every step) or `cycle` (one ES step per "
                              "pair of cycles of a `cycles` trajectory; gamma then in 1/s)"),
-    "controller.cycle_samples": K("integer", "from the trajectory", "samples", "es_update `cycle`: samples per cycle"),
-    "controller.cycle_offset": K("integer", "from the trajectory", "samples",
-        "es_update `cycle`: first sample of cycle 0"),
-    "controller.cycle_target": K("number", _FROM_CONFIG, "cost units",
+    "controller.cycle_samples": C("cycle_samples", "from the trajectory",
+        "es_update `cycle`: samples per cycle (>= 2)"),
+    "controller.cycle_offset": C("cycle_offset", "from the trajectory", "es_update `cycle`: first sample of cycle 0"),
+    "controller.cycle_target": C("cycle_target", _FROM_CONFIG,
         "es_update `cycle`: freeze once a cycle's mean cost "
                                 "is below it (0 = never)"),
-    "controller.cycle_settle": K("number", _FROM_CONFIG, "", "es_update `cycle`: freeze after a pair of cycles whose "
+    "controller.cycle_settle": C("cycle_settle", _FROM_CONFIG, "es_update `cycle`: freeze after a pair of cycles whose "
                                 "\\|C+ - C-\\|/(C+ + C-) is below it, settled (0 = never)"),
-    "controller.cycle_rearm": K("number", _FROM_CONFIG, "",
+    "controller.cycle_rearm": C("cycle_rearm", _FROM_CONFIG,
         "es_update `cycle`: a frozen ES re-arms once a cycle's mean cost "
                                "exceeds (1 + cycle_rearm) x the cost it froze at (0 = never)"),
-    "controller.kernel": K("string", _FROM_CONFIG, "", "`auto`, `native` (C), `modular` or `fused` (numpy)"),
+    "controller.kernel": C("kernel", _FROM_CONFIG, "`auto`, `native` (C), `modular` or `fused` (numpy)"),
     "runtime.step_deadline_s": K("number", 5.0, "s", "longest wait for the next message once running", gt=0),
     "runtime.startup_timeout_s": K("number", 60.0, "s", "longest wait for both participants to say hello", gt=0),
     "runtime.actuation_delay_steps": K("enum:0,1", 0, "steps", "0, or 1: the torque of step k acts over step k+1"),
@@ -320,11 +336,10 @@ FMU_MAPPING_KEYS = ("torque_inputs", "position_outputs", "velocity_outputs", "ap
                     "joint_names", "lower", "upper", "velocity_limit", "effort_limit")
 
 #: JSON Schema's names of the bounds of :class:`Key`.
-_BOUNDS = (("gt", "exclusiveMinimum"), ("ge", "minimum"), ("le", "maximum"))
+_BOUNDS = (("gt", "exclusiveMinimum"), ("ge", "minimum"), ("lt", "exclusiveMaximum"), ("le", "maximum"))
 
 #: Where the values of the keys the generic checker does not read are checked (key or table prefix -> checker).
 CHECKED_ELSEWHERE: dict[str, str] = {
-    "controller.": "controller.adaptive.ControllerConfig",
     "faults": "orchestrator.runtime.faults.parse_faults",
     **{f"plant.fmu.{k}": "plant.fmu_plant.FmuMapping" for k in FMU_MAPPING_KEYS},
 }
@@ -332,10 +347,7 @@ CHECKED_ELSEWHERE: dict[str, str] = {
 
 def checked_elsewhere(key: str) -> str | None:
     """The checker of ``key``'s value when it is not :func:`orchestrator.runtime.scenario_check.check`
-    (the controller's own table, your FMU's variable mapping, the faults), else None. The keys of
-    ``[controller]`` the parser reads itself (implementation, identified_table) are the checker's."""
-    if key in ("controller.implementation", "controller.identified_table"):
-        return None
+    (your FMU's variable mapping, the faults), else None."""
     return next((v for k, v in CHECKED_ELSEWHERE.items() if key == k or (k.endswith(".") and key.startswith(k))),
                 None)
 
@@ -347,6 +359,8 @@ def key_schema(key: str) -> dict:
     bounds = {name: getattr(k, field) for field, name in _BOUNDS if getattr(k, field) is not None}
     if k.type in ("number", "integer"):
         return {"type": k.type, **bounds}
+    if k.type == "sum_or_joint":
+        return {"anyOf": [{"const": "sum"}, {"type": "integer", **bounds}]}
     if k.type in ("per_joint", "arm", "joint_damping"):
         item = {"type": "integer" if k.whole else "number", **bounds}
         per_joint = {"anyOf": [item, {"type": "array", "items": item, "minItems": 1}]}
@@ -363,8 +377,10 @@ def rule_text(key: str) -> str:
     words = ["whole"] if k.whole else []
     if k.type == "integer" and k.ge is not None and k.le is not None:
         words.append(f"in {k.ge}..{k.le}")
+    elif (k.gt, k.ge) != (None, None) and (k.lt, k.le) != (None, None):
+        words.append(bounds_text(k))
     else:
-        words += [f"{op} {getattr(k, field)}" for field, op in (("gt", ">"), ("ge", ">="), ("le", "<="))
+        words += [f"{op} {getattr(k, field)}" for field, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
                   if getattr(k, field) is not None]
     if k.type == "string" and k.says:
         words.append(k.says)
@@ -448,14 +464,16 @@ def markdown() -> str:
         "",
         "The types: `per_joint` is one number for every joint or a list of one per joint; `arm` is",
         "`per_joint` or the word `\"robot\"` (the robot's own values); `names` one variable name or a",
-        "list; `vector3` three numbers; `one of ...` one of those words. Numbers are finite (your FMU's",
-        "limits may be `inf`). The",
-        "rule column is what a value must keep beyond its type (each number of a per-joint value too):",
-        "bounds, `whole` numbers (counts), what a string must be; the keys of",
-        "`[controller]` that configure the controller are checked by the controller itself, your FMU's",
-        "variable mapping (`plant.fmu.torque_inputs`, ...) by the FMU plant. The rules between keys",
-        "(`q0` or `q0_deg`, `report_every <= grant_window`, `cycles` with kind `cycles` only, ...) are",
-        "`smcspo run`'s checks, listed in orchestrator/runtime/scenario.py.",
+        "list; `vector3` three numbers; `sum_or_joint` the word `\"sum\"` or a joint index; `one of ...`",
+        "one of those words. Numbers are finite (your FMU's limits and `controller.tau_max` may be",
+        "`inf`). The rule column is what a value must keep beyond its type (each number of a per-joint",
+        "value too): bounds, `whole` numbers (counts), what a string must be. The rules of the",
+        "`[controller]` keys that configure the controller are the controller's own",
+        "(controller/config.py, `RULES`), which checks them; your FMU's variable mapping",
+        "(`plant.fmu.torque_inputs`, ...) is checked by the FMU plant. The rules between keys (`q0` or",
+        "`q0_deg`, `report_every <= grant_window`, `cycles` with kind `cycles` only, `lambda_min > alpha`,",
+        "...) are `smcspo run`'s checks, listed in orchestrator/runtime/scenario.py and, for the",
+        "controller's, in the docstring of `ControllerConfig` (controller/config.py).",
         "",
         "## Editor support",
         "",

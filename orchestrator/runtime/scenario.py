@@ -118,6 +118,7 @@ from pathlib import Path
 import numpy as np
 
 from smcspo.common.errors import ParameterError, ScenarioError, SmcspoError
+from smcspo.controller.config import ControllerConfig
 from smcspo.orchestrator.runtime.scenario_check import check
 from smcspo.orchestrator.runtime.scenario_flags import add_scenario_arguments, scenario_overrides_from_args
 from smcspo.orchestrator.runtime.scenario_model import REPO_ROOT, SCENARIO_DIR, SCHEMA, Scenario, scenario_path
@@ -369,12 +370,9 @@ def _parse_controller(where: str, raw: dict, arm: _Arm, base: Path, dt: float, t
     if plant_kind == "fake":
         controller.setdefault("B", 0.1)
     try:
-        from smcspo.controller.adaptive import ControllerConfig
         ControllerConfig.from_mapping(controller, dt=dt, n_joints=n)
     except ParameterError as exc:
         raise ScenarioError(f"{where}: [controller]: {exc}") from exc
-    except ImportError:  # pragma: no cover - the controller package is part of the project
-        pass
     return controller, implementation, controller_fmu_path, identified_path
 
 

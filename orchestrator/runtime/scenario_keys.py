@@ -36,7 +36,7 @@ import math
 from typing import Any, NamedTuple
 
 from smcspo.controller.config import RULES as CONTROLLER_RULES
-from smcspo.controller.config import bounds_text
+from smcspo.controller.config import ControllerConfig, bounds_text
 
 _FROM_CONFIG = object()   # default: the ControllerConfig field's
 
@@ -436,8 +436,6 @@ def _fmt(v) -> str:
 def default_of(key: str) -> str:
     default = KEY_DOCS[key][0]
     if default is _FROM_CONFIG:
-        from smcspo.controller.adaptive import ControllerConfig
-
         field = {f.name: f for f in dataclasses.fields(ControllerConfig)}[key.split(".", 1)[1]]
         return _fmt(field.default)
     return str(default)

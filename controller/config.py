@@ -6,7 +6,9 @@ Each field's rule is data, in :data:`RULES` (its kind, unit, bounds, allowed wor
 function, :func:`check_field`; the scenario layer reads the same table for the ``[controller]`` keys
 (their JSON Schema, docs/scenarios.md). The rules between fields are written by hand in
 :meth:`ControllerConfig.__post_init__` and :class:`controller.es.ExtremumSeeker` (listed in
-:class:`ControllerConfig`'s docstring).
+:class:`ControllerConfig`'s docstring). The seeker, which may be made without a configuration, checks
+its own settings again (h, omega, alpha, gamma, the cycle settings); a test keeps its checks refusing
+what :data:`RULES` refuses.
 """
 
 from __future__ import annotations

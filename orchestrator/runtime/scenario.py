@@ -70,7 +70,10 @@ Where each kind of rule lives:
   joint, a non-blank string): data in the key table :data:`.scenario_keys.KEYS`, checked by the
   one checker :func:`.scenario_check.check` (through :class:`.scenario_tables._Reader` and
   :func:`.scenario_plant._check_plant_options`) and carried by the JSON Schema and docs/scenarios.md;
-- the controller's own keys: ``controller.adaptive.ControllerConfig``; your FMU's variable mapping:
+- the rule of a controller key that is a field of ``ControllerConfig``: data in the controller's own
+  table ``controller.config.RULES`` (which ``KEYS`` reads), checked by ``ControllerConfig`` when
+  :func:`_parse_controller` builds it (``WHERE: [controller]: KEY must be ...``); the rules between
+  its fields are listed in ``ControllerConfig``'s docstring; your FMU's variable mapping:
   ``plant.fmu_plant.FmuMapping``; ``[[faults]]``: :mod:`.faults`;
 - what only the plant's model can check (PyBullet's damping stable at ``dt``, a user FMU that
   instantiates): :func:`check_plant_builds`, by building it;
@@ -115,6 +118,7 @@ from pathlib import Path
 import numpy as np
 
 from smcspo.common.errors import ParameterError, ScenarioError, SmcspoError
+from smcspo.controller.config import ControllerConfig
 from smcspo.orchestrator.runtime.scenario_check import check
 from smcspo.orchestrator.runtime.scenario_flags import add_scenario_arguments, scenario_overrides_from_args
 from smcspo.orchestrator.runtime.scenario_model import REPO_ROOT, SCENARIO_DIR, SCHEMA, Scenario, scenario_path
@@ -366,12 +370,9 @@ def _parse_controller(where: str, raw: dict, arm: _Arm, base: Path, dt: float, t
     if plant_kind == "fake":
         controller.setdefault("B", 0.1)
     try:
-        from smcspo.controller.adaptive import ControllerConfig
         ControllerConfig.from_mapping(controller, dt=dt, n_joints=n)
     except ParameterError as exc:
         raise ScenarioError(f"{where}: [controller]: {exc}") from exc
-    except ImportError:  # pragma: no cover - the controller package is part of the project
-        pass
     return controller, implementation, controller_fmu_path, identified_path
 
 

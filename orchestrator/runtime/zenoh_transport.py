@@ -301,14 +301,16 @@ class ZenohTransport(Transport):
                          reliability=z.Reliability.RELIABLE)
         self._entities.append(pub)
         raw_put = pub.put
-        if identify:  # the sample's source info names this session (zid) and counts the messages
-            source_id, make_info = pub.id, z.SourceInfo
-            sn = [0]
+        if identify:
+            # the sample's source info names this session (zid, what receivers see as the sender).
+            # One SourceInfo for every message (its sequence number stays 1; nothing reads it):
+            # building one per message cost 3 us of a ping-pong round trip here (146-160 against
+            # 150-163 us; attaching and reading the source info cost 23-28 us of 125-176 us)
+            info = z.SourceInfo(pub.id, 1)
 
             def put(payload: bytes) -> None:
-                sn[0] += 1
                 try:
-                    raw_put(payload, source_info=make_info(source_id, sn[0]))
+                    raw_put(payload, source_info=info)
                 except Exception as exc:  # noqa: BLE001
                     raise TransportError(f"Zenoh failed to publish on {key}: {exc}") from exc
 

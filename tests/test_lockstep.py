@@ -504,3 +504,31 @@ def test_a_plant_waiting_for_its_grant_steps_ahead_and_publishes_the_sample_only
     p.on_input(p.keys.command, command(2, 3.0), sender="ctrl")
     # the last step: reported, and no step past the run's end
     assert delivered() == ["observation"] and len(plant.taus) == 2
+
+
+def test_a_plant_that_is_never_idle_forgets_the_reports_its_grants_acknowledge():
+    """The plant keeps its reports for a re-send until a GRANT says their steps are checked
+    (GRANT g: every step before g - W + 1); a plant that is never idle drops them as the grants
+    come, so what it holds stays within the window instead of growing with the run."""
+    from smcspo.orchestrator.runtime.participants import PlantParticipant
+    from smcspo.orchestrator.runtime.protocol import COMMAND_FIELDS
+
+    n_steps, window = 200, 4
+    bus = InProcessBus()
+    cfg = ParticipantConfig("lockstep", b"\0" * 32, JOINTS, 0.002, n_steps=n_steps, grant_window=window,
+                            report_every=1)
+    p = PlantParticipant(bus.endpoint(), cfg, FakePlant(len(JOINTS), 0.002), np.zeros(len(JOINTS)),
+                         np.zeros(len(JOINTS)))
+    p.on_start()
+    codec = Codec("lockstep", len(JOINTS))
+    arrays = [np.zeros(len(JOINTS)) for _ in COMMAND_FIELDS]
+    p.on_input(p.keys.grant, Codec("lockstep", len(JOINTS), Role.ORCHESTRATOR).start(p.transport.id, "ctrl"),
+               sender="orch")
+    p.on_input(p.keys.grant, codec.grant(window - 1, (window - 1) * 0.002), sender="orch")
+    held = []
+    for k in range(n_steps - window):
+        p.on_input(p.keys.command, codec.command(k, k * 0.002, arrays), sender="ctrl")
+        p.on_input(p.keys.grant, codec.grant(k + window, (k + window) * 0.002), sender="orch")  # step k checked
+        held.append(len(p._unacked))
+        assert all(last >= k + 1 for last, _ in p._unacked)  # none of the acknowledged ones
+    assert max(held) <= window

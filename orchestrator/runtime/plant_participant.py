@@ -144,6 +144,7 @@ class PlantParticipant(Participant):
                 raise ProtocolError(f"GRANT for step {g}, past the run's last step {self._n_steps - 1}")
             self._from_orchestrator(sender, "GRANT")
             self.granted = g
+            self._forget_checked(g)
             self._advance()
             return
         k, _, values = self._decode_command(payload, self.cmd_k + 1)
@@ -185,6 +186,17 @@ class PlantParticipant(Participant):
                 # the plant now, after step k is reported, and publish sample k+1 when the grant comes;
                 # the same plant.step calls in the same order, off the next slot's critical path
                 self._step_ahead()
+
+    def _forget_checked(self, g: int) -> None:
+        """GRANT ``g`` says every step before ``g - W + 1`` is checked: the reports that hold only
+        such steps are not kept for a re-send any more (without this, a plant that is never idle
+        kept every report of the run)."""
+        checked = g - self._window + 1
+        unacked = self._unacked
+        if unacked and unacked[0][0] < checked:
+            with self._blk:
+                while unacked and unacked[0][0] < checked:
+                    unacked.popleft()
 
     def _step_ahead(self):
         """The plant's state ``next_k`` (its step with the torque of COMMAND ``next_k - 1``), computed

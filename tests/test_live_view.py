@@ -45,6 +45,40 @@ def test_view_without_a_display_or_without_a_recording_says_what_to_do(tmp_path)
     assert p.returncode == 2 and "drop --no-record" in p.stderr, p.stderr
 
 
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's")
+def test_a_viewer_being_stopped_gets_the_normal_scheduler_back_to_exit_in_time(monkeypatch):
+    from smcspo.orchestrator.recording.live import stop_process, viewer_preexec
+
+    # a stand-in viewer with a second thread, started as live viewers are (nice 19, SCHED_IDLE), that
+    # ignores SIGTERM: stop_process must hand every thread the normal scheduler before it waits
+    code = ("import signal, threading, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+            "threading.Thread(target=time.sleep, args=(60,), daemon=True).start(); print('up', flush=True); "
+            "time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                            start_new_session=True, preexec_fn=viewer_preexec(web=False))
+    try:
+        assert proc.stdout.readline().strip() == "up"
+        tids = [int(t) for t in os.listdir(f"/proc/{proc.pid}/task")]
+        assert len(tids) == 2 and {os.sched_getscheduler(t) for t in tids} == {os.SCHED_IDLE}
+        seen = {}
+        real_killpg = os.killpg
+
+        def killpg(pgid, sig):  # what each thread runs at when the signal goes out
+            if sig == signal.SIGTERM:
+                seen.update({t: os.sched_getscheduler(t) for t in tids})
+            real_killpg(pgid, sig)
+
+        monkeypatch.setattr(os, "killpg", killpg)
+        stop_process(proc, timeout=0.5)
+        monkeypatch.undo()
+        assert seen == {t: os.SCHED_OTHER for t in tids}
+        assert proc.returncode == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def _free_port() -> int:
     import socket
 

@@ -145,12 +145,32 @@ def viewer_preexec(web: bool):
     return preexec
 
 
+def _normal_priority(pid: int) -> None:
+    """Give every thread of a viewer started at the lowest priority (:func:`viewer_preexec`) the normal
+    scheduler back, so that it gets the CPU to exit: a ``SCHED_IDLE`` process runs only on what the
+    rest of the machine leaves, and a browser drawing the web viewer can leave it nothing for seconds."""
+    if not hasattr(os, "SCHED_OTHER"):
+        return
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return
+    for tid in tids:
+        try:
+            if os.sched_getscheduler(tid) == getattr(os, "SCHED_IDLE", -1):
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass  # the thread has ended, or the policy may not be changed here: it exits as it is
+
+
 def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> None:
-    """Terminate a viewer started in its own session (its whole process group), then kill it if it lingers."""
+    """Terminate a viewer started in its own session (its whole process group), then kill it if it lingers
+    (a viewer at the lowest priority gets the normal scheduler back first, to exit in time)."""
     import signal
 
     if proc.poll() is not None:
         return
+    _normal_priority(proc.pid)
     try:
         os.killpg(proc.pid, signal.SIGTERM)
     except (OSError, AttributeError):

@@ -273,10 +273,7 @@ class PlantParticipant(Participant):
             return
         self._resent = now
         with self._blk:
-            checked = self.granted - self._window + 1  # GRANT g went out once step g - W was checked
-            while self._unacked and self._unacked[0][0] < checked:
-                self._unacked.popleft()
-            for _, msg in self._unacked:
+            for _, msg in self._unacked:  # what no GRANT acknowledged yet (_forget_checked drops the rest)
                 self._obs_put(msg)
                 self.resent += 1
         if self.cmd_k < self.next_k - 1 and self._smsg:  # SAMPLE next_k - 1 out, its COMMAND not in
